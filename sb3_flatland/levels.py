@@ -1,0 +1,183 @@
+"""The paper's test levels and seeded construction of Flatland ``RailEnv`` instances.
+
+The five levels are those of the paper's Table "Instance complexities" (Flatland 3 challenge
+style: sparse rail generator, line length 2, malfunctions 20-50 steps). All trains run at
+constant speed 1 unless a fractional speed profile is asked for.
+
+``make_env(level, seed)`` builds the env exactly as
+``flatland.env_generation.env_generator.env_generator`` does (same generators, same seeding),
+but with :class:`DummyObservationBuilder` and without step recording, which cost time on every
+step and which the simulator does not need.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+import sys
+import warnings
+from dataclasses import dataclass, field
+from typing import Mapping, Union
+
+from flatland.core.env_observation_builder import DummyObservationBuilder, ObservationBuilder
+from flatland.envs.line_generators import sparse_line_generator
+from flatland.envs.malfunction_generators import MalfunctionParameters, ParamMalfunctionGen
+from flatland.envs.rail_env import RailEnv
+from flatland.envs.rail_generators import sparse_rail_generator
+
+from sb3_flatland.errors import InvalidLevelError, InvalidSeedError, UnknownNameError
+
+#: Named speed profiles: maps of speed -> share of trains.
+SPEED_PROFILES: dict[str, dict[float, float]] = {
+    "constant": {1.0: 1.0},
+    "fractional": {1.0: 0.25, 1.0 / 2.0: 0.25, 1.0 / 3.0: 0.25, 1.0 / 4.0: 0.25},
+}
+
+
+@dataclass(frozen=True)
+class Level:
+    """Parameters of one test level.
+
+    :param n_trains: number of trains (agents).
+    :param width: map width in cells (the paper's *x*).
+    :param height: map height in cells (the paper's *y*).
+    :param n_cities: number of cities the sparse generator tries to place.
+    :param malfunction_interval: mean steps between malfunctions of one train (rate = 1/interval);
+        0 disables malfunctions.
+    :param malfunction_duration: (min, max) duration in steps; Flatland adds one step.
+    :param max_rails_between_cities: rails connecting two cities.
+    :param max_rail_pairs_in_city: parallel track pairs in a city.
+    :param speed_profile: map speed -> share of trains, or a name from :data:`SPEED_PROFILES`.
+    :param grid_mode: place cities on a grid (False: random, as in the challenge).
+    :param name: label used in result files.
+    """
+
+    n_trains: int
+    width: int
+    height: int
+    n_cities: int
+    malfunction_interval: int
+    malfunction_duration: tuple[int, int] = (20, 50)
+    max_rails_between_cities: int = 2
+    max_rail_pairs_in_city: int = 2
+    speed_profile: Union[str, Mapping[float, float]] = "constant"
+    grid_mode: bool = False
+    name: str = "custom"
+    _speeds: tuple = field(default=(), repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for attr in ("n_trains", "width", "height", "n_cities", "max_rails_between_cities", "max_rail_pairs_in_city"):
+            value = getattr(self, attr)
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
+                raise InvalidLevelError(f"level parameter {attr}={value!r} must be a positive integer")
+        if not isinstance(self.malfunction_interval, numbers.Integral) or self.malfunction_interval < 0:
+            raise InvalidLevelError(f"malfunction_interval={self.malfunction_interval!r} must be an integer >= 0")
+        lo, hi = self.malfunction_duration
+        if not (0 <= lo <= hi):
+            raise InvalidLevelError(f"malfunction_duration={self.malfunction_duration!r} must satisfy 0 <= min <= max")
+        if self.width < 10 or self.height < 10:
+            raise InvalidLevelError(f"map {self.width}x{self.height} is too small: Flatland's sparse generator needs >= 10x10")
+        speeds = self.speeds
+        total = sum(speeds.values())
+        if abs(total - 1.0) > 1e-6 or any(not (0 < s <= 1) for s in speeds) or any(p < 0 for p in speeds.values()):
+            raise InvalidLevelError(f"speed profile {speeds!r} needs speeds in (0, 1] and shares summing to 1")
+
+    @property
+    def speeds(self) -> dict[float, float]:
+        """The speed profile as a map speed -> share."""
+        if isinstance(self.speed_profile, str):
+            try:
+                return dict(SPEED_PROFILES[self.speed_profile])
+            except KeyError:
+                raise UnknownNameError(
+                    f"unknown speed profile {self.speed_profile!r}; known: {', '.join(SPEED_PROFILES)}"
+                ) from None
+        return dict(self.speed_profile)
+
+    def with_speed_profile(self, profile: Union[str, Mapping[float, float]]) -> "Level":
+        """This level with another speed profile (e.g. ``"fractional"``)."""
+        suffix = profile if isinstance(profile, str) else "custom-speed"
+        return dataclasses.replace(self, speed_profile=profile, name=f"{self.name}-{suffix}")
+
+
+#: The paper's Table "Instance complexities".
+LEVELS: dict[int, Level] = {
+    0: Level(n_trains=7, width=30, height=30, n_cities=2, malfunction_interval=540, name="0"),
+    1: Level(n_trains=10, width=30, height=30, n_cities=2, malfunction_interval=900, name="1"),
+    2: Level(n_trains=20, width=30, height=30, n_cities=3, malfunction_interval=1800, name="2"),
+    3: Level(n_trains=50, width=30, height=35, n_cities=3, malfunction_interval=4500, name="3"),
+    4: Level(n_trains=80, width=35, height=30, n_cities=5, malfunction_interval=7200, name="4"),
+}
+
+LevelLike = Union[int, str, Level]
+
+
+def get_level(level: LevelLike) -> Level:
+    """Resolve a level id (0-4, ``"3"``, ``"level3"``) or pass a :class:`Level` through.
+
+    :raises UnknownNameError: for an id that is not one of the paper's levels.
+    """
+    if isinstance(level, Level):
+        return level
+    key = level
+    if isinstance(key, str):
+        stripped = key.lower().removeprefix("level").removeprefix("test").strip("_- ")
+        key = int(stripped) if stripped.isdigit() else key
+    if isinstance(key, numbers.Integral) and not isinstance(key, bool) and int(key) in LEVELS:
+        return LEVELS[int(key)]
+    raise UnknownNameError(f"unknown level {level!r}; known levels: {', '.join(map(str, LEVELS))} or a Level(...)")
+
+
+def check_seed(seed: object) -> int:
+    """Return ``seed`` as an int, or raise :class:`InvalidSeedError` if it is not an integer >= 0."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0 or seed >= 2**32:
+        raise InvalidSeedError(f"seed {seed!r} must be an integer in [0, 2**32)")
+    return int(seed)
+
+
+def make_env(level: LevelLike, seed: int, obs_builder: ObservationBuilder | None = None) -> RailEnv:
+    """Build and reset the RailEnv of ``level`` with ``seed``.
+
+    The same (level, seed) gives the same rail, timetable and malfunctions every time.
+
+    :param level: a level id or a :class:`Level`.
+    :param seed: integer >= 0, seeds rail, line, timetable and malfunction generation.
+    :param obs_builder: Flatland observation builder; default :class:`DummyObservationBuilder`.
+    :raises InvalidLevelError: when Flatland cannot build the level (e.g. cities do not fit).
+    """
+    lvl = get_level(level)
+    seed = check_seed(seed)
+    interval = lvl.malfunction_interval if lvl.malfunction_interval > 0 else sys.maxsize
+    lo, hi = lvl.malfunction_duration
+    env = RailEnv(
+        width=lvl.width,
+        height=lvl.height,
+        rail_generator=sparse_rail_generator(
+            max_num_cities=lvl.n_cities,
+            grid_mode=lvl.grid_mode,
+            max_rails_between_cities=lvl.max_rails_between_cities,
+            max_rail_pairs_in_city=lvl.max_rail_pairs_in_city,
+            p_level_free=0,
+        ),
+        malfunction_generator=ParamMalfunctionGen(
+            MalfunctionParameters(min_duration=lo, max_duration=hi, malfunction_rate=1.0 / interval)
+        ),
+        line_generator=sparse_line_generator(speed_ratio_map=lvl.speeds, line_length=2),
+        number_of_agents=lvl.n_trains,
+        obs_builder_object=obs_builder if obs_builder is not None else DummyObservationBuilder(),
+        record_steps=False,
+        random_seed=seed,
+    )
+    try:
+        with warnings.catch_warnings():
+            # The sparse generator warns when it builds fewer cities than asked; that is part of the benchmark.
+            warnings.simplefilter("ignore", UserWarning)
+            env.reset(random_seed=seed)
+    except (ValueError, AssertionError, IndexError) as exc:
+        raise InvalidLevelError(f"Flatland cannot build level {lvl.name!r} ({lvl}) with seed {seed}: {exc}") from exc
+    if env.get_num_agents() != lvl.n_trains:
+        raise InvalidLevelError(
+            f"level {lvl.name!r} with seed {seed}: Flatland placed {env.get_num_agents()} of {lvl.n_trains} trains "
+            "(too few stations for the trains)"
+        )
+    return env

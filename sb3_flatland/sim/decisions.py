@@ -1,0 +1,59 @@
+"""The two decision layers: what a pending decision is and the actions it admits.
+
+- Dispatch (MADS) decisions are asked of trains still off the map: :class:`DispatchAction`.
+- Routing (MAPF) decisions are asked of trains on the map at a decision point: :class:`RoutingAction`.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class DecisionKind(enum.IntEnum):
+    """Which layer a decision belongs to."""
+
+    DISPATCH = 0
+    ROUTING = 1
+
+
+class DispatchAction(enum.IntEnum):
+    """Actions of an off-map train: enter the map now, or wait one timestep."""
+
+    DISPATCH = 0
+    WAIT = 1
+
+
+class RoutingAction(enum.IntEnum):
+    """Actions of an on-map train at a decision point.
+
+    PLANNED follows the planned (shortest) path; DEVIATE takes the alternative branch and replans the
+    shortest path from there (other trains ignored); STOP holds the train in its cell for one timestep.
+    """
+
+    PLANNED = 0
+    DEVIATE = 1
+    STOP = 2
+
+
+N_ACTIONS = {DecisionKind.DISPATCH: len(DispatchAction), DecisionKind.ROUTING: len(RoutingAction)}
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One pending decision of one train at the current timestep.
+
+    :param handle: train index.
+    :param kind: dispatch or routing.
+    :param mask: bool array ``[2]`` (dispatch) or ``[3]`` (routing); True where the action is allowed.
+    """
+
+    handle: int
+    kind: DecisionKind
+    mask: np.ndarray
+
+    def allowed(self) -> list[int]:
+        """Indices of the allowed actions."""
+        return [int(i) for i in np.flatnonzero(self.mask)]

@@ -1,0 +1,223 @@
+"""The rail network as a directed graph over (cell, heading) states, built once per map.
+
+A *state* is a train's ``((row, col), heading)``; its integer id is ``(row * width + col) * 4 + heading``.
+Headings are Flatland's: 0 north, 1 east, 2 south, 3 west. A train in state ``s`` that leaves
+its cell through exit direction ``e`` enters the neighbouring cell in direction ``e`` with heading ``e``.
+
+Everything here depends only on the static rail, so one :class:`RailGraph` serves a whole episode
+(and every snapshot/restore of it). Distance tables are cached per target set.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Iterable, Sequence
+
+import networkx as nx
+import numpy as np
+from flatland.envs.rail_env_action import RailEnvActions
+
+#: Row/column offset of the neighbour in each direction (N, E, S, W).
+DIRECTION_OFFSETS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
+#: Distance value for "target unreachable".
+UNREACHABLE = np.iinfo(np.int32).max
+_NO_STATE = -1
+_LEFT, _FORWARD, _RIGHT = RailEnvActions.MOVE_LEFT.value, RailEnvActions.MOVE_FORWARD.value, RailEnvActions.MOVE_RIGHT.value
+
+State = tuple[tuple[int, int], int]
+
+
+class DistanceTable:
+    """Shortest-path distances (in cells) from every state to one target set, and the routes they imply.
+
+    :ivar dist: int32 array ``[n_states]``, cells to the target (0 on a target state, ``UNREACHABLE`` if none).
+    :ivar planned_next: int64 array ``[n_states]``, successor state on the shortest path (-1 if none).
+    :ivar alt_next: int64 array ``[n_states]``, best successor through another exit that still reaches
+        the target (-1 if the state has no such alternative).
+    """
+
+    __slots__ = ("dist", "planned_next", "alt_next", "targets")
+
+    def __init__(self, dist: np.ndarray, planned_next: np.ndarray, alt_next: np.ndarray, targets: tuple[int, ...]):
+        self.dist = dist
+        self.planned_next = planned_next
+        self.alt_next = alt_next
+        self.targets = targets
+
+
+class RailGraph:
+    """Directed graph of a Flatland rail over (cell, heading) states.
+
+    :param rail: the env's ``rail`` (a ``GridTransitionMap``).
+
+    :ivar height, width: map size in cells.
+    :ivar exits: bool array ``[n_states, 4]``, allowed exit directions of each state.
+    :ivar successor: int64 array ``[n_states, 4]``, the state reached through each exit (-1 if none).
+    :ivar exit_action: int8 array ``[n_states, 4]``, the Flatland action that takes each exit.
+    :ivar n_exits: int8 array ``[n_states]``; ``is_decision`` is ``n_exits > 1``.
+    """
+
+    def __init__(self, rail) -> None:
+        self.height, self.width = int(rail.height), int(rail.width)
+        n_states = self.height * self.width * 4
+        self.n_states = n_states
+        exits = np.zeros((n_states, 4), dtype=bool)
+        grid = rail.grid
+        for r, c in zip(*np.nonzero(grid)):
+            base = (int(r) * self.width + int(c)) * 4
+            for d in range(4):
+                exits[base + d] = rail.get_transitions(((int(r), int(c)), d))
+        self.exits = exits
+        self.n_exits = exits.sum(axis=1).astype(np.int8)
+        self.is_decision = self.n_exits > 1
+        self.valid = self.n_exits > 0
+
+        states = np.arange(n_states)
+        cells = states // 4
+        rows, cols = cells // self.width, cells % self.width
+        successor = np.full((n_states, 4), _NO_STATE, dtype=np.int64)
+        for e in range(4):
+            nr, nc = rows + DIRECTION_OFFSETS[e, 0], cols + DIRECTION_OFFSETS[e, 1]
+            inside = (nr >= 0) & (nr < self.height) & (nc >= 0) & (nc < self.width) & exits[:, e]
+            successor[inside, e] = (nr[inside] * self.width + nc[inside]) * 4 + e
+        self.successor = successor
+
+        # Flatland's action for each exit: a single exit is always MOVE_FORWARD (Flatland follows the
+        # only transition, including dead-end reversals); otherwise the relative turn.
+        heading = states % 4
+        action = np.full((n_states, 4), -1, dtype=np.int8)
+        for e in range(4):
+            rel = (e - heading) % 4
+            a = np.full(n_states, _FORWARD, dtype=np.int8)
+            a[rel == 3] = _LEFT
+            a[rel == 1] = _RIGHT
+            action[exits[:, e], e] = a[exits[:, e]]
+        single = self.n_exits == 1
+        action[single] = np.where(exits[single], _FORWARD, -1)
+        self.exit_action = action
+
+        # Exit preference for tie-breaks between equally short routes: straight, left, right, back.
+        self._exit_order = np.stack([(heading + k) % 4 for k in (0, 3, 1, 2)], axis=1)
+        self._preds: list[list[int]] | None = None
+        self._tables: dict[tuple[int, ...], DistanceTable] = {}
+        self._nx: nx.DiGraph | None = None
+        self._kpaths: dict[tuple[int, tuple[int, ...], int], list[list[int]]] = {}
+
+    # ------------------------------------------------------------------ ids
+    def state_id(self, state: State) -> int:
+        """Integer id of ``((row, col), heading)``."""
+        (r, c), d = state
+        return (int(r) * self.width + int(c)) * 4 + int(d)
+
+    def state_of(self, sid: int) -> State:
+        """``((row, col), heading)`` of a state id."""
+        cell, d = divmod(int(sid), 4)
+        return (divmod(cell, self.width), d)
+
+    def cell_of(self, sid: int) -> int:
+        """Flat cell index ``row * width + col`` of a state id."""
+        return int(sid) // 4
+
+    # ------------------------------------------------------------ distances
+    def target_key(self, targets: Iterable[State]) -> tuple[int, ...]:
+        """Canonical key of a set of target states."""
+        return tuple(sorted(self.state_id(t) for t in targets))
+
+    def table(self, targets: Iterable[State] | tuple[int, ...]) -> DistanceTable:
+        """Distance table to ``targets`` (state tuples or a key from :meth:`target_key`), cached."""
+        key = targets if isinstance(targets, tuple) and all(isinstance(t, (int, np.integer)) for t in targets) else self.target_key(targets)
+        table = self._tables.get(key)
+        if table is None:
+            table = self._build_table(key)
+            self._tables[key] = table
+        return table
+
+    def _predecessors(self) -> list[list[int]]:
+        if self._preds is None:
+            preds: list[list[int]] = [[] for _ in range(self.n_states)]
+            src, _ = np.nonzero(self.successor >= 0)
+            dst = self.successor[self.successor >= 0]
+            for s, t in zip(src.tolist(), dst.tolist()):
+                preds[t].append(s)
+            self._preds = preds
+        return self._preds
+
+    def _build_table(self, key: tuple[int, ...]) -> DistanceTable:
+        preds = self._predecessors()
+        dist = np.full(self.n_states, UNREACHABLE, dtype=np.int64)
+        queue = deque()
+        for t in key:
+            dist[t] = 0
+            queue.append(t)
+        dist_list = dist.tolist()
+        while queue:
+            s = queue.popleft()
+            nd = dist_list[s] + 1
+            for p in preds[s]:
+                if dist_list[p] == UNREACHABLE:
+                    dist_list[p] = nd
+                    queue.append(p)
+        dist = np.asarray(dist_list, dtype=np.int64)
+
+        # Distance through each exit, in preference order; argmin picks the first of equals.
+        ordered_succ = np.take_along_axis(self.successor, self._exit_order, axis=1)
+        through = np.where(ordered_succ >= 0, dist[np.maximum(ordered_succ, 0)], UNREACHABLE)
+        best = np.argmin(through, axis=1)
+        rows = np.arange(self.n_states)
+        planned = np.where(through[rows, best] < UNREACHABLE, ordered_succ[rows, best], _NO_STATE)
+        planned[list(key)] = _NO_STATE  # a train on its target has arrived
+        through_alt = through.copy()
+        through_alt[rows, best] = UNREACHABLE
+        alt_best = np.argmin(through_alt, axis=1)
+        alt = np.where(through_alt[rows, alt_best] < UNREACHABLE, ordered_succ[rows, alt_best], _NO_STATE)
+        alt[planned < 0] = _NO_STATE
+        return DistanceTable(dist.astype(np.int32), planned.astype(np.int64), alt.astype(np.int64), key)
+
+    # ---------------------------------------------------------------- paths
+    def follow(self, start: int, table: DistanceTable, max_len: int | None = None) -> list[int]:
+        """States of the planned path from ``start`` to the target (both included)."""
+        path = [int(start)]
+        limit = max_len if max_len is not None else self.n_states
+        nxt = table.planned_next
+        s = int(start)
+        while len(path) < limit:
+            s = int(nxt[s])
+            if s < 0:
+                break
+            path.append(s)
+        return path
+
+    def k_shortest_paths(self, start: int, key: tuple[int, ...], k: int) -> list[list[int]]:
+        """Up to ``k`` loop-free shortest state paths from ``start`` to the target set ``key``, shortest first.
+
+        Cached per (start, target, k): the rail is static within an episode.
+        """
+        cache_key = (int(start), key, int(k))
+        paths = self._kpaths.get(cache_key)
+        if paths is None:
+            paths = []
+            if self.table(key).dist[start] < UNREACHABLE:
+                g = self._digraph()
+                sink = ("sink", key)
+                g.add_edges_from((t, sink) for t in key)
+                try:
+                    for p in nx.shortest_simple_paths(g, int(start), sink):
+                        paths.append([int(s) for s in p[:-1]])
+                        if len(paths) >= k:
+                            break
+                finally:
+                    g.remove_node(sink)
+            self._kpaths[cache_key] = paths
+        return paths
+
+    def _digraph(self) -> nx.DiGraph:
+        if self._nx is None:
+            g = nx.DiGraph()
+            src, _ = np.nonzero(self.successor >= 0)
+            g.add_edges_from(zip(src.tolist(), self.successor[self.successor >= 0].tolist()))
+            self._nx = g
+        return self._nx
+
+    def cells(self, path: Sequence[int]) -> np.ndarray:
+        """Flat cell indices (int64) of a state path."""
+        return np.asarray(path, dtype=np.int64) // 4

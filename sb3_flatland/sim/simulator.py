@@ -1,0 +1,475 @@
+"""The shared multi-agent simulator: one Flatland ``RailEnv`` seen as a stream of train decisions.
+
+Every consumer (the Gymnasium views, the evaluator, planners and baselines) drives this one object,
+so every metric is computed by the same code.
+
+Each timestep the simulator lists the *pending decisions* (:attr:`Simulator.pending`):
+
+- **dispatch** for off-map trains that are ready to depart and can still reach their target before
+  the episode ends (``now + 1 + travel time <= T_max``); trains that cannot are never asked and stay
+  cancelled;
+- **routing** for on-map trains in a decision-point state (more than one exit) that can move this
+  timestep (not broken down). A train held by *Stop* stays in its decision point and is asked again.
+
+:meth:`Simulator.step` takes one action per pending train, translates it to Flatland actions, gives
+every other train its automatic action (follow the planned path; wait off the map), steps the env,
+and keeps stepping while no decision is pending (step-skipping).
+
+Routes: a train's planned path is the shortest path from where it is to its target (ties broken
+straight, left, right). *Deviate* takes the best other exit; the shortest path from the new state is
+the replanned route. Routes are therefore fully described by per-target distance tables
+(:class:`~sb3_flatland.sim.rail_graph.DistanceTable`), cached per map.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional
+
+import numpy as np
+from flatland.core.effects_generator import find_effects_generator
+from flatland.envs.malfunction_effects_generators import MalfunctionEffectsGenerator
+from flatland.envs.rail_env import RailEnv
+from flatland.envs.rail_env_action import RailEnvActions
+from flatland.envs.rewards import BaseDefaultRewards, DefaultRewards
+from flatland.envs.step_utils.states import TrainState
+
+from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
+from sb3_flatland.levels import LevelLike, make_env
+from sb3_flatland.sim.deadlocks import find_deadlocked
+from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind, DispatchAction, RoutingAction
+from sb3_flatland.sim.metrics import EpisodeMetrics, compute_metrics
+from sb3_flatland.sim.rail_graph import RailGraph
+
+_WAITING, _READY, _MALF_OFF, _MOVING, _STOPPED, _MALF, _DONE = (int(s) for s in TrainState)
+_ON_MAP = (_MOVING, _STOPPED, _MALF)
+_FORWARD = RailEnvActions.MOVE_FORWARD.value
+_STOP = RailEnvActions.STOP_MOVING.value
+_DISPATCH_MASK = np.ones(len(DispatchAction), dtype=bool)
+_DISPATCH_MASK.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class SimSnapshot:
+    """Dynamic state of a :class:`Simulator` (the static rail and caches are shared, not copied)."""
+
+    agents: tuple
+    rng_state: tuple
+    elapsed_steps: int
+    dones: dict
+    rewards_dict: dict
+    agent_positions: np.ndarray
+    malfunction_gen: Optional[tuple]
+    reward_logs: Any
+    tracking: tuple
+
+
+class Simulator:
+    """Decision-level simulator over one reset ``RailEnv``.
+
+    :param env: a freshly reset ``RailEnv`` (e.g. from :func:`sb3_flatland.levels.make_env`).
+    :param skip_steps: simulate timesteps with no pending decision without returning (default True).
+    :param graph: a :class:`RailGraph` of this env's rail to reuse; built if omitted.
+    """
+
+    def __init__(self, env: RailEnv, *, skip_steps: bool = True, graph: RailGraph | None = None) -> None:
+        self.env = env
+        self.skip_steps = skip_steps
+        self.graph = graph if graph is not None else RailGraph(env.rail)
+        g = self.graph
+        agents = env.agents
+        n = len(agents)
+        self.n_trains = n
+        self.max_episode_steps = int(env._max_episode_steps)
+
+        keys = [g.target_key(a.targets) for a in agents]
+        unique = list(dict.fromkeys(keys))
+        tables = [g.table(k) for k in unique]
+        #: int64 ``[n]``: row of each train's target in the stacked tables below.
+        self.target_index = np.array([unique.index(k) for k in keys], dtype=np.int64)
+        #: int32 ``[n_targets, n_states]`` cells to target; int64 planned / alternative successor state.
+        self.dist = np.stack([t.dist for t in tables])
+        self.planned_next = np.stack([t.planned_next for t in tables])
+        self.alt_next = np.stack([t.alt_next for t in tables])
+        self.tables = [tables[i] for i in self.target_index]
+        self.start_state = np.array([g.state_id(a.initial_configuration) for a in agents], dtype=np.int64)
+        self.earliest_departure = np.array([a.earliest_departure for a in agents], dtype=np.int64)
+        self.latest_arrival = np.array([a.latest_arrival for a in agents], dtype=np.int64)
+        #: int64 ``[n]``: timesteps a train needs per cell (1 at speed 1, 4 at speed 1/4).
+        self.steps_per_cell = np.array([math.ceil(1.0 / float(a.speed_counter.max_speed) - 1e-9) for a in agents], dtype=np.int64)
+        start_dist = self.dist[self.target_index, self.start_state].astype(np.int64)
+        #: int64 ``[n]``: timesteps from a dispatch action to arrival without any waiting.
+        self.min_travel_time = np.where(start_dist < np.iinfo(np.int32).max, 1 + start_dist * self.steps_per_cell, np.iinfo(np.int64).max // 2)
+
+        mf = find_effects_generator(env.effects_generator, MalfunctionEffectsGenerator)
+        self._malfunction_gen = mf.malfunction_generator if mf is not None else None
+        self._next_cells_cache: dict[int, list[int]] = {}
+        self._n_cells = g.height * g.width
+
+        # Dynamic tracking (all of it is in snapshots).
+        self._pos = np.full(n, -1, dtype=np.int64)  # current state id, -1 off map / arrived
+        self._tstate = np.zeros(n, dtype=np.int64)  # TrainState value
+        self._in_malf = np.zeros(n, dtype=bool)
+        self._cell_exit = np.zeros(n, dtype=bool)
+        self._departure_step = np.full(n, -1, dtype=np.int64)
+        self._deadlock_step = np.full(n, -1, dtype=np.int64)
+        self.total_reward = 0.0
+        self.n_decisions = 0
+        self.n_timesteps_skipped = 0
+        self._pending: list[Decision] = []
+        self._done = False
+        self._sync()
+        if self.skip_steps:
+            self._settle()
+
+    # ----------------------------------------------------------- construction
+    @classmethod
+    def from_level(cls, level: LevelLike, seed: int, **kwargs) -> "Simulator":
+        """Build the env of ``(level, seed)`` and wrap it."""
+        return cls(make_env(level, seed), **kwargs)
+
+    # ------------------------------------------------------------- properties
+    @property
+    def elapsed_steps(self) -> int:
+        """Timesteps simulated so far."""
+        return int(self.env._elapsed_steps)
+
+    @property
+    def done(self) -> bool:
+        """True once every train has arrived or T_max is reached."""
+        return self._done
+
+    @property
+    def pending(self) -> list[Decision]:
+        """Decisions to answer before the next timestep, in train order."""
+        return list(self._pending)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """int64 ``[n]``: current state id of each train, -1 when off the map."""
+        return self._pos.copy()
+
+    @property
+    def train_states(self) -> np.ndarray:
+        """int64 ``[n]``: Flatland ``TrainState`` value of each train."""
+        return self._tstate.copy()
+
+    @property
+    def deadlock_step(self) -> np.ndarray:
+        """int64 ``[n]``: timestep at which each train became deadlocked, -1 if it is not."""
+        return self._deadlock_step.copy()
+
+    @property
+    def departure_step(self) -> np.ndarray:
+        """int64 ``[n]``: timestep at which each train first stood on the map, -1 if never."""
+        return self._departure_step.copy()
+
+    def remaining_steps(self) -> int:
+        return self.max_episode_steps - self.elapsed_steps
+
+    def dispatch_feasible(self, handle: int) -> bool:
+        """Whether a train dispatched now could still arrive by T_max (ignoring other trains)."""
+        return self.elapsed_steps + int(self.min_travel_time[handle]) <= self.max_episode_steps
+
+    def distance_to_target(self, handle: int) -> int:
+        """Cells from the train's current (or start) state to its target along its planned path."""
+        s = self._pos[handle] if self._pos[handle] >= 0 else self.start_state[handle]
+        return int(self.dist[self.target_index[handle], s])
+
+    def planned_path(self, handle: int, max_len: int | None = None) -> list[int]:
+        """State ids of the train's planned path from its current (or start) state to its target."""
+        s = self._pos[handle] if self._pos[handle] >= 0 else self.start_state[handle]
+        return self.graph.follow(int(s), self.tables[handle], max_len)
+
+    def next_states(self, handle: int) -> tuple[int, int]:
+        """(planned, alternative) successor state of an on-map train; -1 where none."""
+        s = int(self._pos[handle])
+        if s < 0:
+            return -1, -1
+        t = self.target_index[handle]
+        return int(self.planned_next[t, s]), int(self.alt_next[t, s])
+
+    # ------------------------------------------------------------------- step
+    def step(self, actions: Mapping[int, int]) -> float:
+        """Answer every pending decision and advance to the next timestep with a pending decision.
+
+        :param actions: ``{handle: action}`` with one entry per pending decision; the action is a
+            :class:`DispatchAction` or :class:`RoutingAction` value according to the decision's kind.
+        :return: the global reward (sum over trains of Flatland's rewards) accrued by the timesteps simulated.
+        :raises EpisodeFinishedError: if the episode is over.
+        :raises InvalidActionError: for a missing or extra answer, an out-of-range or a masked action.
+        """
+        self._check_not_done()
+        flat = self._translate(actions)
+        reward = self._advance(flat)
+        if self.skip_steps:
+            reward += self._settle()
+        return reward
+
+    def step_raw(self, action_dict: Mapping[int, int]) -> float:
+        """Advance one timestep with Flatland actions for any trains (for Flatland-level baselines).
+
+        Decisions are not asked; deadlocks and metrics are tracked as for :meth:`step`.
+
+        :param action_dict: ``{handle: RailEnvActions value}``; missing trains get DO_NOTHING.
+        :return: the global reward of this timestep.
+        """
+        self._check_not_done()
+        for h, a in action_dict.items():
+            value = a.value if isinstance(a, RailEnvActions) else a
+            if not (0 <= int(h) < self.n_trains) or int(value) not in range(5):
+                raise InvalidActionError(f"train {h}: Flatland action {a!r} is not one of 0-4, or the train does not exist")
+        return self._advance(action_dict)
+
+    def auto_actions(self) -> dict[int, int]:
+        """Flatland actions the simulator gives trains nobody is asked about: follow the planned path on the map."""
+        onmap = np.flatnonzero(self._pos >= 0)
+        if onmap.size == 0:
+            return {}
+        s = self._pos[onmap]
+        nxt = self.planned_next[self.target_index[onmap], s]
+        acts = np.where(nxt >= 0, self.graph.exit_action[s, np.maximum(nxt, 0) % 4], _FORWARD)
+        return dict(zip(onmap.tolist(), acts.tolist()))
+
+    def _check_not_done(self) -> None:
+        if self._done:
+            raise EpisodeFinishedError(
+                f"the episode ended at step {self.elapsed_steps} (T_max={self.max_episode_steps}); build a new Simulator"
+            )
+
+    def _translate(self, actions: Mapping[int, int]) -> dict[int, int]:
+        pending = {d.handle: d for d in self._pending}
+        extra = sorted(set(map(int, actions)) - set(pending))
+        missing = sorted(set(pending) - set(map(int, actions)))
+        if extra or missing:
+            raise InvalidActionError(
+                f"actions must answer exactly the pending trains {sorted(pending)}; "
+                f"missing {missing}, not pending {extra}"
+            )
+        flat = self.auto_actions()
+        for h, a in actions.items():
+            d = pending[int(h)]
+            n_act = N_ACTIONS[d.kind]
+            try:
+                ai = int(a)
+            except (TypeError, ValueError):
+                raise InvalidActionError(f"train {h}: action {a!r} is not an integer") from None
+            if ai != a or not (0 <= ai < n_act):
+                raise InvalidActionError(f"train {h}: {d.kind.name.lower()} action {a!r} is outside 0..{n_act - 1}")
+            if not d.mask[ai]:
+                raise InvalidActionError(
+                    f"train {h}: {d.kind.name.lower()} action {ai} is masked; mask={d.mask.astype(int).tolist()}"
+                )
+            if d.kind == DecisionKind.DISPATCH:
+                if ai == DispatchAction.DISPATCH:
+                    flat[d.handle] = _FORWARD
+            else:
+                s = int(self._pos[d.handle])
+                if ai == RoutingAction.STOP:
+                    flat[d.handle] = _STOP
+                elif ai == RoutingAction.DEVIATE:
+                    nxt = int(self.alt_next[self.target_index[d.handle], s])
+                    flat[d.handle] = int(self.graph.exit_action[s, nxt % 4])
+                # PLANNED: the automatic action already follows the plan
+        self.n_decisions += len(actions)
+        return flat
+
+    def _advance(self, action_dict: Mapping[int, int]) -> float:
+        _, rewards, dones, _ = self.env.step(action_dict)
+        reward = float(sum(rewards.values()))
+        self.total_reward += reward
+        self._sync()
+        return reward
+
+    def _settle(self) -> float:
+        """Step without asking anyone while no decision is pending."""
+        reward = 0.0
+        while not self._done and not self._pending:
+            reward += self._advance(self.auto_actions())
+            self.n_timesteps_skipped += 1
+        return reward
+
+    # ------------------------------------------------------------------- sync
+    def _sync(self) -> None:
+        """Read the trains' state after a timestep; update departures, deadlocks and pending decisions."""
+        g = self.graph
+        width = g.width
+        prev_pos = self._pos.copy()
+        pos, tstate, in_malf, cell_exit = self._pos, self._tstate, self._in_malf, self._cell_exit
+        for h, a in enumerate(self.env.agents):
+            cfg = a.current_configuration
+            st = int(a.state_machine._state)
+            tstate[h] = st
+            if cfg is None:
+                pos[h] = -1
+            else:
+                (r, c), d = cfg
+                pos[h] = (r * width + c) * 4 + d
+            mh = a.malfunction_handler
+            in_malf[h] = mh._malfunction_down_counter > 0
+            sc = a.speed_counter
+            cell_exit[h] = sc._max_speed == 1 or sc.is_cell_exit(sc._max_speed)
+        elapsed = self.elapsed_steps
+        onmap = pos >= 0
+        new = onmap & (self._departure_step < 0)
+        self._departure_step[new] = elapsed
+        self._done = bool(self.env.dones["__all__"])
+
+        # Deadlocked trains never move, so only trains that kept their cell can be new members.
+        if onmap.any() and (pos[onmap] == prev_pos[onmap]).any():
+            self._update_deadlocks(np.flatnonzero(onmap), elapsed)
+
+        pending: list[Decision] = []
+        if not self._done:
+            for h in range(self.n_trains):
+                st = tstate[h]
+                if st == _READY or (st == _MALF_OFF and not in_malf[h] and elapsed >= self.earliest_departure[h]):
+                    if elapsed + self.min_travel_time[h] <= self.max_episode_steps:
+                        pending.append(Decision(h, DecisionKind.DISPATCH, _DISPATCH_MASK))
+                elif pos[h] >= 0 and not in_malf[h] and cell_exit[h] and g.is_decision[pos[h]] and self._deadlock_step[h] < 0:
+                    alt_ok = self.alt_next[self.target_index[h], pos[h]] >= 0
+                    pending.append(Decision(h, DecisionKind.ROUTING, np.array([True, alt_ok, True])))
+        self._pending = pending
+
+    def _next_cells(self, sid: int) -> list[int]:
+        cells = self._next_cells_cache.get(sid)
+        if cells is None:
+            succ = self.graph.successor[sid]
+            cells = (succ[succ >= 0] // 4).tolist()
+            self._next_cells_cache[sid] = cells
+        return cells
+
+    def _update_deadlocks(self, onmap: np.ndarray, elapsed: int) -> None:
+        occupant = np.full(self._n_cells, -1, dtype=np.int64)
+        occupant[self._pos[onmap] // 4] = onmap
+        handles = onmap.tolist()
+        dead = find_deadlocked(occupant, [self._next_cells(int(self._pos[h])) for h in handles], handles)
+        for h in dead:
+            if self._deadlock_step[h] < 0:
+                self._deadlock_step[h] = elapsed
+
+    # ---------------------------------------------------------------- metrics
+    def metrics(self) -> EpisodeMetrics:
+        """Metrics of the episode so far (final once :attr:`done`)."""
+        agents = self.env.agents
+        arrival = np.array([a.arrival_time if a.arrival_time is not None else -1 for a in agents], dtype=np.int64)
+        return compute_metrics(
+            arrival_time=arrival,
+            latest_arrival=self.latest_arrival,
+            deadlocked=self._deadlock_step >= 0,
+            departed=self._departure_step >= 0,
+            max_episode_steps=self.max_episode_steps,
+            elapsed_steps=self.elapsed_steps,
+            total_reward=self.total_reward,
+            n_decisions=self.n_decisions,
+            n_malfunctions=sum(a.malfunction_handler.num_malfunctions for a in agents),
+        )
+
+    # ------------------------------------------------------- snapshot/restore
+    def snapshot(self) -> SimSnapshot:
+        """Capture the dynamic state (trains, RNG, step counter, reward logs, tracking)."""
+        env = self.env
+        agents = tuple(
+            (
+                a.current_configuration, a.old_configuration, a.target_configuration, a.moving, a.arrival_time,
+                a.state_machine._state, a.state_machine.previous_state, a.state_machine.next_state,
+                a.speed_counter._speed, a.speed_counter._distance, a.speed_counter._is_cell_entry,
+                a.malfunction_handler._malfunction_down_counter, a.malfunction_handler.num_malfunctions,
+                a.action_saver.saved_action,
+            )
+            for a in env.agents
+        )
+        mg = self._malfunction_gen
+        malf = None if mg is None else (mg._cached_rand, mg._cached_broken, mg._rand_idx, mg._cached_random_state)
+        tracking = (
+            self._pos.copy(), self._tstate.copy(), self._in_malf.copy(), self._cell_exit.copy(),
+            self._departure_step.copy(), self._deadlock_step.copy(),
+            self.total_reward, self.n_decisions, self.n_timesteps_skipped, self._pending, self._done,
+        )
+        return SimSnapshot(
+            agents=agents,
+            rng_state=env.np_random.get_state(),
+            elapsed_steps=env._elapsed_steps,
+            dones=dict(env.dones),
+            rewards_dict=dict(env.rewards_dict),
+            agent_positions=env.agent_positions.copy(),
+            malfunction_gen=malf,
+            reward_logs=_copy_reward_logs(env.rewards),
+            tracking=tracking,
+        )
+
+    def restore(self, snap: SimSnapshot) -> None:
+        """Return to a state captured by :meth:`snapshot` of this simulator; stepping on is bit-identical."""
+        env = self.env
+        for a, s in zip(env.agents, snap.agents):
+            (a.current_configuration, a.old_configuration, a.target_configuration, a.moving, a.arrival_time,
+             sm_state, sm_prev, sm_next, sp, dist, entry, mdc, nmf, saved) = s
+            sm = a.state_machine
+            sm._state, sm.previous_state, sm.next_state = sm_state, sm_prev, sm_next
+            sc = a.speed_counter
+            sc._speed, sc._distance, sc._is_cell_entry = sp, dist, entry
+            mh = a.malfunction_handler
+            mh._malfunction_down_counter, mh.num_malfunctions = mdc, nmf
+            a.action_saver.saved_action = saved
+        env.np_random.set_state(snap.rng_state)
+        env._elapsed_steps = snap.elapsed_steps
+        env.dones = dict(snap.dones)
+        env.rewards_dict = dict(snap.rewards_dict)
+        env.agent_positions[...] = snap.agent_positions
+        if snap.malfunction_gen is not None:
+            mg = self._malfunction_gen
+            mg._cached_rand, mg._cached_broken, mg._rand_idx, mg._cached_random_state = snap.malfunction_gen
+        _restore_reward_logs(env, snap.reward_logs)
+        (pos, tstate, in_malf, cell_exit, dep, dead, self.total_reward, self.n_decisions,
+         self.n_timesteps_skipped, self._pending, self._done) = snap.tracking
+        self._pos[...] = pos
+        self._tstate[...] = tstate
+        self._in_malf[...] = in_malf
+        self._cell_exit[...] = cell_exit
+        self._departure_step[...] = dep
+        self._deadlock_step[...] = dead
+
+
+def _reward_proxy(rewards) -> Optional[BaseDefaultRewards]:
+    if isinstance(rewards, DefaultRewards) and isinstance(getattr(rewards, "_proxy", None), BaseDefaultRewards):
+        return rewards._proxy
+    if isinstance(rewards, BaseDefaultRewards):
+        return rewards
+    return None
+
+
+def _copy_reward_logs(rewards) -> Any:
+    """Copy the per-train arrival/departure/state logs Flatland's default rewards keep (only what can change)."""
+    proxy = _reward_proxy(rewards)
+    if proxy is None:
+        return ("deepcopy", copy.deepcopy(rewards))
+    return (
+        "default",
+        {h: {k: list(v) for k, v in d.items()} for h, d in proxy.arrivals.items()},
+        {h: {k: list(v) for k, v in d.items()} for h, d in proxy.departures.items()},
+        {h: {k: set(v) for k, v in d.items()} for h, d in proxy.states.items()},
+    )
+
+
+def _restore_reward_logs(env: RailEnv, logs: Any) -> None:
+    if logs[0] == "deepcopy":
+        env.rewards = copy.deepcopy(logs[1])
+        return
+    proxy = _reward_proxy(env.rewards)
+    _, arrivals, departures, states = logs
+    proxy.arrivals = _as_nested_defaultdict(arrivals, list)
+    proxy.departures = _as_nested_defaultdict(departures, list)
+    proxy.states = _as_nested_defaultdict(states, set)
+
+
+def _as_nested_defaultdict(logs: dict, inner) -> defaultdict:
+    out: defaultdict = defaultdict(lambda: defaultdict(inner))
+    for h, d in logs.items():
+        dd = defaultdict(inner)
+        for k, v in d.items():
+            dd[k] = inner(v)
+        out[h] = dd
+    return out
