@@ -54,7 +54,11 @@ _DISPATCH_MASK.flags.writeable = False
 
 @dataclass(frozen=True)
 class SimSnapshot:
-    """Dynamic state of a :class:`Simulator` (the static rail and caches are shared, not copied)."""
+    """Dynamic state of a :class:`Simulator` (the static rail and caches are shared, not copied).
+
+    ``reward_logs`` is None when no train has intermediate stops: Flatland's per-cell reward logs
+    then never affect a reward (see :class:`Simulator`).
+    """
 
     agents: tuple
     rng_state: tuple
@@ -104,6 +108,11 @@ class Simulator:
         #: int64 ``[n]``: timesteps from a dispatch action to arrival without any waiting.
         self.min_travel_time = np.where(start_dist < np.iinfo(np.int32).max, 1 + start_dist * self.steps_per_cell, np.iinfo(np.int64).max // 2)
 
+        # Flatland's default rewards log every train's arrivals, departures and states per cell, but read
+        # the logs only to score intermediate stops. Without intermediate stops (line length 2, as in all
+        # the paper's levels) the logs never change a reward, so snapshots skip them and restore clears
+        # them (keeping memory flat over millions of MCTS steps); with stops they are copied exactly.
+        self._reward_logs_matter = any(len(a.waypoints) > 2 for a in agents) or _reward_proxy(env.rewards) is None
         mf = find_effects_generator(env.effects_generator, MalfunctionEffectsGenerator)
         self._malfunction_gen = mf.malfunction_generator if mf is not None else None
         self._next_cells_cache: dict[int, list[int]] = {}
@@ -397,7 +406,7 @@ class Simulator:
             rewards_dict=dict(env.rewards_dict),
             agent_positions=env.agent_positions.copy(),
             malfunction_gen=malf,
-            reward_logs=_copy_reward_logs(env.rewards),
+            reward_logs=_copy_reward_logs(env.rewards) if self._reward_logs_matter else None,
             tracking=tracking,
         )
 
@@ -422,7 +431,13 @@ class Simulator:
         if snap.malfunction_gen is not None:
             mg = self._malfunction_gen
             mg._cached_rand, mg._cached_broken, mg._rand_idx, mg._cached_random_state = snap.malfunction_gen
-        _restore_reward_logs(env, snap.reward_logs)
+        if snap.reward_logs is not None:
+            _restore_reward_logs(env, snap.reward_logs)
+        else:
+            proxy = _reward_proxy(env.rewards)
+            proxy.arrivals.clear()
+            proxy.departures.clear()
+            proxy.states.clear()
         (pos, tstate, in_malf, cell_exit, dep, dead, self.total_reward, self.n_decisions,
          self.n_timesteps_skipped, self._pending, self._done) = snap.tracking
         self._pos[...] = pos

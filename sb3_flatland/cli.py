@@ -1,0 +1,67 @@
+"""Shared command-line helpers: one-line errors with exit code 2, level and seed parsing."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import NoReturn, Sequence
+
+from sb3_flatland.errors import Sb3FlatlandError
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """``argparse`` parser whose errors are one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    """Print one error line and exit 2."""
+    sys.stderr.write(f"{prog}: error: {message}\n")
+    raise SystemExit(2)
+
+
+def parse_levels(values: Sequence[str]) -> list[int]:
+    """``["0-4"]``, ``["0,2"]`` or ``["0", "3"]`` -> level ids, order kept, duplicates dropped."""
+    out: list[int] = []
+    for v in values:
+        for part in str(v).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "-" in part[1:]:
+                a, b = part.split("-", 1)
+                if not (a.isdigit() and b.isdigit()) or int(a) > int(b):
+                    raise ValueError(f"bad level range {part!r}; use e.g. 0-4")
+                out.extend(range(int(a), int(b) + 1))
+            elif part.isdigit():
+                out.append(int(part))
+            else:
+                raise ValueError(f"bad level {part!r}; use ids 0-4, lists 0,2 or ranges 0-4")
+    return list(dict.fromkeys(out))
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+__all__ = ["ArgumentParser", "Sb3FlatlandError", "fail", "non_negative_int", "parse_levels", "positive_int"]

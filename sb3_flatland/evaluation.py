@@ -1,0 +1,188 @@
+"""Run controllers over levels x seeds and write one record per episode.
+
+Records are appended to a CSV as each episode finishes, so an interrupted run loses nothing and a
+rerun skips the (controller, level, seed) triples already in the file. Every controller, baseline or
+learned, is scored by the same :meth:`Simulator.metrics`.
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing as mp
+import os
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, Iterator, Sequence, Union
+
+from sb3_flatland.controllers import Controller, FlatlandController, make_controller
+from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
+from sb3_flatland.sim.metrics import EpisodeMetrics
+from sb3_flatland.sim.simulator import Simulator
+
+ControllerSpec = Union[str, Controller, Callable[[], Controller]]
+
+#: CSV columns: the episode key, then the metrics, then timing.
+RECORD_FIELDS = ["controller", "level", "seed"] + EpisodeMetrics.field_names() + ["wall_time_s"]
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One evaluated episode: its key, metrics and wall time in seconds."""
+
+    controller: str
+    level: str
+    seed: int
+    metrics: EpisodeMetrics
+    wall_time_s: float
+
+    def row(self) -> dict:
+        return {"controller": self.controller, "level": self.level, "seed": self.seed, **self.metrics.as_dict(), "wall_time_s": round(self.wall_time_s, 4)}
+
+
+def controller_name(spec: ControllerSpec) -> str:
+    if isinstance(spec, str):
+        return spec
+    if isinstance(spec, Controller):
+        return spec.name
+    return getattr(spec, "__name__", "controller")
+
+
+def _build(spec: ControllerSpec) -> Controller:
+    if isinstance(spec, str):
+        return make_controller(spec)
+    if isinstance(spec, Controller):
+        return spec
+    return spec()
+
+
+def run_episode(controller: Controller, sim: Simulator, on_step: Callable[[Simulator], None] | None = None) -> EpisodeMetrics:
+    """Play one episode of ``sim`` with ``controller`` and return its metrics.
+
+    :param on_step: called after every simulated step (e.g. to render a frame).
+    """
+    controller.reset(sim)
+    if isinstance(controller, FlatlandController):
+        while not sim.done:
+            sim.step_raw(controller.flatland_actions(sim))
+            if on_step is not None:
+                on_step(sim)
+    else:
+        while not sim.done:
+            pending = sim.pending
+            sim.step(controller.act(sim, pending) if pending else {})
+            if on_step is not None:
+                on_step(sim)
+    return sim.metrics()
+
+
+def make_simulator(controller: Controller, level: LevelLike, seed: int, skip_steps: bool | None = None) -> Simulator:
+    """The simulator for one episode; Flatland-level controllers see every timestep."""
+    if skip_steps is None:
+        skip_steps = not isinstance(controller, FlatlandController)
+    return Simulator(make_env(level, seed), skip_steps=skip_steps)
+
+
+def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int) -> EpisodeRecord:
+    """Build the controller and the (level, seed) env, play the episode, return its record."""
+    controller = _build(spec)
+    lvl = get_level(level)
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = make_simulator(controller, lvl, seed)
+        metrics = run_episode(controller, sim)
+    return EpisodeRecord(controller_name(spec), lvl.name, int(seed), metrics, time.perf_counter() - start)
+
+
+def _evaluate_task(task: tuple) -> EpisodeRecord:
+    return evaluate_episode(*task)
+
+
+def read_records(path: Path) -> list[dict]:
+    """Rows of a records CSV (empty if the file does not exist); numbers parsed."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            if k in ("controller", "level"):
+                continue
+            try:
+                r[k] = float(v) if v not in ("", "nan") else float("nan")
+            except (TypeError, ValueError):
+                pass
+        r["seed"] = int(r["seed"])
+    return rows
+
+
+def evaluate(
+    controllers: Sequence[ControllerSpec],
+    levels: Sequence[LevelLike],
+    seeds: Iterable[int],
+    out_csv: Path | str,
+    workers: int = 1,
+    progress: bool = True,
+) -> list[dict]:
+    """Evaluate every controller on every (level, seed) and append records to ``out_csv``.
+
+    Triples already in ``out_csv`` are skipped (resume). With ``workers > 1`` episodes run in
+    separate processes; controllers must then be given by name or by a picklable factory.
+
+    :return: all rows of ``out_csv`` after the run.
+    """
+    out_csv = Path(out_csv)
+    seeds = [check_seed(s) for s in seeds]
+    lvls = [get_level(lv) for lv in levels]
+    for spec in controllers:
+        if isinstance(spec, str):
+            make_controller(spec)  # fail fast on unknown names
+    done = {(r["controller"], str(r["level"]), int(r["seed"])) for r in read_records(out_csv)}
+    tasks = [
+        (spec, lvl, seed)
+        for lvl in lvls
+        for spec in controllers
+        for seed in seeds
+        if (controller_name(spec), lvl.name, seed) not in done
+    ]
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    new_file = not out_csv.exists() or out_csv.stat().st_size == 0
+    with out_csv.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=RECORD_FIELDS)
+        if new_file:
+            writer.writeheader()
+            f.flush()
+        for record in _progress(_run_tasks(tasks, workers), total=len(tasks), enabled=progress, skipped=len(done)):
+            writer.writerow(record.row())
+            f.flush()
+            os.fsync(f.fileno())
+    return read_records(out_csv)
+
+
+def _run_tasks(tasks: list[tuple], workers: int) -> Iterator[EpisodeRecord]:
+    if workers <= 1 or len(tasks) <= 1:
+        for t in tasks:
+            yield _evaluate_task(t)
+        return
+    # Longest episodes (big levels) first keeps the workers busy until the end.
+    tasks = sorted(tasks, key=lambda t: -t[1].n_trains)
+    ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
+    with ctx.Pool(processes=workers) as pool:
+        yield from pool.imap_unordered(_evaluate_task, tasks)
+
+
+def _progress(it: Iterator[EpisodeRecord], total: int, enabled: bool, skipped: int) -> Iterator[EpisodeRecord]:
+    if not enabled:
+        yield from it
+        return
+    from tqdm.auto import tqdm
+
+    desc = f"episodes ({skipped} already done)" if skipped else "episodes"
+    with tqdm(total=total, desc=desc, unit="ep") as bar:
+        for rec in it:
+            bar.set_postfix_str(f"{rec.controller} L{rec.level} s{rec.seed}: success {rec.metrics.success_rate:.2f}")
+            bar.update(1)
+            yield rec

@@ -1,0 +1,151 @@
+"""Summaries of per-episode records: mean and 95% confidence interval per metric, markdown and PNG.
+
+The confidence interval is the percentile bootstrap of the mean (2,000 resamples, fixed seed), the
+interval the paper's figures show ("95% Confidence Interval"); it needs no normality assumption and
+stays inside [0, 1] for rates.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import subprocess
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+#: Metrics shown in summaries, with their labels; the first four are the paper's.
+SUMMARY_METRICS = {
+    "success_rate": "success",
+    "deadlock_rate": "deadlock",
+    "cancelled_rate": "cancelled",
+    "arrival_delay": "delay [steps]",
+    "normalized_reward": "norm. reward",
+}
+
+
+def bootstrap_ci(values: Sequence[float], n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high) of the finite ``values``; NaNs are dropped, all-NaN gives NaNs."""
+    x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    if x.size == 1:
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
+    alpha = (1 - level) / 2
+    lo, hi = np.quantile(means, [alpha, 1 - alpha])
+    return mean, float(lo), float(hi)
+
+
+def summarize(rows: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRICS)) -> list[dict]:
+    """One summary row per (level, controller): ``n`` episodes and ``{metric}_mean/_lo/_hi``.
+
+    Rows are ordered by level, then by the controllers' first appearance in ``rows``.
+    """
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((str(r["level"]), str(r["controller"])), []).append(r)
+    out = []
+    order = {c: i for i, c in enumerate(dict.fromkeys(str(r["controller"]) for r in rows))}
+    for (level, ctrl), rs in sorted(groups.items(), key=lambda kv: (_level_key(kv[0][0]), order[kv[0][1]])):
+        row = {"level": level, "controller": ctrl, "n": len(rs)}
+        for m in metrics:
+            mean, lo, hi = bootstrap_ci([float(r[m]) for r in rs])
+            row[f"{m}_mean"], row[f"{m}_lo"], row[f"{m}_hi"] = mean, lo, hi
+        out.append(row)
+    return out
+
+
+def _level_key(level: str):
+    return (0, int(level)) if level.isdigit() else (1, level)
+
+
+def _fmt(mean: float, lo: float, hi: float, digits: int) -> str:
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def markdown_table(summary: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRICS)) -> str:
+    """Markdown table: one row per (level, controller), cells ``mean [95% CI]``."""
+    header = "| level | controller | episodes | " + " | ".join(SUMMARY_METRICS.get(m, m) for m in metrics) + " |"
+    sep = "|---|---|---|" + "---|" * len(metrics)
+    lines = [header, sep]
+    for row in summary:
+        cells = [_fmt(row[f"{m}_mean"], row[f"{m}_lo"], row[f"{m}_hi"], 1 if m == "arrival_delay" else 2) for m in metrics]
+        lines.append(f"| {row['level']} | {row['controller']} | {row['n']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def provenance(command: Sequence[str] | str) -> str:
+    """Markdown lines naming the command, git revision and machine that produced a result."""
+    cmd = command if isinstance(command, str) else " ".join(command)
+    return "\n".join(
+        [
+            f"- command: `{cmd}`",
+            f"- git revision: `{git_revision()}`",
+            f"- machine: {platform.platform()}, Python {sys.version.split()[0]}, {_cpu_count()} CPUs",
+        ]
+    )
+
+
+def git_revision() -> str:
+    """Short hash of HEAD, with ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _cpu_count() -> int:
+    import os
+
+    return os.cpu_count() or 1
+
+
+def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> Path:
+    """The paper's results figure: the four metrics per level, 95% CI error bars, one colour per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics = list(SUMMARY_METRICS)[:4]
+    controllers = list(dict.fromkeys(r["controller"] for r in summary))
+    levels = sorted(dict.fromkeys(r["level"] for r in summary), key=_level_key)
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
+    width = 0.8 / max(len(controllers), 1)
+    colours = plt.get_cmap("tab10")
+    for ax, m in zip(axes, metrics):
+        for ci, ctrl in enumerate(controllers):
+            xs, ys, lo, hi = [], [], [], []
+            for li, lv in enumerate(levels):
+                row = next((r for r in summary if r["level"] == lv and r["controller"] == ctrl), None)
+                if row is None or math.isnan(row[f"{m}_mean"]):
+                    continue
+                xs.append(li + (ci - (len(controllers) - 1) / 2) * width)
+                ys.append(row[f"{m}_mean"])
+                lo.append(row[f"{m}_mean"] - row[f"{m}_lo"])
+                hi.append(row[f"{m}_hi"] - row[f"{m}_mean"])
+            ax.bar(xs, ys, width=width, yerr=[lo, hi], capsize=2, color=colours(ci), label=ctrl)
+        ax.set_xticks(range(len(levels)), [f"Test {lv}" for lv in levels])
+        ax.set_title(SUMMARY_METRICS[m])
+        if m != "arrival_delay":
+            ax.set_ylim(0, 1.05)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper right")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,109 @@
+#!/usr/bin/env python
+"""Speed of the simulator against Flatland itself, as ratios measured in one run.
+
+On one level-4 instance (80 trains):
+
+1. simulator time per timestep with greedy controllers (decisions, translation, deadlock detection,
+   metrics bookkeeping included) against raw ``RailEnv.step`` with dummy observations, replaying the
+   very same Flatland actions on a fresh copy of the env. Target: <= 1.5x.
+2. snapshot + restore against one raw step. Target: <= 1x.
+
+Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
+one after the other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sb3_flatland.controllers import make_controller  # noqa: E402
+from sb3_flatland.levels import make_env  # noqa: E402
+from sb3_flatland.sim.simulator import Simulator  # noqa: E402
+
+
+class _Recorder(Simulator):
+    """Simulator that records the Flatland actions it sends, and the time spent in env.step."""
+
+    def __init__(self, *a, **kw):
+        self.sent: list[dict] = []
+        self.env_time = 0.0
+        super().__init__(*a, **kw)
+
+    def _advance(self, action_dict):
+        self.sent.append(dict(action_dict))
+        return super()._advance(action_dict)
+
+
+def bench_step(level: int, seed: int, repeats: int) -> tuple[float, float]:
+    """(simulator s/timestep, raw env.step s/timestep), best of ``repeats`` episodes each."""
+    sim_times, raw_times = [], []
+    for _ in range(repeats):
+        controller = make_controller("greedy")
+        env = make_env(level, seed)
+        t0 = time.perf_counter()
+        sim = _Recorder(env)
+        controller.reset(sim)
+        while not sim.done:
+            sim.step(controller.act(sim, sim.pending))
+        sim_times.append((time.perf_counter() - t0) / sim.elapsed_steps)
+
+        raw = make_env(level, seed)
+        t0 = time.perf_counter()
+        for actions in sim.sent:
+            raw.step(actions)
+        raw_times.append((time.perf_counter() - t0) / len(sim.sent))
+    return min(sim_times), min(raw_times)
+
+
+def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float]:
+    """(snapshot+restore s, one raw step s) in the middle of a greedy episode."""
+    controller = make_controller("greedy")
+    sim = Simulator(make_env(level, seed))
+    controller.reset(sim)
+    while sim.elapsed_steps < sim.max_episode_steps // 2 and not sim.done:
+        sim.step(controller.act(sim, sim.pending))
+    actions = sim.auto_actions()
+    snaps = []
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        snap = sim.snapshot()
+        sim.restore(snap)
+        snaps.append(snap)
+    snap_time = (time.perf_counter() - t0) / reps
+    base = sim.snapshot()
+    step_times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        sim.env.step(actions)
+        step_times.append(time.perf_counter() - t0)
+        sim.restore(base)
+    return snap_time, statistics.median(step_times)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--level", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3, help="episodes per side; the best is kept")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")
+    print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, Python {sys.version.split()[0]}")
+    sim_t, raw_t = bench_step(args.level, args.seed, args.repeats)
+    print(f"level {args.level} seed {args.seed}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
+    print(f"  ratio simulator / raw step      = {sim_t / raw_t:.2f}  (target <= 1.5)")
+    snap_t, step_t = bench_snapshot(args.level, args.seed, reps=200)
+    print(f"snapshot+restore {snap_t * 1e3:.3f} ms, one raw step {step_t * 1e3:.3f} ms")
+    print(f"  ratio snapshot+restore / step   = {snap_t / step_t:.2f}  (target <= 1.0)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

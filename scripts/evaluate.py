@@ -1,0 +1,93 @@
+#!/usr/bin/env python
+"""Evaluate controllers on the paper's levels: per-episode CSV, markdown summary with 95% CIs, PNG figure.
+
+Example::
+
+    python scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines
+
+Writes ``OUT.csv`` (one row per episode, appended as each finishes; a rerun skips finished
+episodes), ``OUT.md`` (summary table with the command and git revision) and ``OUT.png``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sb3_flatland.cli import ArgumentParser, fail, non_negative_int, parse_levels, positive_int  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sb3_flatland.controllers import CONTROLLERS, DESCRIPTIONS
+
+    parser = ArgumentParser(
+        prog="evaluate.py",
+        description="Evaluate controllers over levels x seeds with the shared simulator and metrics.",
+        epilog="controllers: " + "; ".join(f"{k}: {v}" for k, v in DESCRIPTIONS.items()),
+    )
+    parser.add_argument("--controller", nargs="+", default=["greedy"], metavar="NAME", help="one or several controller names")
+    parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
+    parser.add_argument("--seeds", type=positive_int, default=50, help="number of seeds per level (default 50)")
+    parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
+    parser.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes (default 1)")
+    parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
+    parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+
+    unknown = [c for c in args.controller if c not in CONTROLLERS]
+    if unknown:
+        fail(parser.prog, f"unknown controller {unknown[0]!r}; known: {', '.join(CONTROLLERS)}")
+    try:
+        levels = parse_levels(args.levels)
+    except ValueError as exc:
+        fail(parser.prog, str(exc))
+    from sb3_flatland.levels import LEVELS
+
+    bad = [lv for lv in levels if lv not in LEVELS]
+    if bad:
+        fail(parser.prog, f"unknown level {bad[0]}; known levels: {', '.join(map(str, LEVELS))}")
+    if args.render and not args.render.lower().endswith(".gif"):
+        fail(parser.prog, f"--render path {args.render!r} must end in .gif")
+
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.reporting import markdown_table, plot_summary, provenance, summarize
+
+    out = Path(args.out)
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    try:
+        rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress)
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished episodes are kept in {out.with_suffix('.csv')} and skipped on rerun", file=sys.stderr)
+        return 130
+    wanted = {(c, str(lv)) for c in args.controller for lv in levels}
+    rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
+    summary = summarize(rows)
+    table = markdown_table(summary)
+    command = "python " + " ".join([os.path.relpath(sys.argv[0])] + (argv if argv is not None else sys.argv[1:]))
+    out.with_suffix(".md").write_text(
+        f"# Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, "
+        f"seeds {seeds.start}-{seeds.stop - 1}\n\nMean over episodes with 95% bootstrap confidence interval.\n\n"
+        f"{table}\n\n{provenance(command)}\n"
+    )
+    plot_summary(summary, out.with_suffix(".png"), title=f"Mean over {args.seeds} seeds per level (95% CI)")
+    print(table)
+    print(f"\nwrote {out.with_suffix('.csv')}, {out.with_suffix('.md')}, {out.with_suffix('.png')}")
+
+    if args.render:
+        from sb3_flatland.controllers import make_controller
+        from sb3_flatland.rendering import render_episode
+
+        m = render_episode(make_controller(args.controller[0]), levels[0], seeds.start, args.render)
+        print(f"rendered {args.controller[0]} on level {levels[0]} seed {seeds.start} to {args.render} (success {m.success_rate:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
