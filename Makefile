@@ -18,7 +18,7 @@ $(STAMP): setup.cfg pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(PY) scripts/evaluate.py --controller greedy dla --levels 0 --seeds 10 --out results/quickstart
+	$(PY) scripts/evaluate.py --controller greedy dla --levels 0 --seeds 10 --out logs/quickstart/level0
 
 test: $(STAMP)
 	$(PY) -m pytest -q

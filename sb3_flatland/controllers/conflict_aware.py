@@ -20,12 +20,15 @@ class ConflictAwareDispatcher(Controller):
     :param k: number of candidate paths per waiting train (the paper uses 2).
     :param margin: slack in timesteps when comparing occupation times (covers small delays).
     :param require_all: delay only if *every* candidate path conflicts (True), or if *any* does (False).
+
+    Defaults (margin 0, any) were chosen by ``scripts/sweep_conflict_aware.py`` on development seeds
+    100-107 of levels 1-4, disjoint from the evaluation seeds 0-49.
     """
 
     kinds = frozenset({DecisionKind.DISPATCH})
     name = "conflict_aware_dispatch"
 
-    def __init__(self, k: int = 2, margin: int = 2, require_all: bool = False) -> None:
+    def __init__(self, k: int = 2, margin: int = 0, require_all: bool = False) -> None:
         if k < 1:
             raise ValueError(f"k={k!r} must be >= 1")
         if margin < 0:

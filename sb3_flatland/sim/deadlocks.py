@@ -2,14 +2,23 @@
 
 A train is *deadlocked* when it can never move again: every cell it could enter next is occupied by a
 train that is itself deadlocked. This covers the head-on meeting on a single track (each train's only
-next cell holds the other) and cycles of trains each waiting for the next one's cell, and the trains
-queued behind them. It is the greatest fixed point of "all next cells are held by blocked trains",
-computed from the current positions only: no train in the set can ever move, whatever anyone does,
-because each waits on another member, and members never leave.
+next cell holds the other), a train at a switch facing opposing trains on every branch, and the trains
+queued behind them.
+
+Flatland's motion check refuses only swaps (two trains exchanging cells); a closed chain of three or
+more trains, each moving into the cell the next one leaves, advances together (e.g. a ring of track full
+of trains all going the same way). So "all next cells are held by blocked trains" alone is not enough:
+the deadlocked set is the greatest set in which every member's next cells are all held by members *and*
+no member can reach (through "wants a cell held by") a cycle of three or more members. Computed from
+the current positions only: no train in the set can ever move, whatever anyone does, because any
+simultaneous move inside the set would have to be such a cycle, and members never leave. The test is
+conservative: a train waiting on a cycle of trains that keeps going round (e.g. to enter a full ring)
+is not reported, although it may never get in.
 """
 
 from __future__ import annotations
 
+import networkx as nx
 import numpy as np
 
 
@@ -33,4 +42,44 @@ def find_deadlocked(occupant: np.ndarray, next_cells: list[list[int]], handles: 
             if any(o not in blocked for o in blocked[h]):
                 del blocked[h]
                 changed = True
+    if blocked:
+        # Every member now only waits on members. Drop the members that can reach a cycle of >= 3 trains:
+        # that cycle can advance as a whole, after which the others may move too.
+        movable = _reaching(blocked, _on_long_cycles(blocked))
+        for h in movable:
+            del blocked[h]
     return [h for h in handles if h in blocked]
+
+
+def _on_long_cycles(waits: dict[int, list[int]]) -> set[int]:
+    """Members of the strongly connected components of ``waits`` (h -> trains h waits on) that contain a
+    directed cycle of length >= 3: a component of >= 3 trains unless it is a tree of head-on pairs
+    (every edge reciprocated and, undirected, one edge fewer than trains)."""
+    out: set[int] = set()
+    graph = nx.DiGraph()
+    graph.add_nodes_from(waits)
+    graph.add_edges_from((h, o) for h, holders in waits.items() for o in holders)
+    for comp in nx.strongly_connected_components(graph):
+        if len(comp) < 3:
+            continue
+        edges = {(h, o) for h in comp for o in waits[h] if o in comp}
+        reciprocated = all((o, h) in edges for h, o in edges)
+        if not reciprocated or len(edges) // 2 != len(comp) - 1:
+            out.update(comp)
+    return out
+
+
+def _reaching(waits: dict[int, list[int]], sources: set[int]) -> set[int]:
+    """Trains from which some train in ``sources`` is reachable in ``waits`` (``sources`` included)."""
+    waited_on_by: dict[int, list[int]] = {h: [] for h in waits}
+    for h, holders in waits.items():
+        for o in holders:
+            waited_on_by[o].append(h)
+    seen = set(sources)
+    stack = list(sources)
+    while stack:
+        for p in waited_on_by[stack.pop()]:
+            if p not in seen:
+                seen.add(p)
+                stack.append(p)
+    return seen

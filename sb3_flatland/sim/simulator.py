@@ -306,7 +306,6 @@ class Simulator:
         """Read the trains' state after a timestep; update departures, deadlocks and pending decisions."""
         g = self.graph
         width = g.width
-        prev_pos = self._pos.copy()
         pos, tstate, in_malf, cell_exit = self._pos, self._tstate, self._in_malf, self._cell_exit
         for h, a in enumerate(self.env.agents):
             cfg = a.current_configuration
@@ -327,8 +326,9 @@ class Simulator:
         self._departure_step[new] = elapsed
         self._done = bool(self.env.dones["__all__"])
 
-        # Deadlocked trains never move, so only trains that kept their cell can be new members.
-        if onmap.any() and (pos[onmap] == prev_pos[onmap]).any():
+        # Checked every timestep: a train that has just moved can already be stuck (two trains meeting
+        # head-on are deadlocked at the step they become adjacent, before either fails to move).
+        if onmap.any():
             self._update_deadlocks(np.flatnonzero(onmap), elapsed)
 
         pending: list[Decision] = []
