@@ -30,3 +30,7 @@ class InvalidActionError(Sb3FlatlandError, ValueError):
 
 class EpisodeFinishedError(Sb3FlatlandError, RuntimeError):
     """The episode is over; reset or build a new simulator before stepping again."""
+
+
+class ResultsFileError(Sb3FlatlandError, ValueError):
+    """An existing results file that this version cannot append to."""

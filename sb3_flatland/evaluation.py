@@ -1,7 +1,8 @@
 """Run controllers over levels x seeds and write one record per episode.
 
 Records are appended to a CSV as each episode finishes, so an interrupted run loses nothing and a
-rerun skips the (controller, level, seed) triples already in the file. Every controller, baseline or
+rerun skips the (controller, level, seed) triples already in the file. Each record carries the git
+revision of the code that produced it. Every controller, baseline or
 learned, is scored by the same :meth:`Simulator.metrics`.
 """
 
@@ -17,14 +18,16 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator, Sequence, Union
 
 from sb3_flatland.controllers import Controller, FlatlandController, make_controller
+from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
+from sb3_flatland.reporting import git_revision
 from sb3_flatland.sim.metrics import EpisodeMetrics
 from sb3_flatland.sim.simulator import Simulator
 
 ControllerSpec = Union[str, Controller, Callable[[], Controller]]
 
 #: CSV columns: the episode key, then the metrics, then timing.
-RECORD_FIELDS = ["controller", "level", "seed"] + EpisodeMetrics.field_names() + ["wall_time_s"]
+RECORD_FIELDS = ["controller", "level", "seed"] + EpisodeMetrics.field_names() + ["wall_time_s", "git_rev"]
 
 
 @dataclass(frozen=True)
@@ -37,8 +40,11 @@ class EpisodeRecord:
     metrics: EpisodeMetrics
     wall_time_s: float
 
-    def row(self) -> dict:
-        return {"controller": self.controller, "level": self.level, "seed": self.seed, **self.metrics.as_dict(), "wall_time_s": round(self.wall_time_s, 4)}
+    def row(self, git_rev: str = "") -> dict:
+        return {
+            "controller": self.controller, "level": self.level, "seed": self.seed, **self.metrics.as_dict(),
+            "wall_time_s": round(self.wall_time_s, 4), "git_rev": git_rev,
+        }
 
 
 def controller_name(spec: ControllerSpec) -> str:
@@ -109,7 +115,7 @@ def read_records(path: Path) -> list[dict]:
         rows = list(csv.DictReader(f))
     for r in rows:
         for k, v in r.items():
-            if k in ("controller", "level"):
+            if k in ("controller", "level", "git_rev"):
                 continue
             try:
                 r[k] = float(v) if v not in ("", "nan") else float("nan")
@@ -150,13 +156,19 @@ def evaluate(
     ]
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     new_file = not out_csv.exists() or out_csv.stat().st_size == 0
+    if not new_file:
+        with out_csv.open(newline="") as f:
+            header = next(csv.reader(f), [])
+        if header != RECORD_FIELDS:
+            raise ResultsFileError(f"{out_csv} has other columns than this version writes; choose another output path")
+    rev = git_revision()
     with out_csv.open("a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=RECORD_FIELDS)
         if new_file:
             writer.writeheader()
             f.flush()
         for record in _progress(_run_tasks(tasks, workers), total=len(tasks), enabled=progress, skipped=len(done)):
-            writer.writerow(record.row())
+            writer.writerow(record.row(rev))
             f.flush()
             os.fsync(f.fileno())
     return read_records(out_csv)

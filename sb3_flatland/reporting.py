@@ -81,24 +81,35 @@ def markdown_table(summary: Sequence[dict], metrics: Sequence[str] = tuple(SUMMA
     return "\n".join(lines)
 
 
-def provenance(command: Sequence[str] | str) -> str:
-    """Markdown lines naming the command, git revision and machine that produced a result."""
+def provenance(command: Sequence[str] | str, revisions: Sequence[str] = ()) -> str:
+    """Markdown lines naming the command, git revision(s) and machine that produced a result.
+
+    :param revisions: the revisions recorded with the summarised rows (default: the current one).
+    """
     cmd = command if isinstance(command, str) else " ".join(command)
+    revs = sorted({r for r in revisions if r}) or [git_revision()]
     return "\n".join(
         [
             f"- command: `{cmd}`",
-            f"- git revision: `{git_revision()}`",
+            f"- git revision{'s' if len(revs) > 1 else ''} of the code that produced the rows: {', '.join(f'`{r}`' for r in revs)}",
             f"- machine: {platform.platform()}, Python {sys.version.split()[0]}, {_cpu_count()} CPUs",
         ]
     )
 
 
+#: Paths whose changes alter results (tests and docs do not).
+CODE_PATHS = ("sb3_flatland", "scripts", "zoo_configs", "setup.cfg", "pyproject.toml")
+
+
 def git_revision() -> str:
-    """Short hash of HEAD, with ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
+    """Short hash of HEAD, with ``-dirty`` when the code (:data:`CODE_PATHS`) differs from it; ``unknown`` outside git."""
     root = Path(__file__).resolve().parent.parent
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=normal", "--", *CODE_PATHS],
+            cwd=root, capture_output=True, text=True, check=True,
+        ).stdout.strip()
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"

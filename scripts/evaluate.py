@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     out.with_suffix(".md").write_text(
         f"# Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, "
         f"seeds {seeds.start}-{seeds.stop - 1}\n\nMean over episodes with 95% bootstrap confidence interval.\n\n"
-        f"{table}\n\n{provenance(command)}\n"
+        f"{table}\n\n{provenance(command, [r.get('git_rev', '') for r in rows])}\n"
     )
     plot_summary(summary, out.with_suffix(".png"), title=f"Mean over {args.seeds} seeds per level (95% CI)")
     print(table)

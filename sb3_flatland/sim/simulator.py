@@ -176,6 +176,20 @@ class Simulator:
         """int64 ``[n]``: timestep at which each train first stood on the map, -1 if never."""
         return self._departure_step.copy()
 
+    @property
+    def in_malfunction(self) -> np.ndarray:
+        """bool ``[n]``: the train is broken down (cannot move next timestep)."""
+        return self._in_malf.copy()
+
+    def malfunction_remaining(self) -> np.ndarray:
+        """int64 ``[n]``: timesteps until each train's current malfunction is over (0 if none)."""
+        return np.array([a.malfunction_handler._malfunction_down_counter for a in self.env.agents], dtype=np.int64)
+
+    @property
+    def speeds(self) -> np.ndarray:
+        """float64 ``[n]``: maximum speed of each train in cells per timestep."""
+        return 1.0 / self.steps_per_cell
+
     def remaining_steps(self) -> int:
         return self.max_episode_steps - self.elapsed_steps
 

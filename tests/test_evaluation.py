@@ -1,0 +1,143 @@
+"""Evaluation harness: records, resume, summaries, figures, GIFs; smoke runs of greedy and Deadlock Avoidance."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from sb3_flatland.controllers import GreedyDispatcher, GreedyRouter, HierarchicalController, make_controller
+from sb3_flatland.errors import InvalidSeedError, UnknownNameError
+from sb3_flatland.evaluation import RECORD_FIELDS, evaluate, evaluate_episode, make_simulator, read_records, run_episode
+from sb3_flatland.reporting import bootstrap_ci, markdown_table, plot_summary, summarize
+
+
+@pytest.mark.parametrize("name", ["greedy", "dla", "conflict_aware"])
+def test_smoke_level0_metrics_are_consistent(name):
+    rec = evaluate_episode(name, 0, seed=1)
+    m = rec.metrics
+    assert rec.controller == name and rec.level == "0" and rec.seed == 1
+    assert m.n_trains == 7
+    assert m.n_arrived + m.n_deadlocked + m.n_cancelled + m.n_in_transit == 7
+    assert 0 <= m.success_rate <= 1
+    assert m.elapsed_steps == m.max_episode_steps or m.n_arrived == 7
+    assert math.isclose(m.normalized_reward, 1 + m.total_reward / (m.max_episode_steps * 7))
+
+
+def test_dla_runs_through_flatland_actions_every_timestep():
+    controller = make_controller("dla")
+    sim = make_simulator(controller, 0, 2)
+    assert sim.skip_steps is False
+    metrics = run_episode(controller, sim)
+    assert metrics.n_decisions == 0  # DLA never answers decision-level questions
+    assert sim.done
+
+
+def test_same_episode_same_record():
+    a = evaluate_episode("greedy", 0, seed=3).metrics
+    b = evaluate_episode("greedy", 0, seed=3).metrics
+    assert a == b or (math.isnan(a.arrival_delay) and a.success_rate == b.success_rate)
+
+
+def test_evaluate_writes_each_episode_and_resumes(tmp_path):
+    out = tmp_path / "ev.csv"
+    rows = evaluate(["greedy"], [0], range(2), out, progress=False)
+    assert [(r["controller"], r["level"], r["seed"]) for r in rows] == [("greedy", "0", 0), ("greedy", "0", 1)]
+    with out.open() as f:
+        assert next(csv.reader(f)) == RECORD_FIELDS
+    # Rerun with one more seed: the two finished episodes are skipped, one is added.
+    rows = evaluate(["greedy"], [0], range(3), out, progress=False)
+    assert sorted(r["seed"] for r in rows) == [0, 1, 2]
+    assert len(read_records(out)) == 3
+
+
+def test_evaluate_with_workers_matches_serial(tmp_path):
+    serial = evaluate(["greedy"], [0], range(3), tmp_path / "a.csv", progress=False)
+    parallel = evaluate(["greedy"], [0], range(3), tmp_path / "b.csv", workers=2, progress=False)
+    key = lambda r: r["seed"]  # noqa: E731
+    for a, b in zip(sorted(serial, key=key), sorted(parallel, key=key)):
+        assert a["success_rate"] == b["success_rate"] and a["total_reward"] == b["total_reward"]
+
+
+def test_custom_controller_object_is_evaluated(tmp_path):
+    ctrl = HierarchicalController(GreedyDispatcher(), GreedyRouter(), name="mine")
+    rows = evaluate([ctrl], [0], [0], tmp_path / "c.csv", progress=False)
+    assert rows[0]["controller"] == "mine"
+    assert rows[0]["success_rate"] == evaluate_episode("greedy", 0, 0).metrics.success_rate
+
+
+def test_bad_names_and_seeds(tmp_path):
+    with pytest.raises(UnknownNameError, match="nope"):
+        evaluate(["nope"], [0], [0], tmp_path / "x.csv", progress=False)
+    with pytest.raises(UnknownNameError, match="level 9"):
+        evaluate(["greedy"], [9], [0], tmp_path / "x.csv", progress=False)
+    with pytest.raises(InvalidSeedError):
+        evaluate(["greedy"], [0], [-1], tmp_path / "x.csv", progress=False)
+
+
+def test_bootstrap_ci_exact_cases():
+    assert bootstrap_ci([0.5, 0.5, 0.5]) == (0.5, 0.5, 0.5)
+    mean, lo, hi = bootstrap_ci([0.0, 1.0] * 25)
+    assert mean == 0.5 and lo < 0.5 < hi and lo > 0.3 and hi < 0.7
+    assert all(math.isnan(v) for v in bootstrap_ci([float("nan")]))
+    assert bootstrap_ci([1.0, float("nan"), 3.0])[0] == 2.0
+
+
+def test_summary_table_and_plot(tmp_path):
+    rows = [
+        {"controller": "b", "level": "1", "success_rate": 1.0, "deadlock_rate": 0.0, "cancelled_rate": 0.0, "arrival_delay": 2.0, "normalized_reward": 1.0},
+        {"controller": "b", "level": "1", "success_rate": 0.0, "deadlock_rate": 1.0, "cancelled_rate": 0.0, "arrival_delay": float("nan"), "normalized_reward": 0.5},
+        {"controller": "a", "level": "0", "success_rate": 0.5, "deadlock_rate": 0.0, "cancelled_rate": 0.5, "arrival_delay": 1.0, "normalized_reward": 0.9},
+    ]
+    summary = summarize(rows)
+    assert [(s["level"], s["controller"], s["n"]) for s in summary] == [("0", "a", 1), ("1", "b", 2)]
+    assert summary[1]["success_rate_mean"] == 0.5
+    assert summary[1]["arrival_delay_mean"] == 2.0  # NaN delay (no arrival) is left out
+    table = markdown_table(summary)
+    assert "| 1 | b | 2 | 0.50 [" in table
+    png = plot_summary(summary, tmp_path / "fig.png")
+    assert png.stat().st_size > 10_000
+    from PIL import Image
+
+    assert Image.open(png).size[0] > 1000
+
+
+def test_render_gif(tmp_path):
+    from PIL import Image
+
+    from sb3_flatland.rendering import render_episode
+
+    path = tmp_path / "ep.gif"
+    m = render_episode(make_controller("greedy"), 0, 0, path, size=200)
+    img = Image.open(path)
+    # The start plus one frame per timestep, 200 ms each (PIL merges identical consecutive frames).
+    total = 0
+    for i in range(img.n_frames):
+        img.seek(i)
+        total += img.info["duration"]
+    assert total == 200 * (m.elapsed_steps + 1)
+    assert img.n_frames > m.elapsed_steps // 2
+    assert m == evaluate_episode("greedy", 0, 0).metrics
+    with pytest.raises(ValueError, match=".gif"):
+        render_episode(make_controller("greedy"), 0, 0, tmp_path / "ep.png")
+
+
+def test_conflict_aware_beats_greedy_on_level0_dev_seeds():
+    """The heuristic exists to avoid head-on dispatches: fewer deadlocks than greedy over a few seeds."""
+    greedy = [evaluate_episode("greedy", 0, s).metrics for s in range(100, 106)]
+    aware = [evaluate_episode("conflict_aware", 0, s).metrics for s in range(100, 106)]
+    assert np.mean([m.deadlock_rate for m in aware]) < np.mean([m.deadlock_rate for m in greedy])
+
+
+def test_records_carry_git_revision_and_foreign_csv_is_refused(tmp_path):
+    from sb3_flatland.errors import ResultsFileError
+    from sb3_flatland.reporting import git_revision
+
+    rows = evaluate(["greedy"], [0], [0], tmp_path / "r.csv", progress=False)
+    assert rows[0]["git_rev"] == git_revision()
+    foreign = tmp_path / "old.csv"
+    foreign.write_text("controller,level,seed\ngreedy,0,0\n")
+    with pytest.raises(ResultsFileError, match="other columns"):
+        evaluate(["greedy"], [0], [1], foreign, progress=False)
