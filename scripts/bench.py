@@ -15,6 +15,8 @@ one after the other.
 from __future__ import annotations
 
 import argparse
+import copy
+import os
 import platform
 import statistics
 import sys
@@ -63,8 +65,8 @@ def bench_step(level: int, seed: int, repeats: int) -> tuple[float, float]:
     return min(sim_times), min(raw_times)
 
 
-def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float]:
-    """(snapshot+restore s, one raw step s) in the middle of a greedy episode."""
+def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float, float]:
+    """(snapshot+restore s, ``copy.deepcopy`` of the env s, one raw step s) in the middle of a greedy episode."""
     controller = make_controller("greedy")
     sim = Simulator(make_env(level, seed))
     controller.reset(sim)
@@ -78,6 +80,10 @@ def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float]:
         sim.restore(snap)
         snaps.append(snap)
     snap_time = (time.perf_counter() - t0) / reps
+    t0 = time.perf_counter()
+    for _ in range(3):
+        copy.deepcopy(sim.env)
+    deepcopy_time = (time.perf_counter() - t0) / 3
     base = sim.snapshot()
     step_times = []
     for _ in range(reps):
@@ -85,7 +91,17 @@ def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float]:
         sim.env.step(actions)
         step_times.append(time.perf_counter() - t0)
         sim.restore(base)
-    return snap_time, statistics.median(step_times)
+    return snap_time, deepcopy_time, statistics.median(step_times)
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main() -> int:
@@ -95,13 +111,14 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3, help="episodes per side; the best is kept")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
-    print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, Python {sys.version.split()[0]}")
+    print(f"machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
     sim_t, raw_t = bench_step(args.level, args.seed, args.repeats)
     print(f"level {args.level} seed {args.seed}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
     print(f"  ratio simulator / raw step      = {sim_t / raw_t:.2f}  (target <= 1.5)")
-    snap_t, step_t = bench_snapshot(args.level, args.seed, reps=200)
-    print(f"snapshot+restore {snap_t * 1e3:.3f} ms, one raw step {step_t * 1e3:.3f} ms")
+    snap_t, deep_t, step_t = bench_snapshot(args.level, args.seed, reps=200)
+    print(f"snapshot+restore {snap_t * 1e3:.3f} ms, copy.deepcopy(env) {deep_t * 1e3:.1f} ms, one raw step {step_t * 1e3:.3f} ms")
     print(f"  ratio snapshot+restore / step   = {snap_t / step_t:.2f}  (target <= 1.0)")
+    print(f"  ratio deepcopy(env) / step      = {deep_t / step_t:.1f}  (what snapshot/restore replaces)")
     return 0
 
 
