@@ -34,3 +34,11 @@ class EpisodeFinishedError(Sb3FlatlandError, RuntimeError):
 
 class ResultsFileError(Sb3FlatlandError, ValueError):
     """An existing results file that this version cannot append to."""
+
+
+class PartnerModelError(Sb3FlatlandError, ValueError):
+    """A saved model that is missing, not an SB3 model, or trained on another view."""
+
+
+class InvalidNetConfigError(Sb3FlatlandError, ValueError):
+    """A network hyperparameter or observation space that a feature extractor cannot be built from."""

@@ -21,12 +21,13 @@ from sb3_flatland.cli import ArgumentParser, fail, non_negative_int, parse_level
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sb3_flatland.controllers import CONTROLLERS, DESCRIPTIONS
+    from sb3_flatland.controllers import DESCRIPTIONS
 
     parser = ArgumentParser(
         prog="evaluate.py",
         description="Evaluate controllers over levels x seeds with the shared simulator and metrics.",
-        epilog="controllers: " + "; ".join(f"{k}: {v}" for k, v in DESCRIPTIONS.items()),
+        epilog="controllers: " + "; ".join(f"{k}: {v}" for k, v in DESCRIPTIONS.items())
+        + "; DISPATCHER+ROUTER: a partner name or trained model path per layer; a monolithic model .zip",
     )
     parser.add_argument("--controller", nargs="+", default=["greedy"], metavar="NAME", help="one or several controller names")
     parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
@@ -38,9 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
-    unknown = [c for c in args.controller if c not in CONTROLLERS]
-    if unknown:
-        fail(parser.prog, f"unknown controller {unknown[0]!r}; known: {', '.join(CONTROLLERS)}")
+    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.errors import Sb3FlatlandError
+
+    for spec in args.controller:
+        try:
+            make_controller(spec)
+        except Sb3FlatlandError as exc:
+            fail(parser.prog, str(exc))
     try:
         levels = parse_levels(args.levels)
     except ValueError as exc:
@@ -53,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
 
-    from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.evaluation import evaluate
     from sb3_flatland.reporting import markdown_table, plot_summary, provenance, summarize
 
@@ -81,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nwrote {out.with_suffix('.csv')}, {out.with_suffix('.md')}, {out.with_suffix('.png')}")
 
     if args.render:
-        from sb3_flatland.controllers import make_controller
         from sb3_flatland.rendering import render_episode
 
         m = render_episode(make_controller(args.controller[0]), levels[0], seeds.start, args.render)

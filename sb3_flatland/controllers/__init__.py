@@ -8,7 +8,9 @@ from sb3_flatland.controllers.base import Controller, FlatlandController, Hierar
 from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
+from sb3_flatland.controllers.policy import PolicyController, load_model, resolve_partner
 from sb3_flatland.errors import UnknownNameError
+from sb3_flatland.sim.decisions import DecisionKind
 
 #: Named controllers for the CLI and the evaluator.
 CONTROLLERS: dict[str, Callable[[], Controller]] = {
@@ -16,6 +18,19 @@ CONTROLLERS: dict[str, Callable[[], Controller]] = {
     "conflict_aware": lambda: HierarchicalController(ConflictAwareDispatcher(), GreedyRouter(), name="conflict_aware"),
     "dla": lambda: DeadlockAvoidanceController(),
     "random": lambda: RandomController(seed=0),
+}
+
+#: Named single-layer controllers usable as a view's partner.
+PARTNERS: dict[DecisionKind, dict[str, Callable[[], Controller]]] = {
+    DecisionKind.DISPATCH: {
+        "greedy": GreedyDispatcher,
+        "conflict_aware": ConflictAwareDispatcher,
+        "random": lambda: RandomController(seed=0, kinds={DecisionKind.DISPATCH}),
+    },
+    DecisionKind.ROUTING: {
+        "greedy": GreedyRouter,
+        "random": lambda: RandomController(seed=0, kinds={DecisionKind.ROUTING}),
+    },
 }
 
 #: One-line descriptions shown by ``scripts/evaluate.py --help``.
@@ -28,15 +43,28 @@ DESCRIPTIONS = {
 
 
 def make_controller(name: str) -> Controller:
-    """Build a controller by name (see :data:`CONTROLLERS`).
+    """Build a controller from its spec.
+
+    A spec is a name of :data:`CONTROLLERS`; ``DISPATCHER+ROUTER`` where each part is a partner name
+    of :data:`PARTNERS` or the path of a trained model of that layer (e.g.
+    ``conflict_aware+logs/maskable_ppo/routing_1/best_model.zip``); or the path of a trained model of
+    the monolithic view.
 
     :raises UnknownNameError: for an unknown name.
+    :raises PartnerModelError: for a model file of the wrong view.
     """
-    try:
-        factory = CONTROLLERS[name]
-    except KeyError:
-        raise UnknownNameError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}") from None
-    return factory()
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]()
+    if "+" in name:
+        dispatcher, router = name.split("+", 1)
+        return HierarchicalController(
+            resolve_partner(dispatcher, DecisionKind.DISPATCH), resolve_partner(router, DecisionKind.ROUTING), name=name
+        )
+    if name.endswith(".zip"):
+        return PolicyController.load(name, view="monolithic", name=name)
+    raise UnknownNameError(
+        f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}, DISPATCHER+ROUTER, or a monolithic model .zip"
+    )
 
 
 __all__ = [
@@ -48,6 +76,10 @@ __all__ = [
     "GreedyDispatcher",
     "GreedyRouter",
     "HierarchicalController",
+    "PARTNERS",
+    "PolicyController",
     "RandomController",
+    "load_model",
+    "resolve_partner",
     "make_controller",
 ]

@@ -1,0 +1,160 @@
+"""Trained SB3 models as controllers, and partner resolution for the views.
+
+:class:`PolicyController` answers every pending decision of its layer at a timestep with one
+batched forward pass of the model, building exactly the observations the view it was trained on
+builds, with the same masks.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_flatland.controllers.base import Controller
+from sb3_flatland.errors import PartnerModelError, UnknownNameError
+from sb3_flatland.sim.decisions import Decision, DecisionKind
+from sb3_flatland.sim.simulator import Simulator
+
+#: The views a model can belong to.
+VIEWS = ("dispatch", "routing", "monolithic")
+
+
+def view_of_space(space: gym.Space) -> Optional[str]:
+    """Which view an observation space belongs to (None if none)."""
+    from sb3_flatland.observations.mapf import N_FEATURES, N_ROWS
+    from sb3_flatland.observations.monolithic import N_MONOLITHIC
+
+    if isinstance(space, gym.spaces.Dict) and {"global", "conflicts", "active_mask"} <= set(space.spaces):
+        return "dispatch"
+    if isinstance(space, gym.spaces.Box) and space.shape == (N_ROWS, N_FEATURES):
+        return "routing"
+    if isinstance(space, gym.spaces.Box) and space.shape == (N_MONOLITHIC,):
+        return "monolithic"
+    return None
+
+
+def load_model(path: str | Path, device: str = "cpu"):
+    """Load a MaskablePPO or PPO model saved by SB3 (the algorithm is read from the file).
+
+    :raises PartnerModelError: if the file is missing or not an SB3 model.
+    """
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from sb3_contrib import MaskablePPO
+
+    path = Path(path)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if not path.is_file():
+        raise PartnerModelError(f"model file {str(path)!r} does not exist")
+    try:
+        data, _, _ = load_from_zip_file(path, device=device, load_data=True)
+    except Exception as exc:  # SB3 raises several kinds for non-model files
+        raise PartnerModelError(f"{str(path)!r} is not a Stable-Baselines3 model: {exc}") from exc
+    policy_class = data.get("policy_class") if data else None
+    maskable = policy_class is not None and "Maskable" in getattr(policy_class, "__name__", str(policy_class))
+    algo = MaskablePPO if maskable else PPO
+    return algo.load(path, device=device)
+
+
+class PolicyController(Controller):
+    """A trained SB3 model deciding for every pending train of its view, in one batched pass.
+
+    :param model: a (Maskable)PPO model trained on the dispatch, routing or monolithic view.
+    :param deterministic: take the most likely allowed action (True) or sample.
+    :param name: label in result files.
+    """
+
+    def __init__(self, model: Any, deterministic: bool = True, name: Optional[str] = None) -> None:
+        view = view_of_space(model.observation_space)
+        if view is None:
+            raise PartnerModelError(f"the model's observation space {model.observation_space} belongs to no view of sb3_flatland")
+        self.model = model
+        self.view = view
+        self.deterministic = deterministic
+        self.kinds = {
+            "dispatch": frozenset({DecisionKind.DISPATCH}),
+            "routing": frozenset({DecisionKind.ROUTING}),
+            "monolithic": frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING}),
+        }[view]
+        self.name = name or f"{view}_policy"
+        self._maskable = hasattr(model.policy, "action_dist") and "Maskable" in type(model.policy).__name__
+        self._builder = None
+
+    @classmethod
+    def load(cls, path: str | Path, view: Optional[str] = None, **kwargs) -> "PolicyController":
+        """Load a saved model; with ``view`` given, check that it belongs to that view.
+
+        :raises PartnerModelError: for a missing file, a non-model file, or a model of another view.
+        """
+        model = load_model(path)
+        found = view_of_space(model.observation_space)
+        if view is not None and found != view:
+            raise PartnerModelError(f"{str(path)!r} is a model of the {found or 'unknown'} view, not of the {view} view")
+        return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)
+
+    def reset(self, sim: Simulator) -> None:
+        from sb3_flatland.observations.builders import observation_for_view
+
+        self._builder = observation_for_view(self.view, sim, self.model.observation_space)
+
+    def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
+        """bool ``[len(decisions), n_actions]``: the masks the view would give."""
+        if self.view == "monolithic":
+            from sb3_flatland.sim.monolithic_actions import flatland_mask
+
+            return np.stack([flatland_mask(sim, d) for d in decisions])
+        return np.stack([d.mask for d in decisions])
+
+    def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
+        if not decisions:
+            return {}
+        if self._builder is None or self._builder.sim is not sim:
+            self.reset(sim)
+        obs = self._builder.batch(decisions)
+        masks = self.masks(sim, decisions)
+        if self._maskable:
+            actions, _ = self.model.predict(obs, deterministic=self.deterministic, action_masks=masks)
+        else:
+            actions, _ = self.model.predict(obs, deterministic=self.deterministic)
+        actions = np.asarray(actions).reshape(-1)
+        out = {}
+        for d, a, m in zip(decisions, actions.tolist(), masks):
+            if not m[a]:  # only an unmasked algorithm (PPO) can pick these: fall back like the view does
+                a = int(np.flatnonzero(m)[0])
+            if self.view == "monolithic":
+                from sb3_flatland.sim.monolithic_actions import to_decision_action
+
+                a = to_decision_action(sim, d, a)
+            out[d.handle] = int(a)
+        return out
+
+
+def resolve_partner(partner: Any, kind: DecisionKind) -> Controller:
+    """A controller for decisions of ``kind``: a name, a :class:`Controller`, or a saved model path.
+
+    :raises UnknownNameError: for an unknown name that is not a file either.
+    :raises PartnerModelError: for a model of the wrong view.
+    """
+    from sb3_flatland.controllers import PARTNERS
+
+    if isinstance(partner, Controller):
+        controller = partner
+    elif isinstance(partner, (str, Path)):
+        key = str(partner)
+        if key in PARTNERS.get(kind, {}):
+            controller = PARTNERS[kind][key]()
+        elif Path(key).exists() or Path(key).with_suffix(".zip").exists() or key.endswith(".zip"):
+            controller = PolicyController.load(key, view="routing" if kind == DecisionKind.ROUTING else "dispatch")
+        else:
+            known = ", ".join(PARTNERS.get(kind, {}))
+            raise UnknownNameError(f"unknown {kind.name.lower()} partner {key!r}: not one of {known} and not a model file")
+    else:
+        raise TypeError(f"partner must be a name, a Controller or a model path, not {type(partner).__name__}")
+    if kind not in controller.kinds:
+        raise PartnerModelError(f"partner {controller!r} cannot answer {kind.name.lower()} decisions")
+    return controller

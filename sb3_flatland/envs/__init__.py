@@ -1,0 +1,14 @@
+"""Gymnasium views over the shared simulator; registered as ``sb3_flatland/{Dispatch,Routing,Monolithic}-v0``."""
+
+from __future__ import annotations
+
+from sb3_flatland.envs.base import TRAIN_SEED_RANGE, DecisionView
+from sb3_flatland.envs.dispatch import DispatchView
+from sb3_flatland.envs.monolithic import MonolithicView
+from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
+from sb3_flatland.envs.routing import RoutingView
+
+#: View name -> env class (the ``--view`` of ``scripts/train_sb3.py``).
+VIEW_CLASSES = {"dispatch": DispatchView, "routing": RoutingView, "monolithic": MonolithicView}
+
+__all__ = ["TRAIN_SEED_RANGE", "VIEW_CLASSES", "DecisionView", "DispatchView", "GlobalReward", "MonolithicView", "RewardConfig", "RoutingView"]

@@ -1,0 +1,201 @@
+"""The shared machinery of the Gymnasium views: one env step is one decision of one train.
+
+Trains pending at the current timestep are visited in handle order; the simulator advances when all
+of them have answered. Decisions of the other layer are answered by a *partner* controller.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_flatland.controllers import Controller
+from sb3_flatland.controllers.policy import resolve_partner
+from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
+from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
+from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
+from sb3_flatland.sim.decisions import Decision, DecisionKind
+from sb3_flatland.sim.simulator import Simulator
+
+#: Default range of level seeds for training streams; the evaluation seeds 0-49 lie outside it.
+TRAIN_SEED_RANGE = (1000, 2**31 - 1)
+
+
+class DecisionView(gym.Env):
+    """A single-agent Gymnasium env over the decisions of one or both layers of a :class:`Simulator`.
+
+    :param level: level id or :class:`~sb3_flatland.levels.Level`.
+    :param seeds: level seeds to cycle through, one per episode (e.g. evaluation seeds); if None,
+        each episode draws a seed from ``seed_range`` with the env's RNG (seeded by ``reset(seed=...)``).
+    :param seed_range: ``[low, high)`` of drawn level seeds.
+    :param partner: controller of the other layer: a name (``"greedy"``, ``"conflict_aware"``...),
+        a :class:`Controller`, or the path of a trained model of the other view.
+    :param reward: :class:`RewardConfig` or a dict of its weights.
+    :param masked_action: ``"raise"`` (default) raises :class:`InvalidActionError` on a masked action;
+        ``"default"`` replaces it by the layer's default action (action 0), for algorithms without masks.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+    kinds: frozenset = frozenset()
+    partner_kind: Optional[DecisionKind] = None
+    default_partner: Optional[str] = None
+
+    def __init__(
+        self,
+        level: LevelLike = 0,
+        seeds: Optional[Sequence[int]] = None,
+        seed_range: tuple[int, int] = TRAIN_SEED_RANGE,
+        partner: Any = None,
+        reward: RewardConfig | dict | None = None,
+        masked_action: str = "raise",
+    ) -> None:
+        super().__init__()
+        self.level = get_level(level)
+        self.seeds = [check_seed(s) for s in seeds] if seeds is not None else None
+        if self.seeds is not None and not self.seeds:
+            raise ValueError("seeds must not be empty")
+        lo, hi = seed_range
+        check_seed(lo)
+        if not lo < hi:
+            raise ValueError(f"seed_range {seed_range!r} must satisfy low < high")
+        self.seed_range = (int(lo), int(hi))
+        if masked_action not in ("raise", "default"):
+            raise ValueError(f"masked_action={masked_action!r} must be 'raise' or 'default'")
+        self.masked_action = masked_action
+        self.reward_config = RewardConfig.from_dict(reward) if not isinstance(reward, RewardConfig) else reward
+        self.partner: Optional[Controller] = None
+        if self.partner_kind is not None:
+            self.partner = resolve_partner(partner if partner is not None else self.default_partner, self.partner_kind)
+        elif partner is not None:
+            raise ValueError(f"{type(self).__name__} decides for both layers and takes no partner")
+        self._episode = 0
+        self.sim: Optional[Simulator] = None
+        self._queue: list[Decision] = []
+        self._answers: dict[int, int] = {}
+        self._obs_queue: Any = None
+        self._carry = 0.0
+        self._return = 0.0
+
+    # --------------------------------------------------------- to implement
+    def _start(self, sim: Simulator) -> None:
+        """New episode: build per-map observation caches."""
+
+    def _observe(self, sim: Simulator, decisions: list[Decision]) -> list:
+        """Observations of ``decisions`` (all pending at the current timestep)."""
+        raise NotImplementedError
+
+    def _mask(self, sim: Simulator, decision: Decision) -> np.ndarray:
+        return decision.mask
+
+    def _to_sim_action(self, sim: Simulator, decision: Decision, action: int) -> int:
+        return action
+
+    # ------------------------------------------------------------- gym API
+    def _next_level_seed(self) -> int:
+        if self.seeds is not None:
+            s = self.seeds[self._episode % len(self.seeds)]
+        else:
+            s = int(self.np_random.integers(*self.seed_range))
+        self._episode += 1
+        return s
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        if options and "level_seed" in options:
+            level_seeds = [check_seed(options["level_seed"])]
+        else:
+            level_seeds = None
+        for _ in range(50):
+            level_seed = level_seeds[0] if level_seeds else self._next_level_seed()
+            sim = Simulator(make_env(self.level, level_seed))
+            self.sim = sim
+            self.level_seed = level_seed
+            if self.partner is not None:
+                self.partner.reset(sim)
+            self._start(sim)
+            self._reward = GlobalReward(sim, self.reward_config)
+            self._return = 0.0
+            self._queue, self._answers = [], {}
+            self._carry = self._advance()
+            if self._queue:
+                return self._current_obs(), self._info()
+            if level_seeds:
+                break
+        raise RuntimeError(f"{type(self).__name__}: no decision of this layer in episodes of level {self.level.name} (seed {level_seed})")
+
+    def step(self, action):
+        if not self._queue:
+            raise EpisodeFinishedError("the episode is over; call reset()")
+        sim = self.sim
+        decision = self._queue[0]
+        mask = self._mask(sim, decision)
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            raise InvalidActionError(f"train {decision.handle}: action {action!r} is not an integer") from None
+        if not (0 <= a < mask.shape[0]) or not mask[a]:
+            if self.masked_action == "raise":
+                raise InvalidActionError(
+                    f"train {decision.handle}: action {action!r} is not allowed; mask={mask.astype(int).tolist()}"
+                )
+            a = int(np.flatnonzero(mask)[0])
+        self._answers[decision.handle] = self._to_sim_action(sim, decision, a)
+        self._queue.pop(0)
+        self._obs_queue.pop(0)
+        reward = self._carry
+        self._carry = 0.0
+        if not self._queue:
+            sim.step(self._answers)
+            self._answers = {}
+            reward += self._advance()
+        self._return += reward
+        terminated = not self._queue
+        obs = self._current_obs() if not terminated else self._terminal_obs()
+        info = self._info()
+        if terminated:
+            info["metrics"] = sim.metrics().as_dict()
+            info["episode_return"] = self._return
+        return obs, float(reward), terminated, False, info
+
+    def action_masks(self) -> np.ndarray:
+        """bool mask of the current decision's actions (read by sb3-contrib's MaskablePPO)."""
+        if not self._queue:
+            return np.ones(self.action_space.n, dtype=bool)
+        return self._mask(self.sim, self._queue[0]).copy()
+
+    # -------------------------------------------------------------- helpers
+    def _advance(self) -> float:
+        """Step the simulator until a decision of this view is pending (or the episode ends); return the reward."""
+        sim = self.sim
+        while not sim.done:
+            pending = sim.pending
+            own = [d for d in pending if d.kind in self.kinds]
+            other = [d for d in pending if d.kind not in self.kinds]
+            answers = self.partner.act(sim, other) if other else {}
+            if own:
+                self._queue = own
+                self._answers = answers
+                self._obs_queue = list(self._observe(sim, own))
+                break
+            sim.step(answers)
+        return self._reward.collect()
+
+    def _current_obs(self):
+        return self._obs_queue[0]
+
+    def _terminal_obs(self):
+        space = self.observation_space
+        if isinstance(space, gym.spaces.Dict):
+            return {k: np.zeros(s.shape, dtype=s.dtype) for k, s in space.spaces.items()}
+        return np.zeros(space.shape, dtype=space.dtype)
+
+    def _info(self) -> dict:
+        d = self._queue[0] if self._queue else None
+        return {
+            "handle": d.handle if d is not None else -1,
+            "kind": int(d.kind) if d is not None else -1,
+            "timestep": self.sim.elapsed_steps,
+            "level_seed": self.level_seed,
+        }

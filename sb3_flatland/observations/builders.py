@@ -1,0 +1,93 @@
+"""One interface over the three views' observations: build them for the pending decisions of a timestep.
+
+The views and :class:`~sb3_flatland.controllers.policy.PolicyController` both go through these
+builders, so a trained model sees at inference exactly what it saw in training.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_flatland.observations.mads import MadsObservation
+from sb3_flatland.observations.mapf import MapfObservation
+from sb3_flatland.observations.monolithic import monolithic_space, monolithic_vectors
+from sb3_flatland.sim.decisions import Decision
+from sb3_flatland.sim.simulator import Simulator
+
+
+class ViewObservation(ABC):
+    """Observations of one view for one simulator (per-map caches live here).
+
+    :ivar space: the observation space.
+    """
+
+    space: gym.Space
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+
+    @abstractmethod
+    def batch(self, decisions: Sequence[Decision]):
+        """Stacked observations of ``decisions`` (array ``[m, ...]`` or dict of such arrays)."""
+
+    def each(self, decisions: Sequence[Decision]) -> list:
+        """One observation per decision (unstacked :meth:`batch`)."""
+        b = self.batch(decisions)
+        if isinstance(b, dict):
+            return [{k: v[i] for k, v in b.items()} for i in range(len(decisions))]
+        return list(b)
+
+
+class DispatchObservation(ViewObservation):
+    """MADS observations (:mod:`sb3_flatland.observations.mads`)."""
+
+    def __init__(self, sim: Simulator, n_slots: int = 80, k: int = 2) -> None:
+        super().__init__(sim)
+        self.builder = MadsObservation(n_slots=n_slots, k=k)
+        self.space = self.builder.space
+
+    def batch(self, decisions):
+        return self.builder.build_many(self.sim, [d.handle for d in decisions])
+
+
+class RoutingObservation(ViewObservation):
+    """MAPF observations (:mod:`sb3_flatland.observations.mapf`), float32 ``[m, 3, 53]``."""
+
+    def __init__(self, sim: Simulator) -> None:
+        super().__init__(sim)
+        self.builder = MapfObservation(sim)
+        self.space = self.builder.space
+
+    def batch(self, decisions):
+        return self.builder.build(np.array([d.handle for d in decisions], dtype=np.int64))
+
+
+class MonolithicObservation(ViewObservation):
+    """Monolithic observations (:mod:`sb3_flatland.observations.monolithic`), float32 ``[m, 60]``."""
+
+    def __init__(self, sim: Simulator) -> None:
+        super().__init__(sim)
+        self.builder = MapfObservation(sim)
+        self.space = monolithic_space(self.builder.space)
+
+    def batch(self, decisions):
+        handles = np.array([d.handle for d in decisions], dtype=np.int64)
+        return monolithic_vectors(self.builder.train_vectors(handles), self.sim.train_states[handles])
+
+
+def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None) -> ViewObservation:
+    """The builder of ``view`` (``dispatch``, ``routing`` or ``monolithic``); ``space`` fixes MADS slots and k."""
+    if view == "dispatch":
+        if space is not None:
+            n_slots, k, _ = space.spaces["conflicts"].shape
+            return DispatchObservation(sim, n_slots=n_slots, k=k)
+        return DispatchObservation(sim)
+    if view == "routing":
+        return RoutingObservation(sim)
+    if view == "monolithic":
+        return MonolithicObservation(sim)
+    raise ValueError(f"unknown view {view!r}; known: dispatch, routing, monolithic")

@@ -1,0 +1,142 @@
+"""SB3 training of the views: hyper-parameters from rl-zoo3-style YAML, runs in ``logs/{algo}/{view}_{run}/``.
+
+A run folder holds ``config.yml`` (resolved hyper-parameters and arguments), ``command.txt``,
+``checkpoints/`` (periodic), ``best_model.zip`` (best on the validation seeds), ``model.zip``
+(final), ``tb/`` (TensorBoard) and the final evaluation (``evaluation.csv/.md/.png``).
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import yaml
+
+from sb3_flatland.errors import Sb3FlatlandError
+
+ALGOS = ("maskable_ppo", "ppo")
+#: Validation seeds for the eval callback: disjoint from the test seeds 0-49 and the training stream (>= 1000).
+VALIDATION_SEEDS = tuple(range(900, 910))
+
+
+class ConfigError(Sb3FlatlandError, ValueError):
+    """A hyper-parameter file or key that cannot be used."""
+
+
+def algo_class(algo: str):
+    if algo == "maskable_ppo":
+        from sb3_contrib import MaskablePPO
+
+        return MaskablePPO
+    if algo == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO
+    raise ConfigError(f"unknown algo {algo!r}; known: {', '.join(ALGOS)}")
+
+
+def extractor_class(name: str):
+    """Feature extractor by short name: ``mads``, ``mapf``, ``flatten`` (SB3's default)."""
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    from sb3_flatland.nets import MadsExtractor, MapfExtractor
+
+    table = {"mads": MadsExtractor, "mapf": MapfExtractor, "flatten": FlattenExtractor}
+    try:
+        return table[name]
+    except KeyError:
+        raise ConfigError(f"unknown features_extractor {name!r}; known: {', '.join(table)}") from None
+
+
+#: Keys of a view's YAML section that are not algorithm arguments.
+META_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "eval_freq", "checkpoint_freq", "n_eval_seeds"}
+
+
+@dataclass
+class Hyperparams:
+    """A view's section of the YAML file, split into what goes where."""
+
+    algo_kwargs: dict
+    policy: str
+    n_timesteps: int
+    n_envs: int
+    env_kwargs: dict
+    eval_freq: int
+    checkpoint_freq: int
+    raw: dict
+
+
+def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
+    """Read ``path`` (rl-zoo3 layout: top-level keys are views) and validate the ``view`` section against ``algo``.
+
+    :raises ConfigError: for a missing file or view, or a key the algorithm does not accept.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"hyper-parameter file {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if view not in data:
+        raise ConfigError(f"{path} has no section for view {view!r} (has: {', '.join(map(str, data))})")
+    section = dict(data[view] or {})
+    cls = algo_class(algo)
+    accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env"}
+    unknown = sorted(k for k in section if k not in accepted and k not in META_KEYS)
+    if unknown:
+        raise ConfigError(f"{path} [{view}]: {cls.__name__} does not know {', '.join(map(repr, unknown))}")
+    algo_kwargs = {k: v for k, v in section.items() if k not in META_KEYS}
+    pk = dict(algo_kwargs.get("policy_kwargs") or {})
+    if "features_extractor" in pk:
+        pk["features_extractor_class"] = extractor_class(pk.pop("features_extractor"))
+    if "activation_fn" in pk and isinstance(pk["activation_fn"], str):
+        from sb3_flatland.nets.common import get_activation
+
+        pk["activation_fn"] = get_activation(pk["activation_fn"])
+    if pk:
+        algo_kwargs["policy_kwargs"] = pk
+    return Hyperparams(
+        algo_kwargs=algo_kwargs,
+        policy=section.get("policy", "MultiInputPolicy" if view == "dispatch" else "MlpPolicy"),
+        n_timesteps=int(float(section.get("n_timesteps", 100_000))),
+        n_envs=int(section.get("n_envs", 1)),
+        env_kwargs=dict(section.get("env_kwargs") or {}),
+        eval_freq=int(section.get("eval_freq", 10_000)),
+        checkpoint_freq=int(section.get("checkpoint_freq", 20_000)),
+        raw=section,
+    )
+
+
+def next_run_dir(root: Path | str, algo: str, view: str) -> Path:
+    """``root/algo/view_N`` with N one more than the largest existing run number."""
+    base = Path(root) / algo
+    base.mkdir(parents=True, exist_ok=True)
+    runs = [int(m.group(1)) for p in base.iterdir() if (m := re.fullmatch(rf"{re.escape(view)}_(\d+)", p.name))]
+    path = base / f"{view}_{max(runs, default=0) + 1}"
+    path.mkdir()
+    return path
+
+
+def latest_checkpoint(run_dir: Path) -> Optional[Path]:
+    """The checkpoint with the most timesteps in ``run_dir/checkpoints`` (None if there is none)."""
+    ckpts = list((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    if not ckpts:
+        return None
+    return max(ckpts, key=lambda p: int(re.search(r"_(\d+)_steps", p.name).group(1)))
+
+
+def dump_config(run_dir: Path, args: dict, hp: Hyperparams) -> None:
+    def plain(v: Any):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        if isinstance(v, (int, float, str, bool)) or v is None:
+            return v
+        return getattr(v, "__name__", str(v))
+
+    (run_dir / "config.yml").write_text(yaml.safe_dump({"args": plain(args), "hyperparams": plain(hp.raw)}, sort_keys=False))

@@ -1,0 +1,187 @@
+#!/usr/bin/env python
+"""Train a view with MaskablePPO (or PPO) and evaluate the result with the shared evaluator.
+
+Examples::
+
+    python scripts/train_sb3.py --algo maskable_ppo --view routing --level 1 --partner greedy
+    python scripts/train_sb3.py --view dispatch --partner logs/maskable_ppo/routing_1/best_model.zip   # hierarchical
+    python scripts/train_sb3.py --resume logs/maskable_ppo/routing_1                                   # continue a run
+
+Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Runs live in
+``logs/{algo}/{view}_{N}/`` with the model, config, command, checkpoints and TensorBoard logs.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import yaml  # noqa: E402
+
+from sb3_flatland.cli import ArgumentParser, fail, non_negative_int, positive_int  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="train_sb3.py", description="Train a dispatch, routing or monolithic view with SB3.")
+    p.add_argument("--algo", default="maskable_ppo", help="maskable_ppo (default) or ppo (no masks, for comparison)")
+    p.add_argument("--view", default="routing", help="routing (default), dispatch or monolithic")
+    p.add_argument("--level", type=non_negative_int, default=1, help="training level 0-4 (default 1)")
+    p.add_argument("--timesteps", type=positive_int, help="total decisions to train on (default: the config's n_timesteps)")
+    p.add_argument("--partner", help="the other layer: a heuristic name or a trained model path (default: greedy)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
+    p.add_argument("--n-envs", type=positive_int, help="parallel envs (default: the config's n_envs)")
+    p.add_argument("--vec-env", default="dummy", help="dummy (default) or subproc")
+    p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "maskable_ppo.yml"), help="hyper-parameter YAML")
+    p.add_argument("--log-root", default=str(ROOT / "logs"), help="root of the run folders (default logs/)")
+    p.add_argument("--resume", metavar="RUN_DIR_OR_CHECKPOINT", help="continue a run from its latest checkpoint (or the given .zip)")
+    p.add_argument("--eval-seeds", type=positive_int, default=50, help="test seeds 0..N-1 of the final evaluation (default 50)")
+    p.add_argument("--eval-workers", type=positive_int, default=2, help="processes for the final evaluation (default 2)")
+    p.add_argument("--device", default="auto", help="torch device (default auto)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    argv_used = argv if argv is not None else sys.argv[1:]
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.training.sb3 import ALGOS, latest_checkpoint
+
+    resume_ckpt = None
+    if args.resume:
+        target = Path(args.resume)
+        if target.is_dir():
+            resume_ckpt = latest_checkpoint(target)
+            if resume_ckpt is None:
+                fail(parser.prog, f"no checkpoint in {target}/checkpoints to resume from")
+            run_dir = target
+        elif target.is_file():
+            resume_ckpt = target
+            run_dir = target.parent.parent if target.parent.name == "checkpoints" else target.parent
+        else:
+            fail(parser.prog, f"--resume {args.resume!r} is neither a run folder nor a checkpoint file")
+        saved = yaml.safe_load((run_dir / "config.yml").read_text())["args"] if (run_dir / "config.yml").exists() else {}
+        for key in ("algo", "view", "level", "partner", "seed", "conf", "n_envs", "vec_env"):
+            if key in saved and f"--{key.replace('_', '-')}" not in argv_used:
+                setattr(args, key, saved[key])
+    if args.algo not in ALGOS:
+        fail(parser.prog, f"unknown algo {args.algo!r}; known: {', '.join(ALGOS)}")
+    if args.view not in ("routing", "dispatch", "monolithic"):
+        fail(parser.prog, f"unknown view {args.view!r}; known: routing, dispatch, monolithic")
+    if args.vec_env not in ("dummy", "subproc"):
+        fail(parser.prog, f"unknown --vec-env {args.vec_env!r}; use dummy or subproc")
+    try:
+        return train(args, argv_used, resume_ckpt, run_dir if args.resume else None)
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
+    except KeyboardInterrupt:
+        print("\ninterrupted: the latest checkpoint is kept; continue with --resume RUN_DIR", file=sys.stderr)
+        return 130
+
+
+def train(args, argv_used, resume_ckpt, run_dir) -> int:
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from sb3_flatland.envs import VIEW_CLASSES
+    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.levels import get_level
+    from sb3_flatland.reporting import markdown_table, plot_summary, provenance, summarize
+    from sb3_flatland.training.sb3 import VALIDATION_SEEDS, ConfigError, algo_class, dump_config, load_hyperparams, next_run_dir
+
+    warnings.filterwarnings("ignore", category=UserWarning)
+    level = get_level(args.level)
+    hp = load_hyperparams(args.conf, args.view, args.algo)
+    n_envs = args.n_envs or hp.n_envs
+    total = args.timesteps or hp.n_timesteps
+    view_cls = VIEW_CLASSES[args.view]
+    partner = args.partner if args.view != "monolithic" else None
+    if args.view == "monolithic" and args.partner:
+        raise ConfigError(f"the monolithic view decides for both layers and takes no --partner (got {args.partner!r})")
+    env_kwargs = dict(hp.env_kwargs, level=level.name if level.name.isdigit() else level, partner=partner)
+    if args.algo == "ppo":
+        env_kwargs["masked_action"] = "default"
+    # Fail fast (a bad partner path or view) before any folder is made.
+    view_cls(**env_kwargs)
+
+    if run_dir is None:
+        run_dir = next_run_dir(args.log_root, args.algo, args.view)
+    run_dir = Path(run_dir)
+    dump_config(run_dir, dict(vars(args), n_envs=n_envs, timesteps=total), hp)
+    with (run_dir / "command.txt").open("a") as f:
+        f.write("python scripts/train_sb3.py " + " ".join(shlex.quote(a) for a in argv_used) + "\n")
+
+    vec_cls = SubprocVecEnv if args.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
+    venv = make_vec_env(view_cls, n_envs=n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
+    eval_env = Monitor(view_cls(**dict(env_kwargs, seeds=list(VALIDATION_SEEDS))))
+
+    cls = algo_class(args.algo)
+    if resume_ckpt is not None:
+        model = cls.load(resume_ckpt, env=venv, device=args.device, tensorboard_log=str(run_dir / "tb"))
+        print(f"resuming {resume_ckpt} at {model.num_timesteps} timesteps")
+    else:
+        model = cls(hp.policy, venv, seed=args.seed, device=args.device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp.algo_kwargs)
+
+    every = max(hp.checkpoint_freq // n_envs, 1)
+    callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model")]
+    eval_every = max(hp.eval_freq // n_envs, 1)
+    if args.algo == "maskable_ppo":
+        from sb3_contrib.common.maskable.callbacks import MaskableEvalCallback
+
+        callbacks.append(MaskableEvalCallback(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=eval_every,
+                                              best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True))
+    else:
+        from stable_baselines3.common.callbacks import EvalCallback
+
+        callbacks.append(EvalCallback(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=eval_every,
+                                      best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True))
+    remaining = total - model.num_timesteps
+    start = time.perf_counter()
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=CallbackList(callbacks), progress_bar=not args.no_progress,
+                    reset_num_timesteps=resume_ckpt is None, tb_log_name="run")
+    wall = time.perf_counter() - start
+    model.save(run_dir / "model.zip")
+    venv.close()
+    with (run_dir / "training_time.txt").open("a") as f:
+        f.write(f"{model.num_timesteps} timesteps, {wall:.1f} s this session, n_envs={n_envs}, device={model.device}\n")
+    print(f"trained {model.num_timesteps} decisions in {wall:.0f} s; run folder {run_dir}")
+
+    # Final evaluation on the test seeds, through the same evaluator as every baseline.
+    best = run_dir / "best_model.zip"
+    trained = best if best.exists() else run_dir / "model.zip"
+    other = partner or "greedy"
+    if args.view == "routing":
+        specs = [f"{other}+{trained}", f"{other}+greedy"]
+    elif args.view == "dispatch":
+        specs = [f"{trained}+{other}", f"greedy+{other}"]
+    else:
+        specs = [str(trained), "greedy"]
+    seeds = range(args.eval_seeds)
+    rows = evaluate(specs, [level], seeds, run_dir / "evaluation.csv", workers=args.eval_workers, progress=not args.no_progress)
+    rows = [r for r in rows if r["controller"] in specs and r["seed"] < args.eval_seeds]
+    summary = summarize(rows)
+    table = markdown_table(summary)
+    cmd = "python scripts/train_sb3.py " + " ".join(shlex.quote(a) for a in argv_used)
+    (run_dir / "evaluation.md").write_text(
+        f"# {args.algo} {args.view} view, level {level.name}: evaluation on seeds 0-{args.eval_seeds - 1}\n\n"
+        f"Trained for {model.num_timesteps} decisions ({wall:.0f} s wall time this session, {n_envs} envs).\n\n"
+        f"{table}\n\n{provenance(cmd, [r.get('git_rev', '') for r in rows])}\n"
+    )
+    plot_summary(summary, run_dir / "evaluation.png", title=f"{args.view} view, level {level.name}")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

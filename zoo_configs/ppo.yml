@@ -1,0 +1,58 @@
+# PPO (no action masks, for comparison) hyper-parameters, rl-zoo3 layout: one section per view.
+# Non-algorithm keys: n_timesteps, n_envs, policy, env_kwargs, eval_freq, checkpoint_freq.
+# policy_kwargs.features_extractor names an extractor of sb3_flatland.nets (mads, mapf) or flatten.
+# The defaults are sized to train in about 10 minutes on a 2-core CPU; the paper-sized networks are
+# the extractors' defaults (MAPF: 512-wide, 16 heads; MADS: 128-wide).
+
+routing:
+  n_timesteps: 50000
+  n_envs: 2
+  policy: MlpPolicy
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.995
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.01
+  clip_range: 0.2
+  eval_freq: 10000
+  checkpoint_freq: 10000
+  policy_kwargs:
+    features_extractor: mapf
+    features_extractor_kwargs: {embed_dim: 64, n_heads: 4, net_arch: [128, 64]}
+    net_arch: [64]
+
+dispatch:
+  n_timesteps: 20000
+  n_envs: 2
+  policy: MultiInputPolicy
+  n_steps: 512
+  batch_size: 128
+  n_epochs: 5
+  gamma: 0.995
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.01
+  eval_freq: 5000
+  checkpoint_freq: 5000
+  policy_kwargs:
+    features_extractor: mads
+    features_extractor_kwargs: {embed_dim: 64, net_arch: [128, 64], activation: tanh}
+    net_arch: [64]
+
+monolithic:
+  n_timesteps: 50000
+  n_envs: 2
+  policy: MlpPolicy
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.995
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.01
+  eval_freq: 10000
+  checkpoint_freq: 10000
+  policy_kwargs:
+    net_arch: [256, 128]
