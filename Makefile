@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench results
+.PHONY: run test setup clean bench baselines
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,7 +17,13 @@ $(STAMP): setup.cfg pyproject.toml
 
 setup: $(STAMP)
 
+# The main job: train a routing agent (MaskablePPO, level 1, GreedyDispatcher partner, ~10 min on
+# 2 cores) and print its evaluation against GreedyRouter on the 50 test seeds.
 run: $(STAMP)
+	$(PY) scripts/train_sb3.py --algo maskable_ppo --view routing --level 1 --partner greedy
+
+# The baseline table of results/baselines.md, quickly: greedy and Deadlock Avoidance on level 0.
+baselines: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy dla --levels 0 --seeds 10 --out logs/quickstart/level0
 
 test: $(STAMP)

@@ -181,9 +181,20 @@ def _run_tasks(tasks: list[tuple], workers: int) -> Iterator[EpisodeRecord]:
         return
     # Longest episodes (big levels) first keeps the workers busy until the end.
     tasks = sorted(tasks, key=lambda t: -t[1].n_trains)
-    ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
-    with ctx.Pool(processes=workers) as pool:
+    # Spawned, not forked: a fork of a process whose torch thread pool is running can hang.
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(processes=workers, initializer=_init_worker) as pool:
         yield from pool.imap_unordered(_evaluate_task, tasks)
+
+
+def _init_worker() -> None:
+    warnings.simplefilter("ignore")
+    try:
+        import torch
+
+        torch.set_num_threads(1)  # one process per core already
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
 
 
 def _progress(it: Iterator[EpisodeRecord], total: int, enabled: bool, skipped: int) -> Iterator[EpisodeRecord]:

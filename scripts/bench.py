@@ -7,6 +7,9 @@ On one level-4 instance (80 trains):
    metrics bookkeeping included) against raw ``RailEnv.step`` with dummy observations, replaying the
    very same Flatland actions on a fresh copy of the env. Target: <= 1.5x.
 2. snapshot + restore against one raw step. Target: <= 1x.
+3. building the observations of every pending train of a timestep (MAPF for routing, MADS for
+   dispatch decisions) against one raw step. Target: <= 2x.
+4. routing-view decisions per second with a random masked policy (absolute, for orientation).
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -94,6 +97,57 @@ def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float, floa
     return snap_time, deepcopy_time, statistics.median(step_times)
 
 
+def bench_routing_view(level: int, seed: int, decisions: int) -> float:
+    """Routing-view decisions per second with a random masked policy (env steps only, no learning)."""
+    import numpy as np
+
+    from sb3_flatland.envs import RoutingView
+
+    env = RoutingView(level=level, seeds=[seed])
+    rng = np.random.default_rng(0)
+    env.reset()
+    t0 = time.perf_counter()
+    for _ in range(decisions):
+        _, _, term, _, _ = env.step(int(rng.choice(np.flatnonzero(env.action_masks()))))
+        if term:
+            env.reset()
+    return decisions / (time.perf_counter() - t0)
+
+
+def bench_observations(level: int, seed: int) -> tuple[float, float]:
+    """(building every pending train's routing and dispatch observations, one raw step) per timestep, in s.
+
+    Averaged over the timesteps of a greedy episode that have pending decisions; the raw step is
+    timed on the same state (snapshot, step, restore).
+    """
+    from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
+    from sb3_flatland.sim.decisions import DecisionKind
+
+    controller = make_controller("greedy")
+    sim = Simulator(make_env(level, seed))
+    routing, dispatch = RoutingObservation(sim), DispatchObservation(sim)
+    controller.reset(sim)
+    obs_t, step_t = [], []
+    while not sim.done:
+        pending = sim.pending
+        route = [d for d in pending if d.kind == DecisionKind.ROUTING]
+        disp = [d for d in pending if d.kind == DecisionKind.DISPATCH]
+        t0 = time.perf_counter()
+        if route:
+            routing.batch(route)
+        if disp:
+            dispatch.batch(disp)
+        obs_t.append(time.perf_counter() - t0)
+        snap = sim.snapshot()
+        actions = sim.auto_actions()
+        t0 = time.perf_counter()
+        sim.env.step(actions)
+        step_t.append(time.perf_counter() - t0)
+        sim.restore(snap)
+        sim.step(controller.act(sim, pending))
+    return statistics.mean(obs_t), statistics.mean(step_t)
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -119,6 +173,11 @@ def main() -> int:
     print(f"snapshot+restore {snap_t * 1e3:.3f} ms, copy.deepcopy(env) {deep_t * 1e3:.1f} ms, one raw step {step_t * 1e3:.3f} ms")
     print(f"  ratio snapshot+restore / step   = {snap_t / step_t:.2f}  (target <= 1.0)")
     print(f"  ratio deepcopy(env) / step      = {deep_t / step_t:.1f}  (what snapshot/restore replaces)")
+    obs_t, raw_t = bench_observations(args.level, args.seed)
+    print(f"observations of all pending trains {obs_t * 1e3:.2f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
+    print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 2.0)")
+    rate = bench_routing_view(args.level, args.seed, decisions=2000)
+    print(f"routing view, random masked policy: {rate:.0f} decisions/s at level {args.level}")
     return 0
 
 

@@ -97,7 +97,9 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.evaluation import evaluate
     from sb3_flatland.levels import get_level
     from sb3_flatland.reporting import markdown_table, plot_summary, provenance, summarize
-    from sb3_flatland.training.sb3 import VALIDATION_SEEDS, ConfigError, algo_class, dump_config, load_hyperparams, next_run_dir
+    from sb3_flatland.training.sb3 import (
+        VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, dump_config, load_hyperparams, next_run_dir,
+    )
 
     warnings.filterwarnings("ignore", category=UserWarning)
     level = get_level(args.level)
@@ -131,6 +133,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         print(f"resuming {resume_ckpt} at {model.num_timesteps} timesteps")
     else:
         model = cls(hp.policy, venv, seed=args.seed, device=args.device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp.algo_kwargs)
+        apply_action_prior(model, hp.action_prior)
 
     every = max(hp.checkpoint_freq // n_envs, 1)
     callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model")]

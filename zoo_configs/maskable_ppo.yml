@@ -8,10 +8,14 @@ routing:
   n_timesteps: 50000
   n_envs: 2
   policy: MlpPolicy
+  # Start near the greedy router (Planned ~80%) and explore Stop/Deviate from there.
+  action_prior: [2.0, 0.0, 0.0]
+  # An arrival is worth twice a deadlock: otherwise "nobody moves" scores like greedy routing.
+  env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 1024
   batch_size: 256
   n_epochs: 5
-  gamma: 0.995
+  gamma: 0.99
   gae_lambda: 0.95
   learning_rate: 3.0e-4
   ent_coef: 0.01

@@ -52,7 +52,7 @@ def extractor_class(name: str):
 
 
 #: Keys of a view's YAML section that are not algorithm arguments.
-META_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "eval_freq", "checkpoint_freq", "n_eval_seeds"}
+META_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "eval_freq", "checkpoint_freq", "action_prior"}
 
 
 @dataclass
@@ -66,6 +66,7 @@ class Hyperparams:
     env_kwargs: dict
     eval_freq: int
     checkpoint_freq: int
+    action_prior: Optional[list]
     raw: dict
 
 
@@ -107,8 +108,29 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
         env_kwargs=dict(section.get("env_kwargs") or {}),
         eval_freq=int(section.get("eval_freq", 10_000)),
         checkpoint_freq=int(section.get("checkpoint_freq", 20_000)),
+        action_prior=[float(x) for x in section["action_prior"]] if section.get("action_prior") is not None else None,
         raw=section,
     )
+
+
+def apply_action_prior(model, prior: Optional[list]) -> None:
+    """Add ``prior`` (one logit per action) to the bias of the policy's action head.
+
+    With ``[2, 0, 0]`` on the routing view a fresh policy follows the planned path about 80% of the
+    time instead of a third: it starts near the greedy router and explores stops and deviations
+    from there, rather than starting by stopping every third train at every switch.
+
+    :raises ConfigError: if the prior's length is not the number of actions.
+    """
+    if prior is None:
+        return
+    import torch
+
+    bias = model.policy.action_net.bias
+    if len(prior) != bias.shape[0]:
+        raise ConfigError(f"action_prior {prior} needs {bias.shape[0]} values, one per action")
+    with torch.no_grad():
+        bias += torch.as_tensor(prior, dtype=bias.dtype, device=bias.device)
 
 
 def next_run_dir(root: Path | str, algo: str, view: str) -> Path:

@@ -1,0 +1,303 @@
+"""Prioritised planning (PP) baseline: SIPP plans in priority order, MCP execution, replanning on malfunctions.
+
+The method of the 2020 Flatland challenge winner (Li et al., ICAPS 2021, "Scalable Rail Planning and
+Replanning"), built from :mod:`sb3_flatland.planning`:
+
+- ``reset``: every train is planned at step 0 by SIPP in priority order (the chosen ordering, then random
+  orderings while ``n_random_orders`` and ``time_budget_s`` allow; the best plan is kept). A train without a
+  conflict-free path arriving by T_max is cancelled: never dispatched.
+- every timestep, ``flatland_actions`` executes the plan by the minimum-communication policy
+  (:mod:`sb3_flatland.planning.mcp`): a train enters a cell only when the train planned to visit it before has
+  left it (or leaves it in the same step) and never earlier than planned.
+- when a train breaks down (``replan=True``), the trains the breakdown delays are replanned around the broken
+  train's updated occupancy (:func:`~sb3_flatland.planning.replanning.replan_after_malfunction`).
+- :meth:`PrioritisedPlanningController.decision_action` answers a simulator :class:`Decision` with the
+  decision-level action its plan implies, so PP can serve as an expert for other controllers.
+
+Speeds: plans use each train's steps per cell as its shortest stay in a cell, but the execution is only
+validated at speed 1 (the paper's levels); with fractional speeds the controller still runs (MCP gates cell
+entries, so it cannot deadlock a plan), but the planned times are rough.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+from flatland.envs.rail_env_action import RailEnvActions
+from flatland.envs.step_utils.states import TrainState
+
+from sb3_flatland.controllers.base import FlatlandController
+from sb3_flatland.planning.lns import improve_lns
+from sb3_flatland.planning.mcp import MCPSchedule, project
+from sb3_flatland.planning.orderings import check_ordering, priority_order
+from sb3_flatland.planning.paths import INF_TIME, TimedPath
+from sb3_flatland.planning.prioritised import plan_with_search
+from sb3_flatland.planning.problem import PlanningProblem
+from sb3_flatland.planning.replanning import replan_after_malfunction, replan_from_state
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS
+from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
+from sb3_flatland.sim.simulator import Simulator
+
+_NOTHING = RailEnvActions.DO_NOTHING.value
+_FORWARD = RailEnvActions.MOVE_FORWARD.value
+_STOP = RailEnvActions.STOP_MOVING.value
+_READY, _MALF_OFF, _DONE = int(TrainState.READY_TO_DEPART), int(TrainState.MALFUNCTION_OFF_MAP), int(TrainState.DONE)
+
+
+class PrioritisedPlanningController(FlatlandController):
+    """Prioritised planning with SIPP, MCP execution and partial replanning after malfunctions.
+
+    :param ordering: priority ordering of the first plan, a name of
+        :data:`~sb3_flatland.planning.orderings.ORDERINGS` (``"random"``: a seeded random order).
+    :param n_random_orders: random orderings tried after the first one; the plan with most arrivals, then least
+        total arrival time, is kept.
+    :param replan: replan the trains a malfunction delays (False: MCP only absorbs the delay).
+    :param time_budget_s: wall-clock budget in seconds of the initial planning. When it runs out the random-order
+        search stops with the best complete plan; if even the first ordering is not done, the trains not yet
+        planned are cancelled. Replanning is bounded per search by ``max_expansions``.
+    :param lns_time_s: seconds of large-neighbourhood search (:mod:`sb3_flatland.planning.lns`) after the
+        orderings, within what is left of ``time_budget_s``, to fit cancelled trains in (0: none).
+    :param seed: seed of the random orderings.
+    :param max_expansions: node expansions per SIPP search before the train counts as infeasible.
+    :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or a non-positive budget.
+
+    :ivar stats: counters of the current episode (planning time in seconds, orders tried, cancelled trains,
+        malfunction events, replans accepted, full replans).
+    """
+
+    name = "pp"
+
+    def __init__(
+        self,
+        ordering: str = "least_slack",
+        n_random_orders: int = 0,
+        replan: bool = True,
+        time_budget_s: float = 1.0,
+        seed: int = 0,
+        max_expansions: int = MAX_EXPANSIONS,
+        lns_time_s: float = 0.3,
+    ) -> None:
+        self.ordering = check_ordering(ordering)
+        if n_random_orders < 0:
+            raise ValueError(f"n_random_orders={n_random_orders!r} must be >= 0")
+        if not time_budget_s > 0:
+            raise ValueError(f"time_budget_s={time_budget_s!r} must be > 0")
+        if not lns_time_s >= 0:
+            raise ValueError(f"lns_time_s={lns_time_s!r} must be >= 0")
+        self.lns_time_s = float(lns_time_s)
+        self.n_random_orders = int(n_random_orders)
+        self.replan = bool(replan)
+        self.time_budget_s = float(time_budget_s)
+        self.seed = int(seed)
+        self.max_expansions = int(max_expansions)
+        self._sim: Optional[Simulator] = None
+        self.problem: Optional[PlanningProblem] = None
+        self.schedule: Optional[MCPSchedule] = None
+        self.stats: dict[str, float] = {}
+
+    def __repr__(self) -> str:
+        return (f"PrioritisedPlanningController(ordering={self.ordering!r}, n_random_orders={self.n_random_orders}, "
+                f"replan={self.replan}, time_budget_s={self.time_budget_s})")
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, sim: Simulator) -> None:
+        """Plan every train of ``sim`` (from step 0, or from the current state when attached mid-episode)."""
+        self._sim = sim
+        self.problem = PlanningProblem.from_simulator(sim)
+        n = sim.n_trains
+        self.parked: dict[int, int] = {}  # on-map trains without a path -> the cell they hold forever
+        self.stats = {"planning_time_s": 0.0, "orders_tried": 0, "budget_exceeded": 0, "malfunction_events": 0,
+                      "replans": 0, "replans_accepted": 0, "replan_time_s": 0.0, "full_replans": 0}
+        self._cache_key: Optional[tuple] = None
+        self._actions: dict[int, int] = {}
+        self._moves_to: dict[int, int] = {}
+        self._counters = sim.malfunction_remaining()
+        self._last_now = sim.elapsed_steps
+        now = sim.elapsed_steps
+        t_start = time.perf_counter()
+        if (sim.positions < 0).all() and (sim.train_states != _DONE).all():
+            # Nobody has departed yet (step 0, or the first decision of a step-skipping simulator).
+            result = plan_with_search(self.problem, self.ordering, self.n_random_orders, self.seed,
+                                      self.time_budget_s, self.max_expansions, now=now)
+            self.rank = np.empty(n, dtype=np.int64)
+            self.rank[result.order] = np.arange(n)
+            paths = result.paths
+            lns_time = min(self.lns_time_s, self.time_budget_s - result.planning_time_s)
+            if lns_time > 0 and not result.budget_exceeded:
+                paths, iterations, accepted = improve_lns(self.problem, paths, lns_time, self.seed,
+                                                          max_expansions=self.max_expansions, now=now)
+                self.stats.update(lns_iterations=iterations, lns_accepted=accepted)
+            self.stats.update(planning_time_s=time.perf_counter() - t_start, orders_tried=result.orders_tried,
+                              budget_exceeded=int(result.budget_exceeded))
+            self._install(paths, sim.positions)
+        else:
+            # Attached mid-episode: plan everyone from where they stand, in the ordering's priority.
+            self.rank = np.empty(n, dtype=np.int64)
+            self.rank[priority_order(self.ordering, self.problem, rng=np.random.default_rng(self.seed))] = np.arange(n)
+            t0 = time.perf_counter()
+            self._full_replan(sim)
+            self.stats["planning_time_s"] = time.perf_counter() - t0
+        self.stats["cancelled"] = sum(1 for p in self.schedule.paths if p is None)
+
+    @property
+    def paths(self) -> list[Optional[TimedPath]]:
+        """The current plan: per train its path from its current state (None: arrived, cancelled or parked)."""
+        return list(self.schedule.paths) if self.schedule is not None else []
+
+    def _install(self, paths: list[Optional[TimedPath]], positions: np.ndarray) -> None:
+        progress = [0 if (p is not None and not p.from_off_map) else -1 for p in paths]
+        self.schedule = MCPSchedule(paths, progress)
+
+    def _free_at(self, now: int, counters: np.ndarray) -> list[int]:
+        # A train with r malfunction steps left at time now stands in its next cell at now + r + 1 at the earliest.
+        return [now + int(c) + 1 if c > 0 else 0 for c in counters]
+
+    def _full_replan(self, sim: Simulator) -> None:
+        now = sim.elapsed_steps
+        pos = sim.positions
+        tst = sim.train_states
+        active = [bool(tst[h] != _DONE) for h in range(sim.n_trains)]
+        result = replan_from_state(self.problem, pos.tolist(), active, self._free_at(now, sim.malfunction_remaining()),
+                                   self.rank.tolist(), now, self.max_expansions)
+        self.parked = {h: int(pos[h]) >> 2 for h in result.parked}
+        self._install(result.paths, pos)
+        self.stats["full_replans"] = self.stats.get("full_replans", 0) + 1
+
+    # ---------------------------------------------------------------- per step
+    def flatland_actions(self, sim: Simulator) -> dict[int, int]:
+        """Flatland actions of the current timestep by MCP over the current plan (replanning first if needed)."""
+        if sim is not self._sim or self.schedule is None:
+            self.reset(sim)
+        key = (sim.elapsed_steps, sim.positions.tobytes(), sim.train_states.tobytes(), sim.malfunction_remaining().tobytes())
+        if key == self._cache_key:
+            return dict(self._actions)
+        self._sync(sim)
+        self._actions = self._mcp_actions(sim)
+        self._cache_key = key
+        return dict(self._actions)
+
+    def _sync(self, sim: Simulator) -> None:
+        """Advance each train's progress to where it stands; replan after breakdowns or when the trains left the plan."""
+        now = sim.elapsed_steps
+        pos = sim.positions.tolist()
+        tst = sim.train_states.tolist()
+        counters = sim.malfunction_remaining()
+        sched = self.schedule
+        lost = now < self._last_now  # restored to an earlier state (e.g. by a tree search)
+        entered: list[tuple[int, int]] = []
+        for h in range(sim.n_trains):
+            if lost:
+                break
+            p = sched.paths[h]
+            k = sched.progress[h]
+            if p is None:
+                if tst[h] != _DONE and pos[h] >= 0 and self.parked.get(h) != pos[h] >> 2:
+                    lost = True  # a train without a plan moved (someone else dispatched or moved it)
+                continue
+            if k >= len(p):
+                continue
+            if tst[h] == _DONE:
+                entered.extend((h, i) for i in range(k + 1, len(p)))
+                sched.progress[h] = len(p)
+            elif pos[h] < 0:
+                lost = k >= 0
+            elif k < 0 or p.states[k] != pos[h]:
+                try:
+                    j = p.states.index(pos[h], k + 1)
+                except ValueError:
+                    lost = True  # not on its path any more
+                    continue
+                entered.extend((h, i) for i in range(k + 1, j + 1))
+                sched.progress[h] = j
+        if not lost:
+            # MCP order check: a visit may only have started after the one before it in its cell ended.
+            for h, i in entered:
+                before = sched.prev[h][i]
+                if before is not None and not sched.visit_complete(*before):
+                    lost = True
+                    break
+        self._last_now = now
+        if lost:
+            self._full_replan(sim)
+            self._counters = counters
+            return
+        new_broken = [h for h in range(sim.n_trains)
+                      if counters[h] > 0 and self._counters[h] == 0 and not sched.done(h)]
+        self._counters = counters
+        if new_broken:
+            self.stats["malfunction_events"] += len(new_broken)
+            if self.replan:
+                self._replan_after_malfunction(sim, new_broken, counters)
+
+    def _replan_after_malfunction(self, sim: Simulator, broken: list[int], counters: np.ndarray) -> None:
+        now = sim.elapsed_steps
+        sched = self.schedule
+        free_at = self._free_at(now, counters)
+        projected = project(sched, now, free_at)
+        planned = [p.arrival if p is not None and not sched.done(h) else None for h, p in enumerate(sched.paths)]
+        on_map = (sim.positions >= 0).tolist()
+        result = replan_after_malfunction(self.problem, projected, planned, on_map, broken, free_at, self.rank.tolist(),
+                                          now, list(self.parked.items()), self.max_expansions)
+        self.stats["replans"] += 1
+        self.stats["replans_accepted"] += int(result.accepted)
+        self.stats["replan_time_s"] += result.planning_time_s
+        self._install(result.paths, sim.positions)
+
+    def _mcp_actions(self, sim: Simulator) -> dict[int, int]:
+        now = sim.elapsed_steps
+        pos = sim.positions.tolist()
+        tst = sim.train_states.tolist()
+        counters = sim.malfunction_remaining().tolist()
+        ed = sim.earliest_departure.tolist()
+        sched = self.schedule
+
+        def can_move(h: int) -> bool:
+            if counters[h] > 0:
+                return False
+            if pos[h] >= 0:
+                return True
+            return tst[h] == _READY or (tst[h] == _MALF_OFF and now >= ed[h])
+
+        movers = sched.moving(now, can_move)
+        self._moves_to = {h: sched.next_state(h) for h in movers}
+        exit_action = self.problem.graph.exit_action
+        actions: dict[int, int] = {}
+        for h in range(sim.n_trains):
+            if tst[h] == _DONE:
+                continue
+            nxt = self._moves_to.get(h)
+            if pos[h] >= 0:
+                actions[h] = _STOP if nxt is None else int(exit_action[pos[h], nxt % 4])
+            else:
+                # Off the map DO_NOTHING waits; STOP_MOVING would put a train recovering from a breakdown on the map.
+                actions[h] = _NOTHING if nxt is None else _FORWARD
+        return actions
+
+    # ------------------------------------------------------------------ expert
+    def decision_action(self, sim: Simulator, decision: Decision) -> int:
+        """The decision-level action consistent with the plan for one pending decision of ``sim``.
+
+        Dispatch decisions: DISPATCH if MCP enters the train now, else WAIT. Routing decisions: STOP if the plan
+        holds the train this step; PLANNED if its next planned state is the simulator's shortest-path successor;
+        DEVIATE if it is the alternative (STOP if it is neither, which Flatland's two-way switches never give).
+
+        The controller follows ``sim`` by itself (planning on first use, replanning when the trains leave the
+        plan), so it can be asked at any decision of a simulator driven by another controller. Such a simulator
+        cannot hold trains between decision points, which the plan may do; the plan is then redone from the
+        current state (full replanning), so answers stay consistent but cost more planning time.
+        """
+        self.flatland_actions(sim)
+        h = decision.handle
+        nxt = self._moves_to.get(h)
+        if decision.kind == DecisionKind.DISPATCH:
+            return int(DispatchAction.DISPATCH if nxt is not None else DispatchAction.WAIT)
+        if nxt is None:
+            return int(RoutingAction.STOP)
+        planned, alt = sim.next_states(h)
+        if nxt == planned:
+            return int(RoutingAction.PLANNED)
+        if nxt == alt and decision.mask[RoutingAction.DEVIATE]:
+            return int(RoutingAction.DEVIATE)
+        return int(RoutingAction.STOP)

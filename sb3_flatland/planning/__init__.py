@@ -1,0 +1,50 @@
+"""Prioritised planning (PP) with SIPP, minimum-communication execution and replanning after malfunctions.
+
+The method of the 2020 Flatland challenge winner (Li et al., ICAPS 2021), on speed-1 trains:
+
+- :mod:`.paths`: timed paths and the plan score; :func:`find_conflicts` checks a plan against Flatland's rules.
+- :mod:`.reservations`: which train holds which cell when, and the safe intervals left.
+- :mod:`.sipp`: safe-interval path planning of one train, with a virtual off-map start.
+- :mod:`.problem`: the static planning instance of an episode.
+- :mod:`.orderings`: priority orderings.
+- :mod:`.prioritised`: planning in priority order, and the search over random orderings.
+- :mod:`.mcp`: the minimum-communication execution policy and its projection ahead in time.
+- :mod:`.replanning`: partial replanning after malfunctions, full replanning after losing track.
+
+:class:`sb3_flatland.controllers.prioritised.PrioritisedPlanningController` puts them together.
+"""
+
+from sb3_flatland.planning.mcp import DeadlockError, MCPSchedule, project
+from sb3_flatland.planning.orderings import ORDERINGS, check_ordering, priority_order
+from sb3_flatland.planning.paths import INF_TIME, TimedPath, find_conflicts, plan_score
+from sb3_flatland.planning.prioritised import PlanResult, off_map_start, plan_in_order, plan_with_search
+from sb3_flatland.planning.problem import PlanningProblem, successor_lists
+from sb3_flatland.planning.replanning import ReplanResult, replan_after_malfunction, replan_from_state
+from sb3_flatland.planning.reservations import ReservationTable
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
+
+__all__ = [
+    "DeadlockError",
+    "INF_TIME",
+    "MAX_EXPANSIONS",
+    "MCPSchedule",
+    "ORDERINGS",
+    "PlanResult",
+    "PlanningProblem",
+    "ReplanResult",
+    "ReservationTable",
+    "Start",
+    "TimedPath",
+    "check_ordering",
+    "find_conflicts",
+    "off_map_start",
+    "plan_in_order",
+    "plan_score",
+    "plan_with_search",
+    "priority_order",
+    "project",
+    "replan_after_malfunction",
+    "replan_from_state",
+    "sipp",
+    "successor_lists",
+]

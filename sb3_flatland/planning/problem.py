@@ -1,0 +1,93 @@
+"""The static part of a planning instance: rail successors, per-train heuristics, departures and the deadline.
+
+Built from a :class:`~sb3_flatland.sim.simulator.Simulator` once per episode. Successor lists and heuristic
+lists are plain Python lists because the SIPP inner loop indexes them millions of times (numpy scalar
+indexing is ~10x slower there); they depend only on the rail, so they are cached per :class:`RailGraph`.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_flatland.planning.paths import INF_TIME
+from sb3_flatland.sim.rail_graph import UNREACHABLE, RailGraph
+from sb3_flatland.sim.simulator import Simulator
+
+_SUCCESSORS: "weakref.WeakKeyDictionary[RailGraph, list[list[int]]]" = weakref.WeakKeyDictionary()
+
+
+def successor_lists(graph: RailGraph) -> list[list[int]]:
+    """``out[s]``: states reachable from state ``s`` in one move, straight first, then left, right, back (cached)."""
+    out = _SUCCESSORS.get(graph)
+    if out is None:
+        succ = graph.successor.tolist()
+        out = []
+        for s, row in enumerate(succ):
+            d = s % 4
+            out.append([row[e] for e in ((d, (d + 3) % 4, (d + 1) % 4, (d + 2) % 4)) if row[e] >= 0])
+        _SUCCESSORS[graph] = out
+    return out
+
+
+@dataclass
+class PlanningProblem:
+    """Everything the planners need to know about an episode, independent of the current time.
+
+    :ivar graph: the rail graph.
+    :ivar successors: see :func:`successor_lists`.
+    :ivar heuristics: ``heuristics[h][s]``: cells from state ``s`` to train ``h``'s target (INF_TIME if unreachable);
+        trains with the same target share one list.
+    :ivar start_state: int64 ``[n]``: initial state of each train.
+    :ivar earliest_entry: int64 ``[n]``: first timestep a train can stand on its start cell, ``max(ED, 1) + 1``
+        (Flatland makes a train ready at step ``max(ED, 1)``; a MOVE_FORWARD puts it on the map one step later).
+    :ivar steps_per_cell: int64 ``[n]``: timesteps per cell (1 at speed 1).
+    :ivar deadline: T_max, the last timestep at which an arrival counts.
+    """
+
+    graph: RailGraph
+    successors: list[list[int]]
+    heuristics: list[list[int]]
+    start_state: np.ndarray
+    earliest_entry: np.ndarray
+    steps_per_cell: np.ndarray
+    deadline: int
+
+    @property
+    def n_trains(self) -> int:
+        return len(self.heuristics)
+
+    def travel_time(self, h: int) -> int:
+        """Timesteps from standing on the start cell to arrival on an empty map (INF_TIME if unreachable)."""
+        d = self.heuristics[h][int(self.start_state[h])]
+        return INF_TIME if d >= INF_TIME else d * int(self.steps_per_cell[h])
+
+    def slack(self, h: int) -> int:
+        """Timesteps a train can lose and still arrive by the deadline (negative: infeasible even alone)."""
+        return self.deadline - int(self.earliest_entry[h]) - self.travel_time(h)
+
+    @classmethod
+    def from_simulator(cls, sim: Simulator) -> "PlanningProblem":
+        """The planning instance of ``sim``'s episode."""
+        graph = sim.graph
+        tables: dict[int, list[int]] = {}
+        heuristics = []
+        for ti in sim.target_index.tolist():
+            lst = tables.get(ti)
+            if lst is None:
+                d = sim.dist[ti].astype(np.int64)
+                d[d >= UNREACHABLE] = INF_TIME
+                lst = d.tolist()
+                tables[ti] = lst
+            heuristics.append(lst)
+        return cls(
+            graph=graph,
+            successors=successor_lists(graph),
+            heuristics=heuristics,
+            start_state=sim.start_state.copy(),
+            earliest_entry=np.maximum(sim.earliest_departure, 1) + 1,
+            steps_per_cell=sim.steps_per_cell.copy(),
+            deadline=int(sim.max_episode_steps),
+        )

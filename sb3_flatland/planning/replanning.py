@@ -1,0 +1,185 @@
+"""Replanning during execution: after a malfunction (partial) and after the plan lost track of the trains (full).
+
+**Partial replanning** (:func:`replan_after_malfunction`). When trains break down, MCP alone keeps the plan's
+cell orders, so every train ordered behind a broken one waits for it — one breakdown can stall a whole
+corridor. Instead:
+
+1. project the plan ahead with the broken trains' known down time (:func:`~sb3_flatland.planning.mcp.project`):
+   a conflict-free plan from the current state with the old orders (the status quo); trains off the map whose
+   projected arrival is after T_max are cancelled there (dispatching them can only block others);
+2. the *affected* trains are those the breakdown delays in that projection (directly or through others);
+3. each affected train in turn (those on the map first, then by priority) drops its path and is searched
+   again by SIPP around everyone else's current paths — including the broken trains' updated occupancy —
+   with T_max as deadline off the map and none on the map; the new path is kept if it arrives earlier.
+   Its old path is always still feasible (the others were planned around it), so no train gets worse and
+   the plan stays conflict-free and consistent with the trains' current states after every step; a second
+   pass uses room freed by the first;
+4. the trains cancelled in step 1 are searched last, in whatever room is left.
+
+So MCP stays deadlock-free whatever the outcome, and the plan is never worse than the projection.
+
+**Full replanning** (:func:`replan_from_state`) is the fallback when the trains no longer follow the plan
+(e.g. when the simulator is driven by another controller and this one is only asked as an expert): every
+train is planned from where it stands, on-map trains first; a train on the map for which no path exists
+(e.g. deadlocked) keeps its cell forever and the others plan around it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
+from sb3_flatland.planning.prioritised import off_map_start
+from sb3_flatland.planning.problem import PlanningProblem
+from sb3_flatland.planning.reservations import ReservationTable
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
+
+
+@dataclass
+class ReplanResult:
+    """Outcome of a replanning.
+
+    :ivar paths: the plan to follow from now on (per train; None: arrived, cancelled or without a path).
+    :ivar affected: trains whose paths were dropped and searched again.
+    :ivar accepted: the replanned paths were kept (False: the MCP projection was kept).
+    :ivar parked: trains on the map left without a path (full replanning only); they hold their cell forever.
+    """
+
+    paths: list[Optional[TimedPath]]
+    affected: list[int] = field(default_factory=list)
+    accepted: bool = False
+    parked: list[int] = field(default_factory=list)
+    planning_time_s: float = 0.0
+
+
+def replan_after_malfunction(
+    problem: PlanningProblem,
+    projected: Sequence[Optional[TimedPath]],
+    planned_arrival: Sequence[Optional[int]],
+    on_map: Sequence[bool],
+    broken: Sequence[int],
+    free_at: Sequence[int],
+    rank: Sequence[int],
+    now: int,
+    parked: Sequence[tuple[int, int]] = (),
+    max_expansions: int = MAX_EXPANSIONS,
+    max_passes: int = 2,
+) -> ReplanResult:
+    """Partial replanning after new breakdowns (see the module docstring).
+
+    :param projected: MCP projection of the current plan from ``now`` with the breakdowns (per train).
+    :param planned_arrival: arrival of each train in the plan before the breakdowns (None: no plan).
+    :param on_map: whether each train stands on the map now.
+    :param broken: the trains that broke down (they keep their route and projected timing).
+    :param free_at: earliest timestep each train can stand in its next cell (0: no constraint).
+    :param rank: priority of each train (smaller is planned first).
+    :param now: current timestep.
+    :param parked: ``(train, cell)`` of trains on the map without a path: they hold their cell forever.
+    :param max_passes: passes over the affected trains (a later pass can use room freed by the first).
+    """
+    t0 = time.perf_counter()
+    deadline = problem.deadline
+    paths = list(projected)
+    late: list[int] = []
+    for h, p in enumerate(paths):
+        if p is not None and not on_map[h] and p.arrival > deadline:
+            paths[h] = None  # would arrive too late anyway: cancel rather than block the map
+            late.append(h)
+    broken_set = set(int(h) for h in broken)
+    affected = sorted(
+        (h for h, p in enumerate(paths)
+         if p is not None and h not in broken_set and planned_arrival[h] is not None and p.arrival > planned_arrival[h]),
+        key=lambda x: (not on_map[x], rank[x]),
+    )
+    result = ReplanResult(paths, affected + late)
+    res = ReservationTable()
+    res.add_paths(enumerate(paths))
+    for h, c in parked:
+        res.add(h, c, now)
+
+    def search(h: int) -> Optional[TimedPath]:
+        if on_map[h]:
+            start, dl = Start(paths[h].states[0], now, on_map=True, first_move=max(now + 1, free_at[h])), INF_TIME
+        else:
+            s = off_map_start(problem, h, now)
+            start, dl = Start(s.state, max(s.time, free_at[h])), deadline
+        return sipp(start, problem.successors, problem.heuristics[h], res, dl, int(problem.steps_per_cell[h]), max_expansions)
+
+    # Each affected train in turn is searched again around all the others. Its current path is still feasible
+    # (everyone else was planned around it), so SIPP's earliest arrival is never later: the plan stays
+    # conflict-free and consistent with the current state after every step, and only improves.
+    for _ in range(max_passes):
+        improved = False
+        for h in affected:
+            old = paths[h]
+            res.remove(h)
+            new = search(h)
+            if new is not None and new.arrival < old.arrival:
+                paths[h] = new
+                improved = True
+            res.add_path(h, paths[h])
+        if not improved:
+            break
+    # Trains cancelled above get a chance in whatever room is left.
+    for h in sorted(late, key=lambda x: rank[x]):
+        new = search(h)
+        if new is not None:
+            paths[h] = new
+            res.add_path(h, new)
+    result.accepted = plan_score(paths, deadline) < plan_score(projected, deadline)
+    result.planning_time_s = time.perf_counter() - t0
+    return result
+
+
+def replan_from_state(
+    problem: PlanningProblem,
+    current: Sequence[int],
+    active: Sequence[bool],
+    free_at: Sequence[int],
+    rank: Sequence[int],
+    now: int,
+    max_expansions: int = MAX_EXPANSIONS,
+) -> ReplanResult:
+    """Plan every active train from where it stands now (full replanning, see the module docstring).
+
+    :param current: state each train stands in, -1 if off the map.
+    :param active: trains to plan (not arrived; off-map trains that may still be dispatched).
+    :param free_at: earliest timestep each train can stand in its next cell (0: no constraint).
+    :param rank: priority of each train (smaller is planned first).
+    """
+    t0 = time.perf_counter()
+    n = len(current)
+    res = ReservationTable()
+    paths: list[Optional[TimedPath]] = [None] * n
+    waiting = sorted((h for h in range(n) if active[h] and current[h] >= 0), key=lambda h: rank[h])
+    for h in waiting:
+        res.add(h, current[h] >> 2, now)  # held until its own path is planned
+    # Trains on the map cannot be cancelled: retry those that fail (e.g. stuck behind an unplanned train)
+    # until a whole pass plans nobody new.
+    progress = True
+    while waiting and progress:
+        progress = False
+        still = []
+        for h in waiting:
+            res.remove(h)
+            start = Start(int(current[h]), now, on_map=True, first_move=max(now + 1, free_at[h]))
+            path = sipp(start, problem.successors, problem.heuristics[h], res, INF_TIME, int(problem.steps_per_cell[h]), max_expansions)
+            if path is None:
+                res.add(h, current[h] >> 2, now)
+                still.append(h)
+            else:
+                res.add_path(h, path)
+                paths[h] = path
+                progress = True
+        waiting = still
+    for h in sorted((h for h in range(n) if active[h] and current[h] < 0), key=lambda h: rank[h]):
+        s = off_map_start(problem, h, now)
+        path = sipp(Start(s.state, max(s.time, free_at[h])), problem.successors, problem.heuristics[h], res,
+                    problem.deadline, int(problem.steps_per_cell[h]), max_expansions)
+        paths[h] = path
+        if path is not None:
+            res.add_path(h, path)
+    return ReplanResult(paths, affected=[h for h in range(n) if active[h]], accepted=True, parked=waiting,
+                        planning_time_s=time.perf_counter() - t0)

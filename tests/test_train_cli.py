@@ -1,0 +1,82 @@
+"""scripts/train_sb3.py: a tiny end-to-end run, the run folder layout, resume, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+TRAIN = ROOT / "scripts" / "train_sb3.py"
+
+
+def run(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(TRAIN), *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def tiny_conf(tmp_path_factory) -> Path:
+    conf = yaml.safe_load((ROOT / "zoo_configs" / "maskable_ppo.yml").read_text())
+    for section in conf.values():
+        section.update(n_steps=64, batch_size=32, n_epochs=1, eval_freq=128, checkpoint_freq=128)
+    conf["routing"]["policy_kwargs"]["features_extractor_kwargs"] = {"embed_dim": 8, "n_heads": 2, "net_arch": [8]}
+    path = tmp_path_factory.mktemp("conf") / "tiny.yml"
+    path.write_text(yaml.safe_dump(conf))
+    return path
+
+
+def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
+    res = run("--view", "routing", "--level", "0", "--timesteps", "256", "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), "--eval-seeds", "2", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    run_dir = tmp_path / "maskable_ppo" / "routing_1"
+    for name in ("model.zip", "best_model.zip", "config.yml", "command.txt", "evaluation.csv", "evaluation.md", "evaluation.png"):
+        assert (run_dir / name).exists(), name
+    assert list((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    assert list((run_dir / "tb").rglob("events.out.tfevents*"))
+    md = (run_dir / "evaluation.md").read_text()
+    assert "greedy+greedy" in md and f"greedy+{run_dir / 'best_model.zip'}" in md
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["args"]["view"] == "routing"
+    # Resume the same run to a larger budget: the folder is reused and training continues.
+    res = run("--resume", str(run_dir), "--timesteps", "384", "--eval-seeds", "2", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "resuming" in res.stdout
+    assert len((run_dir / "command.txt").read_text().strip().splitlines()) == 2
+    assert not (tmp_path / "maskable_ppo" / "routing_2").exists()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--view", "scheduling"], "unknown view 'scheduling'"),
+    (["--algo", "dqn"], "unknown algo 'dqn'"),
+    (["--view", "dispatch", "--partner", "nope"], "unknown routing partner 'nope'"),
+    (["--view", "routing", "--partner", "missing.zip"], "does not exist"),
+    (["--view", "monolithic", "--partner", "greedy"], "takes no --partner"),
+    (["--conf", "missing.yml"], "does not exist"),
+    (["--resume", "no/such/run"], "neither a run folder nor a checkpoint"),
+    (["--timesteps", "0"], "must be >= 1"),
+])
+def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
+    res = run(*args, "--log-root", str(tmp_path))
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], res.stderr
+    assert not (tmp_path / "maskable_ppo").exists() or not any((tmp_path / "maskable_ppo").iterdir())
+
+
+def test_unknown_config_key_and_wrong_view_model(tmp_path, tiny_conf):
+    bad = yaml.safe_load(tiny_conf.read_text())
+    bad["routing"]["learning_rat"] = 0.1
+    path = tmp_path / "bad.yml"
+    path.write_text(yaml.safe_dump(bad))
+    res = run("--conf", str(path), "--log-root", str(tmp_path))
+    assert res.returncode == 2 and "MaskablePPO does not know 'learning_rat'" in res.stderr
+    # A routing model is not a routing view's partner (that needs a dispatcher).
+    res = run("--view", "routing", "--level", "0", "--timesteps", "64", "--conf", str(tiny_conf), "--log-root", str(tmp_path),
+              "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    model = tmp_path / "maskable_ppo" / "routing_1" / "model.zip"
+    res = run("--view", "routing", "--partner", str(model), "--log-root", str(tmp_path))
+    assert res.returncode == 2 and "is a model of the routing view, not of the dispatch view" in res.stderr
