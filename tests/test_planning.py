@@ -300,7 +300,7 @@ def test_mcp_survives_frequent_malfunctions_on_a_level(seed):
     level = dataclasses.replace(get_level(1), malfunction_interval=40, name="malf40")
     for replan in (False, True):
         sim = Simulator(make_env(level, seed), skip_steps=False)
-        ctrl = PrioritisedPlanningController(replan=replan)
+        ctrl = PrioritisedPlanningController(replan=replan, lns_time_s=0)  # no time-bounded search: deterministic
         m = run_episode(ctrl, sim)
         assert m.deadlock_rate == 0.0 and ctrl.stats["malfunction_events"] > 0
         assert ctrl.stats["full_replans"] == 0  # the trains never left the plan
@@ -331,7 +331,7 @@ def test_replanning_lets_the_train_behind_a_broken_one_go_first():
 def test_replanning_keeps_plans_conflict_free_on_a_level():
     level = dataclasses.replace(get_level(2), malfunction_interval=60, name="malf60")
     sim = Simulator(make_env(level, 0), skip_steps=False)
-    ctrl = PrioritisedPlanningController()
+    ctrl = PrioritisedPlanningController(lns_time_s=0)
     ctrl.reset(sim)
     checked = 0
     while not sim.done:
@@ -375,8 +375,65 @@ def test_decision_actions_wait_off_the_map():
     assert dispatched == 9 and [a.arrival_time for a in sim.env.agents] == [9, 17]
 
 
-def test_level_plan_is_fast_enough_to_run_in_tests():
-    sim = Simulator.from_level(2, 0, skip_steps=False)
+def test_named_controller_runs_a_level_episode():
+    from sb3_flatland.evaluation import evaluate_episode
+
+    record = evaluate_episode("pp", 2, 0)
+    assert record.controller == "pp" and record.metrics.deadlock_rate == 0.0 and record.metrics.success_rate > 0.5
+
+
+# ------------------------------------------------------------------------------------- LNS and speeds
+def test_lns_never_makes_the_plan_worse_and_keeps_it_valid():
+    from sb3_flatland.planning.lns import improve_lns
+    from sb3_flatland.planning import plan_score
+
+    problem = PlanningProblem.from_simulator(Simulator.from_level(3, 1, skip_steps=False))
+    base = plan_with_search(problem, "shortest_first")  # a weak ordering leaves trains to fit in
+    assert base.score[0] == -38
+    paths, iterations, accepted = improve_lns(problem, base.paths, time_budget_s=600, seed=0, max_iterations=15)
+    assert iterations == 15 and accepted > 0
+    assert plan_score(paths, problem.deadline)[0] < base.score[0]  # more trains delivered
+    assert_valid_plan(problem, paths)
+
+
+def test_fractional_speed_trains_arrive_as_planned():
+    # Speed 1/2 east, speed 1/3 west on one track: each stays 2 (3) steps per cell; the slower one goes first.
+    trains = [Train((0, 1), E, (0, 6), speed=0.5), Train((0, 6), rails.W, (0, 1), speed=1 / 3)]
+    sim = make_sim(rails.single_track(), trains, 60)
     ctrl = PrioritisedPlanningController()
-    m = run_episode(ctrl, sim)
-    assert m.deadlock_rate == 0.0 and m.success_rate > 0.5
+    ctrl.reset(sim)
+    assert [p.times for p in ctrl.paths] == [[18, 20, 22, 24, 26, 28], [2, 5, 8, 11, 14, 17]]
+    arrivals, _ = run_logged(PrioritisedPlanningController(), make_sim(rails.single_track(), trains, 60))
+    assert arrivals == [28, 17]
+
+
+def test_decision_level_plans_stop_only_at_decision_points():
+    sim = Simulator.from_level(1, 0, skip_steps=False)
+    problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=True)
+    result = plan_with_search(problem, "longest_first")
+    assert_valid_plan(problem, result.paths)
+    waits = [(h, k) for h, p in enumerate(result.paths) if p is not None for k in range(len(p) - 1)
+             if p.times[k + 1] - p.times[k] > 1]
+    assert all(problem.can_wait[result.paths[h].states[k]] for h, k in waits)
+    assert problem.can_wait == sim.graph.is_decision.tolist()
+
+
+def test_controller_attached_mid_episode_replans_from_the_current_state():
+    from sb3_flatland.controllers import make_controller
+
+    sim = Simulator.from_level(2, 1, skip_steps=False)
+    greedy = make_controller("dla")
+    greedy.reset(sim)
+    for _ in range(15):
+        sim.step_raw(greedy.flatland_actions(sim))
+    assert (sim.positions >= 0).any()
+    ctrl = PrioritisedPlanningController(lns_time_s=0)
+    acts = ctrl.flatland_actions(sim)  # first call: plans from where the trains stand
+    blocked = [(c, sim.elapsed_steps, 1 << 40) for c in ctrl.parked.values()]
+    assert ctrl.stats["full_replans"] == 1 and find_conflicts(ctrl.paths, blocked) == []
+    on_map = np.flatnonzero(sim.positions >= 0).tolist()
+    assert all(ctrl.paths[h] is not None and ctrl.paths[h].states[0] == sim.positions[h] for h in on_map if h not in ctrl.parked)
+    assert set(acts) == {h for h in range(sim.n_trains) if sim.train_states[h] != 6}
+    while not sim.done:
+        sim.step_raw(ctrl.flatland_actions(sim))
+    assert ctrl.stats["full_replans"] == 1

@@ -22,7 +22,7 @@ def tiny_conf(tmp_path_factory) -> Path:
     conf = yaml.safe_load((ROOT / "zoo_configs" / "maskable_ppo.yml").read_text())
     for section in conf.values():
         section.update(n_steps=64, batch_size=32, n_epochs=1, eval_freq=128, checkpoint_freq=128)
-    conf["routing"]["policy_kwargs"]["features_extractor_kwargs"] = {"embed_dim": 8, "n_heads": 2, "net_arch": [8]}
+    conf["routing"]["policy_kwargs"] = {"net_arch": [8]}
     path = tmp_path_factory.mktemp("conf") / "tiny.yml"
     path.write_text(yaml.safe_dump(conf))
     return path
@@ -80,3 +80,13 @@ def test_unknown_config_key_and_wrong_view_model(tmp_path, tiny_conf):
     model = tmp_path / "maskable_ppo" / "routing_1" / "model.zip"
     res = run("--view", "routing", "--partner", str(model), "--log-root", str(tmp_path))
     assert res.returncode == 2 and "is a model of the routing view, not of the dispatch view" in res.stderr
+
+
+@pytest.mark.parametrize("conf", ["maskable_ppo.yml", "maskable_ppo_paper.yml", "ppo.yml"])
+def test_shipped_configs_load_for_every_view(conf):
+    from sb3_flatland.training.sb3 import load_hyperparams
+
+    algo = "ppo" if conf == "ppo.yml" else "maskable_ppo"
+    for view in ("routing", "dispatch", "monolithic"):
+        hp = load_hyperparams(ROOT / "zoo_configs" / conf, view, algo)
+        assert hp.n_timesteps > 0 and hp.n_envs >= 1

@@ -1,31 +1,32 @@
 # MaskablePPO hyper-parameters, rl-zoo3 layout: one section per view.
 # Non-algorithm keys: n_timesteps, n_envs, policy, env_kwargs, eval_freq, checkpoint_freq.
 # policy_kwargs.features_extractor names an extractor of sb3_flatland.nets (mads, mapf) or flatten.
-# The defaults are sized to train in about 10 minutes on a 2-core CPU; the paper-sized networks are
-# the extractors' defaults (MAPF: 512-wide, 16 heads; MADS: 128-wide).
+# The defaults are sized to train in about 10 minutes on a 2-core CPU; zoo_configs/maskable_ppo_paper.yml
+# has the paper-sized networks (MAPF: 512-wide, 16 heads; MADS: 128-wide) for longer runs.
 
 routing:
   n_timesteps: 50000
   n_envs: 2
   policy: MlpPolicy
-  # Start near the greedy router (Planned ~80%) and explore Stop/Deviate from there.
-  action_prior: [2.0, 0.0, 0.0]
+  # Start near the greedy router (Planned ~58%) and explore Stop/Deviate from there.
+  action_prior: [1.0, 0.0, 0.0]
   # An arrival is worth twice a deadlock: otherwise "nobody moves" scores like greedy routing.
   env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 1024
   batch_size: 256
-  n_epochs: 5
+  n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: 3.0e-4
-  ent_coef: 0.01
+  learning_rate: 1.0e-3
+  ent_coef: 0.005
   clip_range: 0.2
   eval_freq: 10000
   checkpoint_freq: 10000
+  # A plain MLP over the flattened [3, 53] observation learns fastest within the 10-minute budget
+  # (in a 50k-decision comparison it led the small attention extractor at every evaluation);
+  # zoo_configs/maskable_ppo_paper.yml has the paper's MAPF network.
   policy_kwargs:
-    features_extractor: mapf
-    features_extractor_kwargs: {embed_dim: 64, n_heads: 4, net_arch: [128, 64]}
-    net_arch: [64]
+    net_arch: [128, 128]
 
 dispatch:
   n_timesteps: 20000

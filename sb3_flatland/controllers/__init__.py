@@ -9,6 +9,7 @@ from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
 from sb3_flatland.controllers.policy import PolicyController, load_model, resolve_partner
+from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
 from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.sim.decisions import DecisionKind
 
@@ -18,6 +19,7 @@ CONTROLLERS: dict[str, Callable[[], Controller]] = {
     "conflict_aware": lambda: HierarchicalController(ConflictAwareDispatcher(), GreedyRouter(), name="conflict_aware"),
     "dla": lambda: DeadlockAvoidanceController(),
     "random": lambda: RandomController(seed=0),
+    "pp": lambda: PrioritisedPlanningController(),
 }
 
 #: Named single-layer controllers usable as a view's partner.
@@ -39,6 +41,7 @@ DESCRIPTIONS = {
     "conflict_aware": "ConflictAwareDispatcher (paper's MADS init heuristic, k=2) + GreedyRouter",
     "dla": "Deadlock Avoidance policy of flatland-baselines (Flatland-level actions)",
     "random": "uniformly random allowed decisions (seed 0)",
+    "pp": "prioritised planning: SIPP in longest-first order + LNS, MCP execution, replanning on malfunctions",
 }
 
 

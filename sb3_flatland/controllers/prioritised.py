@@ -4,8 +4,9 @@ The method of the 2020 Flatland challenge winner (Li et al., ICAPS 2021, "Scalab
 Replanning"), built from :mod:`sb3_flatland.planning`:
 
 - ``reset``: every train is planned at step 0 by SIPP in priority order (the chosen ordering, then random
-  orderings while ``n_random_orders`` and ``time_budget_s`` allow; the best plan is kept). A train without a
-  conflict-free path arriving by T_max is cancelled: never dispatched.
+  orderings while ``n_random_orders`` and ``time_budget_s`` allow; the best plan is kept), then improved by
+  large-neighbourhood search for ``lns_time_s``. A train without a conflict-free path arriving by T_max is
+  cancelled: never dispatched.
 - every timestep, ``flatland_actions`` executes the plan by the minimum-communication policy
   (:mod:`sb3_flatland.planning.mcp`): a train enters a cell only when the train planned to visit it before has
   left it (or leaves it in the same step) and never earlier than planned.
@@ -14,13 +15,14 @@ Replanning"), built from :mod:`sb3_flatland.planning`:
 - :meth:`PrioritisedPlanningController.decision_action` answers a simulator :class:`Decision` with the
   decision-level action its plan implies, so PP can serve as an expert for other controllers.
 
-Speeds: plans use each train's steps per cell as its shortest stay in a cell, but the execution is only
-validated at speed 1 (the paper's levels); with fractional speeds the controller still runs (MCP gates cell
-entries, so it cannot deadlock a plan), but the planned times are rough.
+Speeds: plans use each train's steps per cell as its shortest stay in a cell; a slow train keeps moving inside
+its cell and MCP gates only its cell exits. Without malfunctions the executed arrivals equal the planned ones
+at speed 1 (the paper's levels) and with the ``"fractional"`` speed profile alike.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Optional
 
@@ -59,6 +61,10 @@ class PrioritisedPlanningController(FlatlandController):
         planned are cancelled. Replanning is bounded per search by ``max_expansions``.
     :param lns_time_s: seconds of large-neighbourhood search (:mod:`sb3_flatland.planning.lns`) after the
         orderings, within what is left of ``time_budget_s``, to fit cancelled trains in (0: none).
+    :param wait_at_decisions_only: plan on-map waits only at decision points, the only places a decision-level
+        simulator can hold a train (for :meth:`decision_action`). None: when the simulator skips steps (is driven
+        by :meth:`Simulator.step`). Such plans cannot re-time themselves by MCP projection after a breakdown
+        (it waits anywhere), so malfunctions trigger a full replanning instead.
     :param seed: seed of the random orderings.
     :param max_expansions: node expansions per SIPP search before the train counts as infeasible.
     :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or a non-positive budget.
@@ -71,13 +77,14 @@ class PrioritisedPlanningController(FlatlandController):
 
     def __init__(
         self,
-        ordering: str = "least_slack",
+        ordering: str = "longest_first",
         n_random_orders: int = 0,
         replan: bool = True,
         time_budget_s: float = 1.0,
         seed: int = 0,
         max_expansions: int = MAX_EXPANSIONS,
         lns_time_s: float = 0.3,
+        wait_at_decisions_only: Optional[bool] = None,
     ) -> None:
         self.ordering = check_ordering(ordering)
         if n_random_orders < 0:
@@ -87,6 +94,8 @@ class PrioritisedPlanningController(FlatlandController):
         if not lns_time_s >= 0:
             raise ValueError(f"lns_time_s={lns_time_s!r} must be >= 0")
         self.lns_time_s = float(lns_time_s)
+        self.wait_at_decisions_only = wait_at_decisions_only
+        self.decision_level = False  # resolved per episode in reset()
         self.n_random_orders = int(n_random_orders)
         self.replan = bool(replan)
         self.time_budget_s = float(time_budget_s)
@@ -99,13 +108,14 @@ class PrioritisedPlanningController(FlatlandController):
 
     def __repr__(self) -> str:
         return (f"PrioritisedPlanningController(ordering={self.ordering!r}, n_random_orders={self.n_random_orders}, "
-                f"replan={self.replan}, time_budget_s={self.time_budget_s})")
+                f"replan={self.replan}, time_budget_s={self.time_budget_s}, lns_time_s={self.lns_time_s})")
 
     # ------------------------------------------------------------------ episode
     def reset(self, sim: Simulator) -> None:
         """Plan every train of ``sim`` (from step 0, or from the current state when attached mid-episode)."""
         self._sim = sim
-        self.problem = PlanningProblem.from_simulator(sim)
+        self.decision_level = sim.skip_steps if self.wait_at_decisions_only is None else bool(self.wait_at_decisions_only)
+        self.problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=self.decision_level)
         n = sim.n_trains
         self.parked: dict[int, int] = {}  # on-map trains without a path -> the cell they hold forever
         self.stats = {"planning_time_s": 0.0, "orders_tried": 0, "budget_exceeded": 0, "malfunction_events": 0,
@@ -131,7 +141,7 @@ class PrioritisedPlanningController(FlatlandController):
                 self.stats.update(lns_iterations=iterations, lns_accepted=accepted)
             self.stats.update(planning_time_s=time.perf_counter() - t_start, orders_tried=result.orders_tried,
                               budget_exceeded=int(result.budget_exceeded))
-            self._install(paths, sim.positions)
+            self._install(paths)
         else:
             # Attached mid-episode: plan everyone from where they stand, in the ordering's priority.
             self.rank = np.empty(n, dtype=np.int64)
@@ -146,23 +156,39 @@ class PrioritisedPlanningController(FlatlandController):
         """The current plan: per train its path from its current state (None: arrived, cancelled or parked)."""
         return list(self.schedule.paths) if self.schedule is not None else []
 
-    def _install(self, paths: list[Optional[TimedPath]], positions: np.ndarray) -> None:
+    def _install(self, paths: list[Optional[TimedPath]]) -> None:
+        # Every path starts where its train stands now: index 0 on the map, -1 (not entered yet) off it.
         progress = [0 if (p is not None and not p.from_off_map) else -1 for p in paths]
         self.schedule = MCPSchedule(paths, progress)
 
-    def _free_at(self, now: int, counters: np.ndarray) -> list[int]:
-        # A train with r malfunction steps left at time now stands in its next cell at now + r + 1 at the earliest.
-        return [now + int(c) + 1 if c > 0 else 0 for c in counters]
+    def _free_at(self, sim: Simulator, counters: np.ndarray) -> list[int]:
+        """Earliest timestep each train can stand in its next cell (off the map: on its start cell).
+
+        A train with ``r`` malfunction steps left moves again in the step from ``now + r``; at speed 1 it is in
+        the next cell one step later, at a fractional speed after the steps it still needs to cross its cell.
+        """
+        now = sim.elapsed_steps
+        exit_steps = self._steps_to_exit(sim)
+        return [now + int(c) + exit_steps[h] for h, c in enumerate(counters.tolist())]
+
+    def _steps_to_exit(self, sim: Simulator) -> list[int]:
+        """Move steps each train needs to leave its cell (1 at speed 1 and off the map)."""
+        out = [1] * sim.n_trains
+        for h in np.flatnonzero(self.problem.steps_per_cell > 1).tolist():
+            sc = sim.env.agents[h].speed_counter
+            if sim.env.agents[h].current_configuration is not None:
+                out[h] = max(1, math.ceil((1 - float(sc.distance)) / float(sc.max_speed) - 1e-9))
+        return out
 
     def _full_replan(self, sim: Simulator) -> None:
         now = sim.elapsed_steps
         pos = sim.positions
         tst = sim.train_states
         active = [bool(tst[h] != _DONE) for h in range(sim.n_trains)]
-        result = replan_from_state(self.problem, pos.tolist(), active, self._free_at(now, sim.malfunction_remaining()),
+        result = replan_from_state(self.problem, pos.tolist(), active, self._free_at(sim, sim.malfunction_remaining()),
                                    self.rank.tolist(), now, self.max_expansions)
         self.parked = {h: int(pos[h]) >> 2 for h in result.parked}
-        self._install(result.paths, pos)
+        self._install(result.paths)
         self.stats["full_replans"] = self.stats.get("full_replans", 0) + 1
 
     # ---------------------------------------------------------------- per step
@@ -228,14 +254,16 @@ class PrioritisedPlanningController(FlatlandController):
         self._counters = counters
         if new_broken:
             self.stats["malfunction_events"] += len(new_broken)
-            if self.replan:
+            if self.replan and self.decision_level:
+                self._full_replan(sim)
+            elif self.replan:
                 self._replan_after_malfunction(sim, new_broken, counters)
 
     def _replan_after_malfunction(self, sim: Simulator, broken: list[int], counters: np.ndarray) -> None:
         now = sim.elapsed_steps
         sched = self.schedule
-        free_at = self._free_at(now, counters)
-        projected = project(sched, now, free_at)
+        free_at = self._free_at(sim, counters)
+        projected = project(sched, now, free_at, self.problem.steps_per_cell.tolist())
         planned = [p.arrival if p is not None and not sched.done(h) else None for h, p in enumerate(sched.paths)]
         on_map = (sim.positions >= 0).tolist()
         result = replan_after_malfunction(self.problem, projected, planned, on_map, broken, free_at, self.rank.tolist(),
@@ -243,7 +271,7 @@ class PrioritisedPlanningController(FlatlandController):
         self.stats["replans"] += 1
         self.stats["replans_accepted"] += int(result.accepted)
         self.stats["replan_time_s"] += result.planning_time_s
-        self._install(result.paths, sim.positions)
+        self._install(result.paths)
 
     def _mcp_actions(self, sim: Simulator) -> dict[int, int]:
         now = sim.elapsed_steps
@@ -262,12 +290,17 @@ class PrioritisedPlanningController(FlatlandController):
 
         movers = sched.moving(now, can_move)
         self._moves_to = {h: sched.next_state(h) for h in movers}
+        # A slow train inside its cell (not at the cell's exit this step) keeps moving towards the exit: it does
+        # not enter the next cell in this step, so MCP has nothing to check; it stops at the exit if it must wait.
+        crossing = {h for h, n in enumerate(self._steps_to_exit(sim)) if n > 1 and counters[h] == 0 and pos[h] >= 0}
         exit_action = self.problem.graph.exit_action
         actions: dict[int, int] = {}
         for h in range(sim.n_trains):
             if tst[h] == _DONE:
                 continue
             nxt = self._moves_to.get(h)
+            if h in crossing:
+                nxt = sched.next_state(h)
             if pos[h] >= 0:
                 actions[h] = _STOP if nxt is None else int(exit_action[pos[h], nxt % 4])
             else:
@@ -283,10 +316,11 @@ class PrioritisedPlanningController(FlatlandController):
         holds the train this step; PLANNED if its next planned state is the simulator's shortest-path successor;
         DEVIATE if it is the alternative (STOP if it is neither, which Flatland's two-way switches never give).
 
-        The controller follows ``sim`` by itself (planning on first use, replanning when the trains leave the
-        plan), so it can be asked at any decision of a simulator driven by another controller. Such a simulator
-        cannot hold trains between decision points, which the plan may do; the plan is then redone from the
-        current state (full replanning), so answers stay consistent but cost more planning time.
+        The controller follows ``sim`` by itself (planning on first use, replanning from the current state when
+        the trains leave the plan), so it can be asked at any decision of a simulator driven by another
+        controller. A decision-level simulator holds trains only at decision points: with
+        ``wait_at_decisions_only`` (the default for step-skipping simulators) the plans stop trains only there,
+        which makes them executable by decisions alone but fits fewer trains in than Flatland-level control.
         """
         self.flatland_actions(sim)
         h = decision.handle

@@ -19,7 +19,7 @@ from sb3_flatland.planning.paths import TimedPath, plan_score
 from sb3_flatland.planning.prioritised import off_map_start
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.reservations import ReservationTable
-from sb3_flatland.planning.sipp import MAX_EXPANSIONS, sipp
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS
 
 
 def shortest_route(problem: PlanningProblem, h: int) -> list[int]:
@@ -97,8 +97,7 @@ def improve_lns(
             res.remove(h)
         new: dict[int, Optional[TimedPath]] = {}
         for h in order:
-            p = sipp(off_map_start(problem, h, now), problem.successors, problem.heuristics[h], res, problem.deadline,
-                     int(problem.steps_per_cell[h]), max_expansions)
+            p = problem.search(h, off_map_start(problem, h, now), res, max_expansions=max_expansions)
             new[h] = p
             if p is not None:
                 res.add_path(h, p)

@@ -134,7 +134,13 @@ class MCPSchedule:
         return best
 
 
-def project(schedule: MCPSchedule, now: int, free_at: Sequence[int], max_steps: int = 100_000) -> list[Optional[TimedPath]]:
+def project(
+    schedule: MCPSchedule,
+    now: int,
+    free_at: Sequence[int],
+    steps_per_cell: Optional[Sequence[int]] = None,
+    max_steps: int = 100_000,
+) -> list[Optional[TimedPath]]:
     """The timed paths MCP execution follows from ``now`` if no further malfunction happens.
 
     The result is a conflict-free plan with the same cell orders, consistent with where the trains stand now,
@@ -143,7 +149,8 @@ def project(schedule: MCPSchedule, now: int, free_at: Sequence[int], max_steps: 
     :param schedule: the current plan and progress (not modified).
     :param now: current timestep.
     :param free_at: ``free_at[h]``: earliest timestep train ``h`` can stand in its next cell (``now + r + 1``
-        for a train with ``r`` malfunction steps left, 0 otherwise).
+        for a speed-1 train with ``r`` malfunction steps left, at most ``now + 1`` for one that can move).
+    :param steps_per_cell: each train's shortest stay in a cell after the first move (all 1 if omitted).
     :return: per train the rest of its path from its current state (None for trains arrived or without a plan).
     :raises DeadlockError: if the orders are inconsistent (trains would wait on each other forever).
     """
@@ -157,20 +164,24 @@ def project(schedule: MCPSchedule, now: int, free_at: Sequence[int], max_steps: 
         new_times[h] = [min(p.times[k], now)] if k >= 0 else []
     t = now
     remaining = sum(len(paths[h]) - 1 - sched.progress[h] for h in new_times)
+    # Earliest time of each train's next move: free_at for the first one, then one cell's crossing time.
+    ready_at = list(free_at)
+    spc = steps_per_cell if steps_per_cell is not None else [1] * len(paths)
     for _ in range(max_steps):
         if remaining == 0:
             break
-        movers = sched.moving(t, lambda h: t + 1 >= free_at[h])
+        movers = sched.moving(t, lambda h: t + 1 >= ready_at[h])
         if movers:
             for h in movers:
                 sched.progress[h] += 1
                 if sched.progress[h] == len(paths[h]) - 1:
                     sched.progress[h] += 1  # arrived: it leaves the map at once, as in Flatland
                 new_times[h].append(t + 1)
+                ready_at[h] = t + 1 + spc[h]
             remaining -= len(movers)
             t += 1
             continue
-        nxt = sched.next_event(t, free_at)
+        nxt = sched.next_event(t, ready_at)
         if nxt is None:
             raise DeadlockError(f"MCP projection stuck at time {t}: trains wait on each other")
         t = nxt

@@ -18,7 +18,7 @@ from sb3_flatland.planning.orderings import check_ordering, priority_order
 from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.reservations import ReservationTable
-from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start
 
 
 @dataclass
@@ -80,8 +80,7 @@ def plan_in_order(
             out.update({int(x): None for x in order[i:]})
             return out, False
         start = starts[h] if starts is not None and h in starts else off_map_start(problem, h, now)
-        path = sipp(start, problem.successors, problem.heuristics[h], res, deadline,
-                    int(problem.steps_per_cell[h]), max_expansions)
+        path = problem.search(h, start, res, deadline, max_expansions)
         out[int(h)] = path
         if path is None:
             failures += 1

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
-from sb3_flatland.planning.paths import INF_TIME
+from sb3_flatland.planning.paths import INF_TIME, TimedPath
+from sb3_flatland.planning.reservations import ReservationTable
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
 from sb3_flatland.sim.rail_graph import UNREACHABLE, RailGraph
 from sb3_flatland.sim.simulator import Simulator
 
@@ -45,6 +48,8 @@ class PlanningProblem:
         (Flatland makes a train ready at step ``max(ED, 1)``; a MOVE_FORWARD puts it on the map one step later).
     :ivar steps_per_cell: int64 ``[n]``: timesteps per cell (1 at speed 1).
     :ivar deadline: T_max, the last timestep at which an arrival counts.
+    :ivar can_wait: ``can_wait[s]``: trains may stop in state ``s``; None: everywhere (Flatland-level control).
+        For a decision-level simulator only decision points (see :meth:`from_simulator`).
     """
 
     graph: RailGraph
@@ -54,6 +59,7 @@ class PlanningProblem:
     earliest_entry: np.ndarray
     steps_per_cell: np.ndarray
     deadline: int
+    can_wait: Optional[list[bool]] = None
 
     @property
     def n_trains(self) -> int:
@@ -68,9 +74,25 @@ class PlanningProblem:
         """Timesteps a train can lose and still arrive by the deadline (negative: infeasible even alone)."""
         return self.deadline - int(self.earliest_entry[h]) - self.travel_time(h)
 
+    def search(
+        self, h: int, start: Start, reservations: ReservationTable, deadline: Optional[int] = None,
+        max_expansions: int = MAX_EXPANSIONS, wait_anywhere: bool = False,
+    ) -> Optional[TimedPath]:
+        """SIPP for train ``h`` from ``start`` around ``reservations`` (deadline: T_max if omitted).
+
+        :param wait_anywhere: ignore :attr:`can_wait` (let the train stop in any state).
+        """
+        return sipp(start, self.successors, self.heuristics[h], reservations,
+                    self.deadline if deadline is None else deadline, int(self.steps_per_cell[h]), max_expansions,
+                    can_wait=None if wait_anywhere else self.can_wait)
+
     @classmethod
-    def from_simulator(cls, sim: Simulator) -> "PlanningProblem":
-        """The planning instance of ``sim``'s episode."""
+    def from_simulator(cls, sim: Simulator, wait_at_decisions_only: bool = False) -> "PlanningProblem":
+        """The planning instance of ``sim``'s episode.
+
+        :param wait_at_decisions_only: plan waits only at decision points and off the map, as a decision-level
+            simulator (:meth:`Simulator.step`) can hold a train nowhere else.
+        """
         graph = sim.graph
         tables: dict[int, list[int]] = {}
         heuristics = []
@@ -90,4 +112,5 @@ class PlanningProblem:
             earliest_entry=np.maximum(sim.earliest_departure, 1) + 1,
             steps_per_cell=sim.steps_per_cell.copy(),
             deadline=int(sim.max_episode_steps),
+            can_wait=sim.graph.is_decision.tolist() if wait_at_decisions_only else None,
         )

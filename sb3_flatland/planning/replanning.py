@@ -20,8 +20,9 @@ So MCP stays deadlock-free whatever the outcome, and the plan is never worse tha
 
 **Full replanning** (:func:`replan_from_state`) is the fallback when the trains no longer follow the plan
 (e.g. when the simulator is driven by another controller and this one is only asked as an expert): every
-train is planned from where it stands, on-map trains first; a train on the map for which no path exists
-(e.g. deadlocked) keeps its cell forever and the others plan around it.
+train is planned from where it stands, on-map trains first (failed ones moved to the front and the round
+repeated); a train on the map for which no path exists (e.g. deadlocked) keeps its cell forever and the others
+plan around it.
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
-from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
+from sb3_flatland.planning.paths import INF_TIME, TimedPath, find_conflicts, plan_score
 from sb3_flatland.planning.prioritised import off_map_start
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.reservations import ReservationTable
-from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
+from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start
 
 
 @dataclass
@@ -105,7 +106,7 @@ def replan_after_malfunction(
         else:
             s = off_map_start(problem, h, now)
             start, dl = Start(s.state, max(s.time, free_at[h])), deadline
-        return sipp(start, problem.successors, problem.heuristics[h], res, dl, int(problem.steps_per_cell[h]), max_expansions)
+        return problem.search(h, start, res, dl, max_expansions)
 
     # Each affected train in turn is searched again around all the others. Its current path is still feasible
     # (everyone else was planned around it), so SIPP's earliest arrival is never later: the plan stays
@@ -133,6 +134,74 @@ def replan_after_malfunction(
     return result
 
 
+def _search_on_map(problem: PlanningProblem, h: int, state: int, now: int, free_at: int, res: ReservationTable,
+                   max_expansions: int) -> Optional[TimedPath]:
+    start = Start(int(state), now, on_map=True, first_move=max(now + 1, free_at))
+    path = problem.search(h, start, res, INF_TIME, max_expansions)
+    if path is None and problem.can_wait is not None:
+        # Stops restricted to decision points: a train that must wait elsewhere (behind a broken train, say) is
+        # planned with stops anywhere as a last resort; Flatland holds it there anyway while the cell ahead is taken.
+        path = problem.search(h, start, res, INF_TIME, max_expansions, wait_anywhere=True)
+    return path
+
+
+def _plan_on_map(
+    problem: PlanningProblem, trains: Sequence[int], current: Sequence[int], free_at: Sequence[int], now: int,
+    max_expansions: int, rounds: int = 4,
+) -> tuple[ReservationTable, dict[int, TimedPath], list[int]]:
+    """Plan the trains standing on the map (they cannot be cancelled); return the table, paths and trains left.
+
+    Each train not yet planned holds only its current cell at ``now``, so the trains planned first may follow
+    it out. A train whose search fails then holds its cell forever; that is consistent only if no train planned
+    before it crosses that cell, so otherwise the round is repeated with the failed trains first. After
+    ``rounds`` rounds the fallback holds every unplanned train's cell forever and retries the failed trains until a
+    pass plans nobody new (always consistent, but trains queued behind an unplanned one may be left too).
+    """
+    order = list(trains)
+    for _ in range(rounds):
+        res = ReservationTable()
+        for h in order:
+            res.add(h, current[h] >> 2, now, now + 1)
+        planned: dict[int, TimedPath] = {}
+        failed: list[int] = []
+        for h in order:
+            res.remove(h)
+            path = _search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
+            if path is None:
+                failed.append(h)
+                res.add(h, current[h] >> 2, now)
+            else:
+                planned[h] = path
+                res.add_path(h, path)
+        if not failed:
+            return res, planned, []
+        blocked = [(current[h] >> 2, now, INF_TIME) for h in failed]
+        if not find_conflicts(list(planned.values()), blocked):
+            return res, planned, failed
+        order = failed + [h for h in order if h not in failed]
+    res = ReservationTable()
+    waiting = list(trains)
+    for h in waiting:
+        res.add(h, current[h] >> 2, now)
+    planned = {}
+    progress = True
+    while waiting and progress:
+        progress = False
+        still = []
+        for h in waiting:
+            res.remove(h)
+            path = _search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
+            if path is None:
+                res.add(h, current[h] >> 2, now)
+                still.append(h)
+            else:
+                res.add_path(h, path)
+                planned[h] = path
+                progress = True
+        waiting = still
+    return res, planned, waiting
+
+
 def replan_from_state(
     problem: PlanningProblem,
     current: Sequence[int],
@@ -151,33 +220,14 @@ def replan_from_state(
     """
     t0 = time.perf_counter()
     n = len(current)
-    res = ReservationTable()
+    on_map = sorted((h for h in range(n) if active[h] and current[h] >= 0), key=lambda h: rank[h])
     paths: list[Optional[TimedPath]] = [None] * n
-    waiting = sorted((h for h in range(n) if active[h] and current[h] >= 0), key=lambda h: rank[h])
-    for h in waiting:
-        res.add(h, current[h] >> 2, now)  # held until its own path is planned
-    # Trains on the map cannot be cancelled: retry those that fail (e.g. stuck behind an unplanned train)
-    # until a whole pass plans nobody new.
-    progress = True
-    while waiting and progress:
-        progress = False
-        still = []
-        for h in waiting:
-            res.remove(h)
-            start = Start(int(current[h]), now, on_map=True, first_move=max(now + 1, free_at[h]))
-            path = sipp(start, problem.successors, problem.heuristics[h], res, INF_TIME, int(problem.steps_per_cell[h]), max_expansions)
-            if path is None:
-                res.add(h, current[h] >> 2, now)
-                still.append(h)
-            else:
-                res.add_path(h, path)
-                paths[h] = path
-                progress = True
-        waiting = still
+    res, planned, waiting = _plan_on_map(problem, on_map, current, free_at, now, max_expansions)
+    for h, p in planned.items():
+        paths[h] = p
     for h in sorted((h for h in range(n) if active[h] and current[h] < 0), key=lambda h: rank[h]):
         s = off_map_start(problem, h, now)
-        path = sipp(Start(s.state, max(s.time, free_at[h])), problem.successors, problem.heuristics[h], res,
-                    problem.deadline, int(problem.steps_per_cell[h]), max_expansions)
+        path = problem.search(h, Start(s.state, max(s.time, free_at[h])), res, max_expansions=max_expansions)
         paths[h] = path
         if path is not None:
             res.add_path(h, path)

@@ -52,6 +52,7 @@ def sipp(
     steps_per_cell: int = 1,
     max_expansions: int = MAX_EXPANSIONS,
     wait_early: bool = True,
+    can_wait: Optional[Sequence[bool]] = None,
 ) -> Optional[TimedPath]:
     """Earliest-arrival path of one train around the reservations of others, or None.
 
@@ -64,7 +65,9 @@ def sipp(
     :param steps_per_cell: timesteps the train needs to cross one cell (1 at speed 1): the shortest stay in a cell.
     :param max_expansions: give up (return None) after this many expanded nodes.
     :param wait_early: move the path's waits as early as possible, off the map where it can
-        (:func:`delay_waits`); same route and arrival.
+        (:func:`move_waits_early`); same route and arrival.
+    :param can_wait: ``can_wait[s]``: a train may stop in state ``s`` (None: everywhere). A decision-level
+        simulator holds trains only at decision points, so plans for it may wait only there (and off the map).
     :return: the path with the earliest arrival (ties: first found), or None if the target cannot be reached by
         ``deadline`` without conflict.
     """
@@ -127,7 +130,7 @@ def sipp(
             continue  # superseded by an earlier arrival in the same safe interval
         if h[s] == 0:
             path = _reconstruct(nid, n_s, n_t, n_par, from_off_map=not start.on_map)
-            return delay_waits(path, reservations, k) if wait_early else path
+            return move_waits_early(path, reservations, k, can_wait) if wait_early else path
         expansions += 1
         if expansions > max_expansions:
             return None
@@ -135,20 +138,21 @@ def sipp(
         t_min = t + k
         if n_par[nid] < 0 and start.on_map:
             t_min = max(t_min, start.first_move)
-        c = s >> 2
+        # Latest time the train may stand in the next cell: while its cell is free, or at once if it cannot stop.
+        t_max = hi if can_wait is None or can_wait[s] else min(hi, t_min)
         for s2 in successors[s]:
             h2 = h[s2]
             if h2 >= INF_TIME:
                 continue
             c2 = s2 >> 2
             h2k = h2 * k
-            # The train may stand in c2 from tau with t_min <= tau <= hi (it holds c until tau, so tau <= hi) and
-            # tau inside a safe interval of c2 with room for at least one timestep there.
+            # The train may stand in c2 from tau with t_min <= tau <= t_max (it holds c until tau, so tau <= hi)
+            # and tau inside a safe interval of c2 with room for at least one timestep there.
             for lo2, hi2, nf2 in safe(c2):
-                if lo2 > hi:
+                if lo2 > t_max:
                     break
                 tau = t_min if t_min > lo2 else lo2
-                if tau > hi or tau >= hi2:
+                if tau > t_max or tau >= hi2:
                     continue
                 if tau + h2k > deadline:
                     break
@@ -169,7 +173,9 @@ def sipp(
     return None
 
 
-def delay_waits(path: TimedPath, reservations: ReservationTable, steps_per_cell: int = 1) -> TimedPath:
+def move_waits_early(
+    path: TimedPath, reservations: ReservationTable, steps_per_cell: int = 1, can_wait: Optional[Sequence[bool]] = None
+) -> TimedPath:
     """The same route and arrival with every wait moved as early in the path as the reservations allow.
 
     SIPP returns *an* earliest-arrival path, which often enters the map at once and then waits on it (at a
@@ -180,12 +186,13 @@ def delay_waits(path: TimedPath, reservations: ReservationTable, steps_per_cell:
 
     :param path: a conflict-free path for ``reservations`` (not modified).
     :param steps_per_cell: the train's shortest stay in a cell.
+    :param can_wait: states where the train may stop (None: all); a wait never moves into another state.
     """
     times = list(path.times)
     cells = [s >> 2 for s in path.states]
     for k in range(len(times) - 2, 0, -1):
         latest = times[k + 1] - steps_per_cell
-        if latest <= times[k]:
+        if latest <= times[k] or (can_wait is not None and not can_wait[path.states[k - 1]]):
             continue
         iv = reservations.interval_at(cells[k - 1], times[k - 1])
         if iv is None:
