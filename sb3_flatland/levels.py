@@ -135,6 +135,23 @@ def check_seed(seed: object) -> int:
     return int(seed)
 
 
+def release_flatland_caches() -> None:
+    """Clear the ``functools.lru_cache`` s on Flatland's env and rail methods.
+
+    Those caches are keyed by ``self``, so each one keeps every env (or rail) it has seen alive, with
+    its ~8 MB of pre-drawn malfunction numbers: a process that builds env after env (training, long
+    evaluations) grows by ~10 MB per episode. Clearing them only costs recomputation.
+    """
+    from flatland.core.transition_map import GridTransitionMap
+    from flatland.envs.rail_env import AbstractRailEnv
+    from flatland.envs.rail_grid_transition_map import RailGridTransitionMap
+
+    for cls in (AbstractRailEnv, RailEnv, GridTransitionMap, RailGridTransitionMap):
+        for attr in vars(cls).values():
+            if hasattr(attr, "cache_clear"):
+                attr.cache_clear()
+
+
 def make_env(level: LevelLike, seed: int, obs_builder: ObservationBuilder | None = None) -> RailEnv:
     """Build and reset the RailEnv of ``level`` with ``seed``.
 
@@ -147,6 +164,7 @@ def make_env(level: LevelLike, seed: int, obs_builder: ObservationBuilder | None
     """
     lvl = get_level(level)
     seed = check_seed(seed)
+    release_flatland_caches()
     interval = lvl.malfunction_interval if lvl.malfunction_interval > 0 else sys.maxsize
     lo, hi = lvl.malfunction_duration
     env = RailEnv(

@@ -243,3 +243,17 @@ def test_policy_controller_batches_one_forward_pass_per_timestep(tmp_path):
         sim.step(hc.act(sim, pending))
     assert len(calls) == n_routing_steps and max(calls) >= 1
     assert ctrl is not None
+
+
+def test_finished_episodes_are_freed():
+    """Flatland's method caches would keep every env alive (~10 MB each); make_env releases them."""
+    import gc
+    import weakref
+
+    env = RoutingView(level=0)
+    env.reset(seed=0)
+    first = weakref.ref(env.sim.env)
+    for s in range(1, 4):
+        env.reset(seed=s)
+    gc.collect()
+    assert first() is None
