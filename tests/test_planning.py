@@ -15,6 +15,7 @@ from typing import Optional
 
 import numpy as np
 import pytest
+from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
 from sb3_flatland.evaluation import run_episode
@@ -422,10 +423,10 @@ def test_controller_attached_mid_episode_replans_from_the_current_state():
     from sb3_flatland.controllers import make_controller
 
     sim = Simulator.from_level(2, 1, skip_steps=False)
-    greedy = make_controller("dla")
-    greedy.reset(sim)
+    dla = make_controller("dla")
+    dla.reset(sim)
     for _ in range(15):
-        sim.step_raw(greedy.flatland_actions(sim))
+        sim.step_raw(dla.flatland_actions(sim))
     assert (sim.positions >= 0).any()
     ctrl = PrioritisedPlanningController(lns_time_s=0)
     acts = ctrl.flatland_actions(sim)  # first call: plans from where the trains stand
@@ -433,7 +434,7 @@ def test_controller_attached_mid_episode_replans_from_the_current_state():
     assert ctrl.stats["full_replans"] == 1 and find_conflicts(ctrl.paths, blocked) == []
     on_map = np.flatnonzero(sim.positions >= 0).tolist()
     assert all(ctrl.paths[h] is not None and ctrl.paths[h].states[0] == sim.positions[h] for h in on_map if h not in ctrl.parked)
-    assert set(acts) == {h for h in range(sim.n_trains) if sim.train_states[h] != 6}
+    assert set(acts) == {h for h in range(sim.n_trains) if sim.train_states[h] != TrainState.DONE}
     while not sim.done:
         sim.step_raw(ctrl.flatland_actions(sim))
     assert ctrl.stats["full_replans"] == 1

@@ -34,7 +34,7 @@ from sb3_flatland.controllers.base import FlatlandController
 from sb3_flatland.planning.lns import improve_lns
 from sb3_flatland.planning.mcp import MCPSchedule, project
 from sb3_flatland.planning.orderings import check_ordering, priority_order
-from sb3_flatland.planning.paths import INF_TIME, TimedPath
+from sb3_flatland.planning.paths import TimedPath
 from sb3_flatland.planning.prioritised import plan_with_search
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.replanning import replan_after_malfunction, replan_from_state

@@ -32,7 +32,9 @@ class TimedPath:
 
     def __post_init__(self) -> None:
         if len(self.states) != len(self.times) or not self.states:
-            raise ValueError(f"a timed path needs as many times as states (>= 1); got {len(self.states)} states, {len(self.times)} times")
+            raise ValueError(
+                f"a timed path needs as many times as states (>= 1); got {len(self.states)} states, {len(self.times)} times"
+            )
 
     def __len__(self) -> int:
         return len(self.states)
