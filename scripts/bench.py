@@ -9,7 +9,8 @@ On one level-4 instance (80 trains):
 2. snapshot + restore against one raw step. Target: <= 1x.
 3. building the observations of every pending train of a timestep (MAPF for routing, MADS for
    dispatch decisions) against one raw step. Target: <= 2x.
-4. routing-view decisions per second with a random masked policy (absolute, for orientation).
+4. prioritised planning time of the instance (default 0.3 s LNS, and without LNS).
+5. routing-view decisions per second with a random masked policy (absolute, for orientation).
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -148,6 +149,25 @@ def bench_observations(level: int, seed: int) -> tuple[float, float]:
     return statistics.mean(obs_t), statistics.mean(step_t)
 
 
+def bench_pp_planning(level: int, seeds: range) -> tuple[float, float, float]:
+    """(mean planning time with the default LNS, without LNS, one raw step) in s, over ``seeds`` of ``level``."""
+    from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
+
+    with_lns, without, steps = [], [], []
+    for seed in seeds:
+        for lns, out in ((None, with_lns), (0.0, without)):
+            ctrl = PrioritisedPlanningController() if lns is None else PrioritisedPlanningController(lns_time_s=lns)
+            sim = Simulator(make_env(level, seed), skip_steps=False)
+            t0 = time.perf_counter()
+            ctrl.reset(sim)
+            out.append(time.perf_counter() - t0)
+        actions = sim.auto_actions()
+        t0 = time.perf_counter()
+        sim.env.step(actions)
+        steps.append(time.perf_counter() - t0)
+    return statistics.mean(with_lns), statistics.mean(without), statistics.mean(steps)
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -176,6 +196,8 @@ def main() -> int:
     obs_t, raw_t = bench_observations(args.level, args.seed)
     print(f"observations of all pending trains {obs_t * 1e3:.2f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
     print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 2.0)")
+    pp_t, pp0_t, step_t = bench_pp_planning(args.level, range(args.seed, args.seed + 5))
+    print(f"prioritised planning of a level-{args.level} instance (5 seeds): {pp_t:.3f} s with LNS, {pp0_t:.3f} s without")
     rate = bench_routing_view(args.level, args.seed, decisions=2000)
     print(f"routing view, random masked policy: {rate:.0f} decisions/s at level {args.level}")
     return 0

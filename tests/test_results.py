@@ -1,0 +1,40 @@
+"""The committed results reproduce from the committed code and checkpoint (a sample of their rows)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from sb3_flatland.evaluation import evaluate_episode, read_records
+
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+METRICS = ("success_rate", "deadlock_rate", "cancelled_rate", "arrival_delay", "normalized_reward", "n_decisions")
+
+
+def _row(rows, controller, level, seed):
+    (row,) = [r for r in rows if r["controller"] == controller and r["level"] == str(level) and r["seed"] == seed]
+    return row
+
+
+def _same(a, b):
+    return (math.isnan(a) and math.isnan(b)) or a == b
+
+
+@pytest.mark.parametrize("controller, level, seed", [("greedy", 0, 0), ("conflict_aware", 2, 5), ("dla", 1, 3), ("greedy", 4, 7)])
+def test_baseline_rows_reproduce(controller, level, seed):
+    row = _row(read_records(RESULTS / "baselines.csv"), controller, level, seed)
+    m = evaluate_episode(controller, level, seed).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
+@pytest.mark.parametrize("seed", [0, 13])
+def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed):
+    rows = read_records(RESULTS / "routing_level1" / "evaluation.csv")
+    (trained,) = {r["controller"] for r in rows if r["controller"] != "greedy+greedy"}
+    row = _row(rows, trained, 1, seed)
+    m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
