@@ -90,3 +90,10 @@ def test_shipped_configs_load_for_every_view(conf):
     for view in ("routing", "dispatch", "monolithic"):
         hp = load_hyperparams(ROOT / "zoo_configs" / conf, view, algo)
         assert hp.n_timesteps > 0 and hp.n_envs >= 1
+
+
+def test_ppo_without_masks_runs(tmp_path, tiny_conf):
+    res = run("--algo", "ppo", "--view", "routing", "--level", "0", "--timesteps", "128", "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert (tmp_path / "ppo" / "routing_1" / "evaluation.md").exists()
