@@ -9,12 +9,14 @@ Use them through ``policy_kwargs``::
 from sb3_flatland.nets.common import ACTIVATIONS, InvalidNetConfigError, get_activation, masked_mean, mlp
 from sb3_flatland.nets.mads import MadsExtractor
 from sb3_flatland.nets.mapf import MapfExtractor
+from sb3_flatland.nets.tree_lstm import TreeLSTMExtractor
 
 __all__ = [
     "ACTIVATIONS",
     "InvalidNetConfigError",
     "MadsExtractor",
     "MapfExtractor",
+    "TreeLSTMExtractor",
     "get_activation",
     "masked_mean",
     "mlp",

@@ -39,12 +39,12 @@ def algo_class(algo: str):
 
 
 def extractor_class(name: str):
-    """Feature extractor by short name: ``mads``, ``mapf``, ``flatten`` (SB3's default)."""
+    """Feature extractor by short name: ``mads``, ``mapf``, ``tree_lstm``, ``flatten`` (SB3's default)."""
     from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    from sb3_flatland.nets import MadsExtractor, MapfExtractor
+    from sb3_flatland.nets import MadsExtractor, MapfExtractor, TreeLSTMExtractor
 
-    table = {"mads": MadsExtractor, "mapf": MapfExtractor, "flatten": FlattenExtractor}
+    table = {"mads": MadsExtractor, "mapf": MapfExtractor, "tree_lstm": TreeLSTMExtractor, "flatten": FlattenExtractor}
     try:
         return table[name]
     except KeyError:
