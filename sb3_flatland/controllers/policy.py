@@ -121,16 +121,14 @@ class PolicyController(Controller):
             actions, _ = self.model.predict(obs, deterministic=self.deterministic, action_masks=masks)
         else:
             actions, _ = self.model.predict(obs, deterministic=self.deterministic)
+        from sb3_flatland.sim.monolithic_actions import to_decision_action
+
         actions = np.asarray(actions).reshape(-1)
         out = {}
         for d, a, m in zip(decisions, actions.tolist(), masks):
             if not m[a]:  # only an unmasked algorithm (PPO) can pick these: fall back like the view does
                 a = int(np.flatnonzero(m)[0])
-            if self.view == "monolithic":
-                from sb3_flatland.sim.monolithic_actions import to_decision_action
-
-                a = to_decision_action(sim, d, a)
-            out[d.handle] = int(a)
+            out[d.handle] = int(to_decision_action(sim, d, a) if self.view == "monolithic" else a)
         return out
 
 

@@ -64,7 +64,7 @@ class DecisionView(gym.Env):
         if masked_action not in ("raise", "default"):
             raise ValueError(f"masked_action={masked_action!r} must be 'raise' or 'default'")
         self.masked_action = masked_action
-        self.reward_config = RewardConfig.from_dict(reward) if not isinstance(reward, RewardConfig) else reward
+        self.reward_config = RewardConfig.from_dict(reward)
         self.partner: Optional[Controller] = None
         if self.partner_kind is not None:
             self.partner = resolve_partner(partner if partner is not None else self.default_partner, self.partner_kind)

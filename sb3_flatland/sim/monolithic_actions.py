@@ -52,11 +52,10 @@ def to_decision_action(sim: Simulator, decision: Decision, action: int) -> int:
 
     :raises InvalidActionError: if ``action`` is masked (see :func:`flatland_mask`).
     """
-    if not flatland_mask(sim, decision)[int(action)] if 0 <= int(action) < N_FLATLAND_ACTIONS else True:
-        raise InvalidActionError(
-            f"train {decision.handle}: Flatland action {action!r} is not allowed; mask={flatland_mask(sim, decision).astype(int).tolist()}"
-        )
+    mask = flatland_mask(sim, decision)
     action = int(action)
+    if not (0 <= action < N_FLATLAND_ACTIONS and mask[action]):
+        raise InvalidActionError(f"train {decision.handle}: Flatland action {action!r} is not allowed; mask={mask.astype(int).tolist()}")
     if decision.kind == DecisionKind.DISPATCH:
         return int(DispatchAction.DISPATCH if action == _FORWARD else DispatchAction.WAIT)
     if action == _STOP:
