@@ -121,6 +121,18 @@ def _cpu_count() -> int:
     return os.cpu_count() or 1
 
 
+def save_figure(fig, path: Path | str) -> Path:
+    """Lay out ``fig``, write it as a PNG to ``path`` (parents created) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> Path:
     """The paper's results figure: the four metrics per level, 95% CI error bars, one colour per controller."""
     import matplotlib
@@ -154,9 +166,4 @@ def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> 
     axes[0].legend(fontsize=8, loc="upper right")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

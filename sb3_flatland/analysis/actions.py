@@ -21,7 +21,7 @@ import numpy as np
 from flatland.envs.rail_env_action import RailEnvActions
 
 from sb3_flatland.levels import LevelLike, check_seed, get_level
-from sb3_flatland.reporting import bootstrap_ci
+from sb3_flatland.reporting import bootstrap_ci, save_figure
 
 ACTION_NAMES = [a.name for a in sorted(RailEnvActions, key=lambda a: a.value)][:5]
 CLASSES = ("off_map", "on_map")
@@ -184,9 +184,4 @@ def plot(dist: ActionDistribution, path: Path | str) -> Path:
         ax.set_title(f"{cls.replace('_', '-').upper()} actions ({int(dist.totals[i].sum())})")
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"Monolithic action distribution, level {dist.level}, policy {dist.policy}, {len(dist.seeds)} episodes")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -22,7 +22,7 @@ import numpy as np
 from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.levels import Level, LevelLike, check_seed, get_level, make_env
-from sb3_flatland.reporting import bootstrap_ci
+from sb3_flatland.reporting import bootstrap_ci, save_figure
 
 #: The two profiles compared: the level as is (all trains speed 1) and the fractional profile.
 PROFILES = ("constant", "fractional")
@@ -255,12 +255,7 @@ def plot(result: SpeedImpact, path: Path | str) -> Path:
     ax.set_ylim(0, n * 1.05)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_curves_csv(result: SpeedImpact, path: Path | str) -> Path:
