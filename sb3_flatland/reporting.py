@@ -121,6 +121,21 @@ def _cpu_count() -> int:
     return os.cpu_count() or 1
 
 
+def write_report(rows: Sequence[dict], prefix: Path | str, heading: str, intro: str, command: str, figure_title: str) -> str:
+    """Summarise ``rows`` into ``PREFIX.md`` (heading, intro, table, provenance) and ``PREFIX.png``.
+
+    :return: the markdown table.
+    """
+    prefix = Path(prefix)
+    summary = summarize(rows)
+    table = markdown_table(summary)
+    prefix.with_suffix(".md").write_text(
+        f"# {heading}\n\n{intro}\n\n{table}\n\n{provenance(command, [r.get('git_rev', '') for r in rows])}\n"
+    )
+    plot_summary(summary, prefix.with_suffix(".png"), title=figure_title)
+    return table
+
+
 def save_figure(fig, path: Path | str) -> Path:
     """Lay out ``fig``, write it as a PNG to ``path`` (parents created) and close it."""
     import matplotlib.pyplot as plt

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
 
     from sb3_flatland.evaluation import evaluate
-    from sb3_flatland.reporting import markdown_table, plot_summary, provenance, summarize
+    from sb3_flatland.reporting import write_report
 
     out = Path(args.out)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
@@ -73,15 +73,14 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     wanted = {(c, str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
-    summary = summarize(rows)
-    table = markdown_table(summary)
     command = "python " + " ".join([os.path.relpath(sys.argv[0])] + (argv if argv is not None else sys.argv[1:]))
-    out.with_suffix(".md").write_text(
-        f"# Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, "
-        f"seeds {seeds.start}-{seeds.stop - 1}\n\nMean over episodes with 95% bootstrap confidence interval.\n\n"
-        f"{table}\n\n{provenance(command, [r.get('git_rev', '') for r in rows])}\n"
+    table = write_report(
+        rows, out,
+        heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}",
+        intro="Mean over episodes with 95% bootstrap confidence interval.",
+        command=command,
+        figure_title=f"Mean over {args.seeds} seeds per level (95% CI)",
     )
-    plot_summary(summary, out.with_suffix(".png"), title=f"Mean over {args.seeds} seeds per level (95% CI)")
     print(table)
     print(f"\nwrote {out.with_suffix('.csv')}, {out.with_suffix('.md')}, {out.with_suffix('.png')}")
 

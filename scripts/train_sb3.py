@@ -96,7 +96,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.envs import VIEW_CLASSES
     from sb3_flatland.evaluation import evaluate
     from sb3_flatland.levels import get_level
-    from sb3_flatland.reporting import markdown_table, plot_summary, provenance, summarize
+    from sb3_flatland.reporting import write_report
     from sb3_flatland.training.sb3 import (
         VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, dump_config, load_hyperparams, next_run_dir,
     )
@@ -173,15 +173,13 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     seeds = range(args.eval_seeds)
     rows = evaluate(specs, [level], seeds, run_dir / "evaluation.csv", workers=args.eval_workers, progress=not args.no_progress)
     rows = [r for r in rows if r["controller"] in specs and r["seed"] < args.eval_seeds]
-    summary = summarize(rows)
-    table = markdown_table(summary)
-    cmd = "python scripts/train_sb3.py " + " ".join(shlex.quote(a) for a in argv_used)
-    (run_dir / "evaluation.md").write_text(
-        f"# {args.algo} {args.view} view, level {level.name}: evaluation on seeds 0-{args.eval_seeds - 1}\n\n"
-        f"Trained for {model.num_timesteps} decisions ({wall:.0f} s wall time this session, {n_envs} envs).\n\n"
-        f"{table}\n\n{provenance(cmd, [r.get('git_rev', '') for r in rows])}\n"
+    table = write_report(
+        rows, run_dir / "evaluation",
+        heading=f"{args.algo} {args.view} view, level {level.name}: evaluation on seeds 0-{args.eval_seeds - 1}",
+        intro=f"Trained for {model.num_timesteps} decisions ({wall:.0f} s wall time this session, {n_envs} envs).",
+        command="python scripts/train_sb3.py " + " ".join(shlex.quote(a) for a in argv_used),
+        figure_title=f"{args.view} view, level {level.name}",
     )
-    plot_summary(summary, run_dir / "evaluation.png", title=f"{args.view} view, level {level.name}")
     print(table)
     return 0
 
