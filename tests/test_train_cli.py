@@ -97,3 +97,19 @@ def test_ppo_without_masks_runs(tmp_path, tiny_conf):
               "--log-root", str(tmp_path), "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
     assert res.returncode == 0, res.stderr[-2000:]
     assert (tmp_path / "ppo" / "routing_1" / "evaluation.md").exists()
+
+
+def test_tree_lstm_config_builds_a_tree_lstm_policy_on_the_monolithic_view():
+    from sb3_flatland.envs.monolithic import MonolithicView
+    from sb3_flatland.nets.tree_lstm import TreeLSTMExtractor
+    from sb3_flatland.training.sb3 import algo_class, apply_action_prior, load_hyperparams
+
+    hp = load_hyperparams(ROOT / "zoo_configs" / "maskable_ppo_tree_lstm.yml", "monolithic", "maskable_ppo")
+    env = MonolithicView(level="0", **hp.env_kwargs)
+    model = algo_class("maskable_ppo")(hp.policy, env, seed=0, device="cpu", **hp.algo_kwargs)
+    bias_before = model.policy.action_net.bias.detach().clone()
+    apply_action_prior(model, hp.action_prior)
+    assert isinstance(model.policy.features_extractor, TreeLSTMExtractor)
+    # The prior lands on MOVE_FORWARD (index 2) only.
+    delta = (model.policy.action_net.bias.detach() - bias_before).tolist()
+    assert delta == pytest.approx([0.0, 0.0, 1.0, 0.0, 0.0])

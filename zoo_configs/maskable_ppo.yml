@@ -29,9 +29,11 @@ routing:
     net_arch: [128, 128]
 
 dispatch:
-  n_timesteps: 20000
+  n_timesteps: 30000
   n_envs: 2
   policy: MultiInputPolicy
+  # Same objective as the routing agent it is trained with (hierarchical baseline).
+  env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 512
   batch_size: 128
   n_epochs: 5
@@ -50,6 +52,11 @@ monolithic:
   n_timesteps: 50000
   n_envs: 2
   policy: MlpPolicy
+  # Without these the first run (arrival 1, no prior) learned never to dispatch: a fresh policy
+  # stops or turns off its path at random, its departures deadlock, and waiting off-map scores
+  # better. Favour MOVE_FORWARD (dispatch off the map, straight on) and pay an arrival double.
+  action_prior: [0.0, 0.0, 1.0, 0.0, 0.0]
+  env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 1024
   batch_size: 256
   n_epochs: 5

@@ -1,0 +1,24 @@
+# TreeLSTM baseline (Jiang et al. 2022): MaskablePPO on the monolithic view with a child-sum
+# TreeLSTM features extractor over the train's depth-2 tree (sb3_flatland/nets/tree_lstm.py).
+# Same budget, reward and action prior as the MLP monolithic agent in maskable_ppo.yml, so the two
+# rows differ only in the network. Non-algorithm keys: see maskable_ppo.yml.
+
+monolithic:
+  n_timesteps: 50000
+  n_envs: 2
+  policy: MlpPolicy
+  action_prior: [0.0, 0.0, 1.0, 0.0, 0.0]
+  env_kwargs: {reward: {arrival: 2.0}}
+  n_steps: 1024
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.995
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  ent_coef: 0.01
+  eval_freq: 10000
+  checkpoint_freq: 10000
+  policy_kwargs:
+    features_extractor: tree_lstm
+    features_extractor_kwargs: {hidden_dim: 64, net_arch: [128]}
+    net_arch: [64]
