@@ -81,6 +81,26 @@ def markdown_table(summary: Sequence[dict], metrics: Sequence[str] = tuple(SUMMA
     return "\n".join(lines)
 
 
+def pivot_table(summary: Sequence[dict], metric: str = "success_rate") -> str:
+    """Markdown table of one metric: one row per controller, one column per level, cells ``mean [95% CI]``.
+
+    Controllers keep their order of first appearance in ``summary``; a (controller, level) pair with
+    no episodes is ``–``.
+    """
+    controllers = list(dict.fromkeys(r["controller"] for r in summary))
+    levels = sorted(dict.fromkeys(r["level"] for r in summary), key=_level_key)
+    cell = {(r["controller"], r["level"]): r for r in summary}
+    digits = 1 if metric == "arrival_delay" else 2
+    lines = ["| controller | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---|" + "---|" * len(levels)]
+    for c in controllers:
+        cells = [
+            _fmt(r[f"{metric}_mean"], r[f"{metric}_lo"], r[f"{metric}_hi"], digits) if (r := cell.get((c, lv))) else "–"
+            for lv in levels
+        ]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def provenance(command: Sequence[str] | str, revisions: Sequence[str] = ()) -> str:
     """Markdown lines naming the command, git revision(s) and machine that produced a result.
 

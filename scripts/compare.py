@@ -1,0 +1,93 @@
+#!/usr/bin/env python
+"""One comparison of every method: per-episode records of several evaluations side by side.
+
+Example::
+
+    python scripts/compare.py --records results/baselines.csv results/pp.csv results/learned_baselines.csv \\
+        --label "greedy+results/routing_level1/best_model.zip=greedy + routing agent" --out results/comparison
+
+Reads the CSVs written by ``scripts/evaluate.py`` (nothing is re-run) and writes ``OUT.md`` (one
+table per metric: controllers x levels, mean and 95% bootstrap CI, then the git revisions of every
+row) and ``OUT.png`` (the paper's results figure with every controller). ``--controllers`` picks
+and orders the controllers (default: all, in the order they appear); ``--label SPEC=NAME`` renames one.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sb3_flatland.cli import ArgumentParser, fail  # noqa: E402
+
+
+def _span(counts) -> str:
+    lo, hi = min(counts), max(counts)
+    return str(lo) if lo == hi else f"{lo}-{hi}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = ArgumentParser(prog="compare.py", description="Side-by-side table and figure of several evaluations.")
+    parser.add_argument("--records", nargs="+", required=True, help="per-episode CSVs written by scripts/evaluate.py")
+    parser.add_argument("--controllers", nargs="+", help="controller specs to show, in this order (default: all)")
+    parser.add_argument("--label", action="append", default=[], metavar="SPEC=NAME", help="display name of a controller (repeatable)")
+    parser.add_argument("--out", default="results/comparison", help="output prefix: writes OUT.md and OUT.png")
+    args = parser.parse_args(argv)
+
+    from sb3_flatland.evaluation import read_records
+    from sb3_flatland.reporting import SUMMARY_METRICS, pivot_table, plot_summary, provenance, summarize
+
+    labels = {}
+    for item in args.label:
+        spec, sep, name = item.partition("=")
+        if not sep or not spec or not name:
+            fail(parser.prog, f"--label {item!r} must be SPEC=NAME")
+        labels[spec] = name
+    rows, source = [], {}
+    for path in args.records:
+        if not Path(path).is_file():
+            fail(parser.prog, f"records file {path!r} does not exist")
+        for r in read_records(Path(path)):
+            key = (r["controller"], str(r["level"]), r["seed"])
+            if key in source and source[key] != path:
+                fail(parser.prog, f"controller {key[0]!r}, level {key[1]}, seed {key[2]} is in both {source[key]} and {path}")
+            source[key] = path
+            rows.append(r)
+    found = list(dict.fromkeys(r["controller"] for r in rows))
+    wanted = args.controllers or found
+    missing = [c for c in wanted if c not in found]
+    if missing:
+        fail(parser.prog, f"no records for {', '.join(map(repr, missing))}; found: {', '.join(found)}")
+    unknown_labels = sorted(set(labels) - set(wanted))
+    if unknown_labels:
+        fail(parser.prog, f"--label names controllers that are not shown: {', '.join(unknown_labels)}")
+    order = {c: i for i, c in enumerate(wanted)}
+    rows = sorted((r for r in rows if r["controller"] in order), key=lambda r: order[r["controller"]])
+    summary = summarize(rows)
+    for s in summary:
+        s["controller"] = labels.get(s["controller"], s["controller"])
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    command = "python scripts/compare.py " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    episodes = {(s["controller"], s["level"]): s["n"] for s in summary}
+    sections = [f"# Comparison of {len(wanted)} controllers\n",
+                "Mean over episodes with 95% bootstrap confidence interval; "
+                f"{_span(episodes.values())} episodes per cell. Records: "
+                + ", ".join(f"`{p}`" for p in args.records) + ".\n"]
+    if labels:
+        sections.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
+    for metric, title in SUMMARY_METRICS.items():
+        sections.append(f"## {title}\n\n{pivot_table(summary, metric)}\n")
+    sections.append(provenance(command, [r.get("git_rev", "") for r in rows]) + "\n")
+    out.with_suffix(".md").write_text("\n".join(sections))
+    plot_summary(summary, out.with_suffix(".png"), title="all controllers")
+    print(pivot_table(summary, "success_rate"))
+    print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.png')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

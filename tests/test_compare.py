@@ -1,0 +1,84 @@
+"""scripts/compare.py and reporting.pivot_table: several record files in one table; bad input exits 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sb3_flatland.evaluation import evaluate, read_records
+from sb3_flatland.levels import get_level
+from sb3_flatland.reporting import pivot_table, summarize
+
+ROOT = Path(__file__).resolve().parent.parent
+COMPARE = ROOT / "scripts" / "compare.py"
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(COMPARE), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    d = tmp_path_factory.mktemp("records")
+    level = get_level(0)
+    evaluate(["greedy"], [level], range(2), d / "a.csv", workers=1, progress=False)
+    evaluate(["dla"], [level], range(2), d / "b.csv", workers=1, progress=False)
+    return d / "a.csv", d / "b.csv"
+
+
+def test_pivot_table_has_one_row_per_controller_and_exact_means():
+    rows = [
+        {"controller": "x", "level": "0", "success_rate": 1.0, "deadlock_rate": 0.0},
+        {"controller": "x", "level": "0", "success_rate": 0.5, "deadlock_rate": 0.5},
+        {"controller": "x", "level": "1", "success_rate": 0.25, "deadlock_rate": 0.0},
+        {"controller": "y", "level": "1", "success_rate": 0.0, "deadlock_rate": 1.0},
+    ]
+    table = pivot_table(summarize(rows, metrics=("success_rate", "deadlock_rate")), "success_rate").splitlines()
+    assert table[0] == "| controller | level 0 | level 1 |"
+    assert table[2].startswith("| x | 0.75 [0.50, 1.00] | 0.25 [0.25, 0.25] |")
+    assert table[3] == "| y | – | 0.00 [0.00, 0.00] |"
+
+
+def test_compare_merges_files_orders_and_labels(records, tmp_path):
+    a, b = records
+    out = tmp_path / "cmp"
+    res = run("--records", str(a), str(b), "--controllers", "dla", "greedy", "--label", "dla=Deadlock Avoidance", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    md = out.with_suffix(".md").read_text()
+    success = {r["controller"]: r["success_rate_mean"] for r in summarize(read_records(a) + read_records(b))}
+    section = md.split("## success")[1].split("##")[0]
+    lines = [ln for ln in section.splitlines() if ln.startswith("| ") and "controller" not in ln]
+    assert [ln.split(" | ")[0] for ln in lines] == ["| Deadlock Avoidance", "| greedy"]
+    assert f"{success['dla']:.2f}" in lines[0] and f"{success['greedy']:.2f}" in lines[1]
+    assert "Deadlock Avoidance = `dla`" in md and "git revision" in md
+    assert out.with_suffix(".png").stat().st_size > 10_000
+
+
+def test_duplicate_episode_in_two_files_is_refused(records, tmp_path):
+    a, _ = records
+    copy = tmp_path / "copy.csv"
+    copy.write_text(a.read_text())
+    res = run("--records", str(a), str(copy), "--out", str(tmp_path / "x"))
+    assert res.returncode == 2 and "is in both" in res.stderr
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--label", "greedy"], "must be SPEC=NAME"),
+        (["--controllers", "pp"], "no records for 'pp'"),
+        (["--label", "pp=PP"], "not shown: pp"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(records, tmp_path, extra, needle):
+    res = run("--records", str(records[0]), *extra, "--out", str(tmp_path / "x"))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
+
+
+def test_missing_records_file(tmp_path):
+    res = run("--records", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "x"))
+    assert res.returncode == 2 and "does not exist" in res.stderr
