@@ -80,8 +80,8 @@ def test_observation_shapes_and_dtypes():
     assert obs[0, 0] == 1.0  # row 0 is the deciding train, present
     m = MonolithicView(level=0)
     obs, _ = m.reset(seed=0)
-    assert obs.shape == (N_MONOLITHIC,) == (60,) and obs.dtype == np.float32
-    assert obs[53:].sum() == 1.0  # one-hot train state
+    assert obs.shape == (N_MONOLITHIC,) == (66,) and obs.dtype == np.float32
+    assert obs[53:60].sum() == 1.0  # one-hot train state
 
 
 @pytest.mark.parametrize("view", VIEWS)

@@ -14,22 +14,26 @@ from sb3_flatland.nets import TreeLSTMExtractor
 from sb3_flatland.training.sb3 import extractor_class
 
 PLANNED_EXISTS, ALT_EXISTS = 9, 23
-PLANNED_BRANCH, ALT_BRANCH = list(range(10, 23)), list(range(24, 37))  # non-exists features
+# Non-exists features of each depth-1 node: its tree block and the one-hot of its Flatland action.
+PLANNED_BRANCH, ALT_BRANCH = list(range(10, 23)) + [60, 61, 62], list(range(24, 37)) + [63, 64, 65]
 PLANNED_SUBTREE, ALT_SUBTREE = list(range(37, 45)), list(range(45, 53))  # their depth-2 nodes
 DEPTH2_EXISTS = (37, 41, 45, 49)
 
 
 def space() -> gym.spaces.Box:
-    return gym.spaces.Box(low=-1.0, high=1.0, shape=(60,), dtype=np.float32)
+    return gym.spaces.Box(low=-1.0, high=1.0, shape=(66,), dtype=np.float32)
 
 
 def random_obs(batch: int, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
-    obs = torch.rand(batch, 60, generator=g) * 2 - 1
+    obs = torch.rand(batch, 66, generator=g) * 2 - 1
     for idx in (PLANNED_EXISTS, ALT_EXISTS, *DEPTH2_EXISTS):
         obs[:, idx] = 1.0
     obs[:, 53:] = 0.0
-    obs[torch.arange(batch), 53 + torch.randint(0, 7, (batch,), generator=g)] = 1.0
+    rows = torch.arange(batch)
+    obs[rows, 53 + torch.randint(0, 7, (batch,), generator=g)] = 1.0
+    obs[rows, 60 + torch.randint(0, 3, (batch,), generator=g)] = 1.0  # planned branch: LEFT/FORWARD/RIGHT
+    obs[rows, 63 + torch.randint(0, 3, (batch,), generator=g)] = 1.0  # alternative branch
     return obs
 
 
@@ -38,7 +42,7 @@ def test_default_shapes_and_param_count():
     assert net.features_dim == 128
     assert net(random_obs(5)).shape == (5, 128)
     h = 128
-    expected = (16 + 14 + 4) * 4 * h + 3 * 4 * h + h * 3 * h + h * h
+    expected = (16 + 17 + 4) * 4 * h + 3 * 4 * h + h * 3 * h + h * h
     assert sum(p.numel() for p in net.parameters()) == expected
 
 
@@ -49,9 +53,9 @@ def test_net_arch_sets_features_dim():
     assert isinstance(net.head[-1], torch.nn.Tanh)
 
 
-@pytest.mark.parametrize("shape", [(53,), (61,), (3, 53), (1, 60)])
+@pytest.mark.parametrize("shape", [(53,), (60,), (3, 53), (1, 66)])
 def test_rejects_bad_space_shape(shape):
-    with pytest.raises(InvalidNetConfigError, match=r"\(60,\)"):
+    with pytest.raises(InvalidNetConfigError, match=r"\(66,\)"):
         TreeLSTMExtractor(gym.spaces.Box(low=0, high=1, shape=shape, dtype=np.float32))
 
 
@@ -109,7 +113,7 @@ def test_depth2_children_matter_when_present():
 
 def test_all_missing_is_finite_with_finite_grads():
     net = TreeLSTMExtractor(space(), hidden_dim=16, net_arch=(8,))
-    obs = torch.zeros(4, 60)
+    obs = torch.zeros(4, 66)
     obs[1] = random_obs(1, seed=3)[0]
     obs[1, [PLANNED_EXISTS, ALT_EXISTS, *DEPTH2_EXISTS]] = 0.0
     obs[2, 53 + 6] = 1.0  # an arrived train: all-zero tree, DONE state

@@ -4,11 +4,12 @@ Child-sum TreeLSTM: Tai, Socher & Manning (2015), "Improved Semantic Representat
 Tree-Structured Long Short-Term Memory Networks"; used on Flatland tree observations by Jiang et al.
 (2022), "Multi-agent path finding via tree LSTM".
 
-The tree is read from the monolithic observation (float32 ``[60]``, see
+The tree is read from the monolithic observation (float32 ``[66]``, see
 :mod:`sb3_flatland.observations.monolithic` and :mod:`sb3_flatland.observations.mapf`):
 
 - root: the train, block A (indices 0-8) plus the TrainState one-hot (53-59): 16 features;
-- its two children, the depth-1 branches: planned (9-22) and alternative (23-36), 14 features each;
+- its two children, the depth-1 branches: planned (9-22 and its Flatland action one-hot 60-62) and
+  alternative (23-36 and 63-65), 17 features each;
 - the two children of each depth-1 branch, the depth-2 sub-branches: planned -> planned (37-40) and
   planned -> alternative (41-44) under the planned branch, alternative -> planned (45-48) and
   alternative -> alternative (49-52) under the alternative one, 4 features each.
@@ -26,15 +27,18 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from sb3_flatland.nets.common import InvalidNetConfigError, check_widths, get_activation, mlp
+from sb3_flatland.observations.monolithic import N_MONOLITHIC, N_TURNS
 
-#: Observation length the extractor expects (53 tree features + 7 state one-hot).
-N_OBS = 60
+#: Observation length the extractor expects (53 tree features, 7 state one-hot, 2 x 3 branch actions).
+N_OBS = N_MONOLITHIC
 #: Slices of the observation read by each tree level.
 ROOT_TRAIN = slice(0, 9)
 ROOT_STATE = slice(53, 60)
 DEPTH1 = slice(9, 37)  # 2 nodes x 14
+DEPTH1_TURN = slice(60, 66)  # 2 nodes x 3: the Flatland action that takes each branch
 DEPTH2 = slice(37, 53)  # 4 nodes x 4 (2 per depth-1 node)
-N_ROOT, N_DEPTH1, N_DEPTH2 = 16, 14, 4
+N_BRANCH = 14  # features of a depth-1 branch in the tree block
+N_ROOT, N_DEPTH1, N_DEPTH2 = 16, N_BRANCH + N_TURNS, 4
 
 
 class TreeLSTMExtractor(BaseFeaturesExtractor):
@@ -55,7 +59,7 @@ class TreeLSTMExtractor(BaseFeaturesExtractor):
     children reduce to ``c = i * u``. The root's hidden state (``hidden_dim``) then goes through
     ``net_arch``. The whole batch is processed at once, level by level.
 
-    :param observation_space: ``Box`` of shape ``(60,)`` (the monolithic view's space).
+    :param observation_space: ``Box`` of shape ``(66,)`` (the monolithic view's space).
     :param hidden_dim: TreeLSTM state width.
     :param net_arch: widths of the dense layers after the root state; ``features_dim`` is the last one
         (or ``hidden_dim`` when empty).
@@ -120,13 +124,14 @@ class TreeLSTMExtractor(BaseFeaturesExtractor):
         return h, c
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        """:param observations: ``(B, 60)`` float monolithic observations.
+        """:param observations: ``(B, 66)`` float monolithic observations.
 
         :return: ``(B, features_dim)`` float features.
         """
         batch = observations.shape[0]
         x2 = observations[:, DEPTH2].reshape(batch, 2, 2, N_DEPTH2)  # [depth-1 parent, child]
-        x1 = observations[:, DEPTH1].reshape(batch, 2, N_DEPTH1)
+        x1 = torch.cat([observations[:, DEPTH1].reshape(batch, 2, N_BRANCH),
+                        observations[:, DEPTH1_TURN].reshape(batch, 2, N_TURNS)], dim=-1)
         x0 = torch.cat([observations[:, ROOT_TRAIN], observations[:, ROOT_STATE]], dim=-1)
         h2, c2 = self._cell(self.w_depth2(x2))  # leaves: (B, 2, 2, H)
         h1, c1 = self._cell(self.w_depth1(x1), h2, c2, x2[..., 0] > 0.5)  # (B, 2, H)

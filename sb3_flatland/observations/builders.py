@@ -16,6 +16,7 @@ from sb3_flatland.observations.mads import MadsObservation
 from sb3_flatland.observations.mapf import MapfObservation
 from sb3_flatland.observations.monolithic import monolithic_space, monolithic_vectors
 from sb3_flatland.sim.decisions import Decision
+from sb3_flatland.sim.monolithic_actions import exit_actions
 from sb3_flatland.sim.simulator import Simulator
 
 
@@ -67,7 +68,7 @@ class RoutingObservation(ViewObservation):
 
 
 class MonolithicObservation(ViewObservation):
-    """Monolithic observations (:mod:`sb3_flatland.observations.monolithic`), float32 ``[m, 60]``."""
+    """Monolithic observations (:mod:`sb3_flatland.observations.monolithic`), float32 ``[m, 66]``."""
 
     def __init__(self, sim: Simulator) -> None:
         super().__init__(sim)
@@ -76,7 +77,8 @@ class MonolithicObservation(ViewObservation):
 
     def batch(self, decisions):
         handles = np.array([d.handle for d in decisions], dtype=np.int64)
-        return monolithic_vectors(self.builder.train_vectors(handles), self.sim.train_states[handles])
+        planned, alt = exit_actions(self.sim, handles)
+        return monolithic_vectors(self.builder.train_vectors(handles), self.sim.train_states[handles], planned, alt)
 
 
 def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None) -> ViewObservation:

@@ -22,14 +22,33 @@ _NOOP, _LEFT, _FORWARD, _RIGHT, _STOP = (a.value for a in (
     RailEnvActions.DO_NOTHING, RailEnvActions.MOVE_LEFT, RailEnvActions.MOVE_FORWARD, RailEnvActions.MOVE_RIGHT, RailEnvActions.STOP_MOVING))
 
 
+def exit_actions(sim: Simulator, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Flatland actions of the planned and the alternative exit of each train's current state.
+
+    :param handles: int ``[m]`` train handles.
+    :return: two int64 ``[m]`` arrays: the LEFT/FORWARD/RIGHT value that takes the planned exit
+        (FORWARD where there is no planned successor, -1 off the map) and the one that takes the
+        alternative exit (-1 where there is none or the train is off the map).
+    """
+    handles = np.asarray(handles, dtype=np.int64)
+    pos = sim.positions[handles].astype(np.int64)
+    on = pos >= 0
+    planned = np.full(handles.shape, -1, dtype=np.int64)
+    alt = np.full(handles.shape, -1, dtype=np.int64)
+    t = sim.target_index[handles[on]]
+    planned[on] = sim.planned_next[t, pos[on]]
+    alt[on] = sim.alt_next[t, pos[on]]
+    act = sim.graph.exit_action
+    s = np.maximum(pos, 0)
+    pa = np.where(planned >= 0, act[s, np.maximum(planned, 0) % 4], _FORWARD).astype(np.int64)
+    aa = np.where(alt >= 0, act[s, np.maximum(alt, 0) % 4], -1).astype(np.int64)
+    return np.where(on, pa, -1), np.where(on, aa, -1)
+
+
 def _exit_actions(sim: Simulator, handle: int) -> tuple[int, int]:
-    """(Flatland action of the planned exit, of the alternative exit or -1)."""
-    s = int(sim.positions[handle])
-    planned, alt = sim.next_states(handle)
-    act = sim.graph.exit_action[s]
-    pa = int(act[planned % 4]) if planned >= 0 else _FORWARD
-    aa = int(act[alt % 4]) if alt >= 0 else -1
-    return pa, aa
+    """(Flatland action of the planned exit, of the alternative exit or -1) of one on-map train."""
+    pa, aa = exit_actions(sim, np.array([handle]))
+    return int(pa[0]), int(aa[0])
 
 
 def flatland_mask(sim: Simulator, decision: Decision) -> np.ndarray:
