@@ -112,4 +112,4 @@ def test_tree_lstm_config_builds_a_tree_lstm_policy_on_the_monolithic_view():
     assert isinstance(model.policy.features_extractor, TreeLSTMExtractor)
     # The prior lands on MOVE_FORWARD (index 2) only.
     delta = (model.policy.action_net.bias.detach() - bias_before).tolist()
-    assert delta == pytest.approx([0.0, 0.0, 1.0, 0.0, 0.0])
+    assert delta == pytest.approx([0.0, 0.0, 2.0, 0.0, 0.0])

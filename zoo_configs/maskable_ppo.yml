@@ -37,7 +37,10 @@ dispatch:
   n_steps: 512
   batch_size: 128
   n_epochs: 5
-  gamma: 0.995
+  # Undiscounted: a waiting train is asked every timestep, so a never-dispatched train's cost (paid
+  # at the end) lies hundreds of decisions ahead; with gamma 0.995 it vanished and training drifted
+  # from "dispatch all" (return 0.63 on the validation seeds) to "dispatch none" (-0.45).
+  gamma: 1.0
   gae_lambda: 0.95
   learning_rate: 3.0e-4
   ent_coef: 0.01
@@ -52,18 +55,19 @@ monolithic:
   n_timesteps: 50000
   n_envs: 2
   policy: MlpPolicy
-  # Without these the first run (arrival 1, no prior) learned never to dispatch: a fresh policy
-  # stops or turns off its path at random, its departures deadlock, and waiting off-map scores
-  # better. Favour MOVE_FORWARD (dispatch off the map, straight on) and pay an arrival double.
-  action_prior: [0.0, 0.0, 1.0, 0.0, 0.0]
+  # The first run (arrival 1, no prior, gamma 0.995) learned never to dispatch: a fresh policy
+  # turns off its path at random, its departures deadlock, and a never-dispatched train's cost is
+  # paid at the end, hundreds of decisions later (waiting trains are asked every timestep).
+  # Favour MOVE_FORWARD (dispatch off the map, straight on), pay an arrival double, don't discount.
+  action_prior: [0.0, 0.0, 2.0, 0.0, 0.0]
   env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 1024
   batch_size: 256
-  n_epochs: 5
-  gamma: 0.995
+  n_epochs: 10
+  gamma: 1.0
   gae_lambda: 0.95
-  learning_rate: 3.0e-4
-  ent_coef: 0.01
+  learning_rate: 1.0e-3
+  ent_coef: 0.03
   eval_freq: 10000
   checkpoint_freq: 10000
   policy_kwargs:

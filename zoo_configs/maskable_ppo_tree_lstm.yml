@@ -7,15 +7,15 @@ monolithic:
   n_timesteps: 50000
   n_envs: 2
   policy: MlpPolicy
-  action_prior: [0.0, 0.0, 1.0, 0.0, 0.0]
+  action_prior: [0.0, 0.0, 2.0, 0.0, 0.0]
   env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 1024
   batch_size: 256
-  n_epochs: 5
-  gamma: 0.995
+  n_epochs: 10
+  gamma: 1.0
   gae_lambda: 0.95
-  learning_rate: 3.0e-4
-  ent_coef: 0.01
+  learning_rate: 1.0e-3
+  ent_coef: 0.03
   eval_freq: 10000
   checkpoint_freq: 10000
   policy_kwargs:
