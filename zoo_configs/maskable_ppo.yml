@@ -32,6 +32,10 @@ dispatch:
   n_timesteps: 30000
   n_envs: 2
   policy: MultiInputPolicy
+  # Favour Wait (P(dispatch) ~ 0.18 per timestep at the start): a train that is asked every timestep
+  # and dispatched with probability 1/2 never waits long enough to let an opposing train pass, so
+  # without this prior the policy stayed at "dispatch at once" (greedy) for the whole run.
+  action_prior: [0.0, 1.5]
   # Same objective as the routing agent it is trained with (hierarchical baseline).
   env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 512
