@@ -125,6 +125,25 @@ def read_records(path: Path) -> list[dict]:
     return rows
 
 
+def drop_records(path: Path | str, controller: str) -> int:
+    """Remove ``controller``'s rows from a records CSV (its model changed, so they are stale).
+
+    :return: the number of rows removed (0 if the file does not exist).
+    """
+    path = Path(path)
+    if not path.exists():
+        return 0
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    keep = [r for r in rows if r["controller"] != controller]
+    if len(keep) < len(rows):
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=RECORD_FIELDS)
+            writer.writeheader()
+            writer.writerows(keep)
+    return len(rows) - len(keep)
+
+
 def evaluate(
     controllers: Sequence[ControllerSpec],
     levels: Sequence[LevelLike],

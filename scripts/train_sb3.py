@@ -94,7 +94,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from sb3_flatland.envs import VIEW_CLASSES
-    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.evaluation import drop_records, evaluate
     from sb3_flatland.levels import get_level
     from sb3_flatland.reporting import write_report
     from sb3_flatland.training.sb3 import (
@@ -170,6 +170,9 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         specs = [f"{trained}+{other}", f"greedy+{other}"]
     else:
         specs = [str(trained), "greedy"]
+    if remaining > 0:
+        # Rows of an earlier session of this run describe an older checkpoint; the partner's stay valid.
+        drop_records(run_dir / "evaluation.csv", specs[0])
     seeds = range(args.eval_seeds)
     rows = evaluate(specs, [level], seeds, run_dir / "evaluation.csv", workers=args.eval_workers, progress=not args.no_progress)
     rows = [r for r in rows if r["controller"] in specs and r["seed"] < args.eval_seeds]

@@ -10,7 +10,7 @@ import pytest
 
 from sb3_flatland.controllers import GreedyDispatcher, GreedyRouter, HierarchicalController, make_controller
 from sb3_flatland.errors import InvalidSeedError, UnknownNameError
-from sb3_flatland.evaluation import RECORD_FIELDS, evaluate, evaluate_episode, make_simulator, read_records, run_episode
+from sb3_flatland.evaluation import RECORD_FIELDS, drop_records, evaluate, evaluate_episode, make_simulator, read_records, run_episode
 from sb3_flatland.reporting import bootstrap_ci, markdown_table, plot_summary, summarize
 
 
@@ -51,6 +51,18 @@ def test_evaluate_writes_each_episode_and_resumes(tmp_path):
     rows = evaluate(["greedy"], [0], range(3), out, progress=False)
     assert sorted(r["seed"] for r in rows) == [0, 1, 2]
     assert len(read_records(out)) == 3
+
+
+def test_drop_records_removes_one_controller(tmp_path):
+    out = tmp_path / "ev.csv"
+    evaluate(["greedy", "random"], [0], range(2), out, progress=False)
+    assert drop_records(out, "random") == 2
+    assert [(r["controller"], r["seed"]) for r in read_records(out)] == [("greedy", 0), ("greedy", 1)]
+    with out.open() as f:
+        assert next(csv.reader(f)) == RECORD_FIELDS
+    assert drop_records(out, "random") == 0 and drop_records(tmp_path / "none.csv", "greedy") == 0
+    # The dropped episodes are evaluated again by the next run.
+    assert len(evaluate(["greedy", "random"], [0], range(2), out, progress=False)) == 4
 
 
 def test_evaluate_with_workers_matches_serial(tmp_path):

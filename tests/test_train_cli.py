@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from sb3_flatland.evaluation import read_records
+
 ROOT = Path(__file__).resolve().parent.parent
 TRAIN = ROOT / "scripts" / "train_sb3.py"
 
@@ -44,6 +46,10 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     res = run("--resume", str(run_dir), "--timesteps", "384", "--eval-seeds", "2", "--eval-workers", "1", "--no-progress")
     assert res.returncode == 0, res.stderr[-2000:]
     assert "resuming" in res.stdout
+    # The trained model changed, so its evaluation rows were redone (now after the kept partner rows).
+    records = read_records(run_dir / "evaluation.csv")
+    trained = f"greedy+{run_dir / 'best_model.zip'}"
+    assert [(r["controller"], r["seed"]) for r in records] == [("greedy+greedy", 0), ("greedy+greedy", 1), (trained, 0), (trained, 1)]
     assert len((run_dir / "command.txt").read_text().strip().splitlines()) == 2
     assert not (tmp_path / "maskable_ppo" / "routing_2").exists()
 
