@@ -99,6 +99,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.reporting import write_report
     from sb3_flatland.training.sb3 import (
         VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, dump_config, load_hyperparams, next_run_dir,
+        restore_eval_history,
     )
 
     warnings.filterwarnings("ignore", category=UserWarning)
@@ -148,6 +149,8 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
 
         callbacks.append(EvalCallback(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=eval_every,
                                       best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True))
+    if resume_ckpt is not None:
+        restore_eval_history(callbacks[-1], run_dir)
     remaining = total - model.num_timesteps
     start = time.perf_counter()
     if remaining > 0:

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -42,10 +43,16 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     md = (run_dir / "evaluation.md").read_text()
     assert "greedy+greedy" in md and f"greedy+{run_dir / 'best_model.zip'}" in md
     assert yaml.safe_load((run_dir / "config.yml").read_text())["args"]["view"] == "routing"
+    with np.load(run_dir / "evaluations.npz") as log:
+        first_evals = log["timesteps"].tolist()
+    assert first_evals
     # Resume the same run to a larger budget: the folder is reused and training continues.
     res = run("--resume", str(run_dir), "--timesteps", "384", "--eval-seeds", "2", "--eval-workers", "1", "--no-progress")
     assert res.returncode == 0, res.stderr[-2000:]
     assert "resuming" in res.stdout
+    # The validation curve goes on from the first session's evaluations.
+    with np.load(run_dir / "evaluations.npz") as log:
+        assert log["timesteps"].tolist()[: len(first_evals)] == first_evals and len(log["timesteps"]) > len(first_evals)
     # The trained model changed, so its evaluation rows were redone (now after the kept partner rows).
     records = read_records(run_dir / "evaluation.csv")
     trained = f"greedy+{run_dir / 'best_model.zip'}"

@@ -151,6 +151,28 @@ def latest_checkpoint(run_dir: Path) -> Optional[Path]:
     return max(ckpts, key=lambda p: int(re.search(r"_(\d+)_steps", p.name).group(1)))
 
 
+def restore_eval_history(callback, run_dir: Path | str) -> None:
+    """Continue a run's validation log in an SB3 ``EvalCallback`` when the run is resumed.
+
+    Without this, the resumed callback starts empty: it would overwrite ``evaluations.npz`` (losing
+    the curve so far) and save its first evaluation as ``best_model.zip`` even when that is worse
+    than the best one of the earlier session.
+    """
+    path = Path(run_dir) / "evaluations.npz"
+    if not path.exists():
+        return
+    import numpy as np
+
+    with np.load(path) as log:
+        callback.evaluations_timesteps = [int(t) for t in log["timesteps"]]
+        callback.evaluations_results = [list(r) for r in log["results"]]
+        callback.evaluations_length = [list(n) for n in log["ep_lengths"]]
+        if "successes" in log.files:
+            callback.evaluations_successes = [list(x) for x in log["successes"]]
+    if callback.evaluations_results:
+        callback.best_mean_reward = float(max(np.mean(r) for r in callback.evaluations_results))
+
+
 def dump_config(run_dir: Path, args: dict, hp: Hyperparams) -> None:
     def plain(v: Any):
         if isinstance(v, dict):
