@@ -198,7 +198,8 @@ def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> 
         if m != "arrival_delay":
             ax.set_ylim(0, 1.05)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
+    # Beside the last panel, so that it covers no bars however many controllers there are.
+    axes[-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.evaluation import evaluate, read_records
 from sb3_flatland.levels import get_level
 from sb3_flatland.reporting import pivot_table, summarize
@@ -82,3 +83,40 @@ def test_bad_input_is_one_line_exit_2(records, tmp_path, extra, needle):
 def test_missing_records_file(tmp_path):
     res = run("--records", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "x"))
     assert res.returncode == 2 and "does not exist" in res.stderr
+
+
+PLOT_TRAINING = ROOT / "scripts" / "plot_training.py"
+
+
+def test_validation_curves_load_and_plot(tmp_path):
+    import numpy as np
+
+    from sb3_flatland.training.curves import load_curve
+
+    run = tmp_path / "run"
+    run.mkdir()
+    np.savez(run / "evaluations.npz", timesteps=np.array([10, 20]), results=np.array([[0.0, 1.0], [2.0, 2.0]]),
+             ep_lengths=np.array([[5, 5], [6, 6]]))
+    steps, mean, std = load_curve(run)
+    assert steps.tolist() == [10, 20] and mean.tolist() == [0.5, 2.0] and std.tolist() == [0.5, 0.0]
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    np.savez(bad / "evaluations.npz", other=np.zeros(2))
+    with pytest.raises(ResultsFileError, match="not an evaluation log"):
+        load_curve(bad)
+    out = tmp_path / "curves.png"
+    res = subprocess.run([sys.executable, str(PLOT_TRAINING), "--run", f"a={run}", "--out", str(out)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--run", "nolabel"], "must be LABEL=RUN_DIR"),
+    (["--run", "a=/no/such/run"], "does not exist"),
+    (["--run", "a=.", "--out", "x.pdf"], "must end in .png"),
+])
+def test_plot_training_bad_input(args, needle):
+    res = subprocess.run([sys.executable, str(PLOT_TRAINING), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr

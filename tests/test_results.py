@@ -38,3 +38,20 @@ def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed
     m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
+def _learned_controllers() -> list[str]:
+    rows = read_records(RESULTS / "learned_baselines.csv")
+    return sorted({r["controller"] for r in rows})
+
+
+@pytest.mark.parametrize("controller", _learned_controllers())
+def test_learned_baseline_rows_reproduce_from_the_committed_checkpoints(controller):
+    # Specs name checkpoints relative to the repository root; evaluate from anywhere.
+    spec = controller.replace("results/", f"{RESULTS}/")
+    rows = read_records(RESULTS / "learned_baselines.csv")
+    for level, seed in ((0, 3), (1, 0)):
+        row = _row(rows, controller, level, seed)
+        m = evaluate_episode(spec, level, seed).metrics.as_dict()
+        for k in METRICS:
+            assert _same(float(row[k]), float(m[k])), (controller, level, seed, k, row[k], m[k])

@@ -1,0 +1,50 @@
+#!/usr/bin/env python
+"""Validation curves of training runs in one figure.
+
+Example::
+
+    python scripts/plot_training.py --run "routing=results/routing_level1" --run "monolithic=results/monolithic_level1" \\
+        --out results/training_curves.png
+
+Each ``--run LABEL=RUN_DIR`` names a folder with the ``evaluations.npz`` written during training
+(validation seeds 900-909, deterministic policy): one line per run, mean return with a ±1 std band.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sb3_flatland.cli import ArgumentParser, fail  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = ArgumentParser(prog="plot_training.py", description="Validation curves of training runs.")
+    parser.add_argument("--run", action="append", required=True, metavar="LABEL=RUN_DIR", help="a run folder and its label (repeatable)")
+    parser.add_argument("--out", default="results/training_curves.png", help="PNG to write")
+    parser.add_argument("--title", default="validation return during training", help="figure title")
+    args = parser.parse_args(argv)
+
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.training.curves import plot_curves
+
+    runs = {}
+    for item in args.run:
+        label, sep, run_dir = item.partition("=")
+        if not sep or not label or not run_dir:
+            fail(parser.prog, f"--run {item!r} must be LABEL=RUN_DIR")
+        runs[label] = run_dir
+    if not args.out.endswith(".png"):
+        fail(parser.prog, f"--out {args.out!r} must end in .png")
+    try:
+        out = plot_curves(runs, args.out, title=args.title)
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
