@@ -32,20 +32,21 @@ dispatch:
   n_timesteps: 30000
   n_envs: 2
   policy: MultiInputPolicy
-  # Favour Wait (P(dispatch) ~ 0.18 per timestep at the start): a train that is asked every timestep
-  # and dispatched with probability 1/2 never waits long enough to let an opposing train pass, so
-  # without this prior the policy stayed at "dispatch at once" (greedy) for the whole run.
-  action_prior: [0.0, 1.5]
+  # A mild Wait prior (P(dispatch) ~ 0.38 per timestep at the start), so that holding a train back
+  # for a few timesteps gets explored; 1/2 per timestep never waits long enough for an opposing train.
+  action_prior: [0.0, 0.5]
   # Same objective as the routing agent it is trained with (hierarchical baseline).
   env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 512
   batch_size: 128
   n_epochs: 5
-  # Undiscounted: a waiting train is asked every timestep, so a never-dispatched train's cost (paid
-  # at the end) lies hundreds of decisions ahead; with gamma 0.995 it vanished and training drifted
-  # from "dispatch all" (return 0.63 on the validation seeds) to "dispatch none" (-0.45).
+  # Undiscounted Monte-Carlo returns: a waiting train is asked every timestep and a never-dispatched
+  # train's cost is paid at the end, hundreds of decisions later. With gamma 0.995 that cost vanished
+  # and training drifted from "dispatch all" (validation return 0.63) to "dispatch none" (-0.45);
+  # with gamma 1 but GAE lambda 0.95 it still did (the critic explains ~10% of the return's variance,
+  # too little to carry the end-of-episode cost back), so the advantage is the full return minus V.
   gamma: 1.0
-  gae_lambda: 0.95
+  gae_lambda: 1.0
   learning_rate: 3.0e-4
   ent_coef: 0.01
   eval_freq: 5000
