@@ -2,14 +2,14 @@ args:
   algo: maskable_ppo
   view: monolithic
   level: 1
-  timesteps: 50000
+  timesteps: 150000
   partner: null
   seed: 0
   n_envs: 2
   vec_env: dummy
-  conf: /tmp/monoclone/zoo_configs/maskable_ppo.yml
-  log_root: /tmp/monoclone/logs
-  resume: null
+  conf: /tmp/run3/zoo_configs/maskable_ppo.yml
+  log_root: /tmp/run5/logs
+  resume: logs/maskable_ppo/monolithic_1
   eval_seeds: 50
   eval_workers: 1
   device: auto
@@ -18,13 +18,22 @@ hyperparams:
   n_timesteps: 50000
   n_envs: 2
   policy: MlpPolicy
+  action_prior:
+  - 0.0
+  - 0.0
+  - 2.0
+  - 0.0
+  - 0.0
+  env_kwargs:
+    reward:
+      arrival: 2.0
   n_steps: 1024
   batch_size: 256
-  n_epochs: 5
-  gamma: 0.995
+  n_epochs: 10
+  gamma: 1.0
   gae_lambda: 0.95
-  learning_rate: 0.0003
-  ent_coef: 0.01
+  learning_rate: 0.001
+  ent_coef: 0.03
   eval_freq: 10000
   checkpoint_freq: 10000
   policy_kwargs:
