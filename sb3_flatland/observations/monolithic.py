@@ -13,8 +13,8 @@ float32 ``[66]``:
 Off-map and on-map decisions share one policy, as in the paper's monolithic baseline; the state
 one-hot is what lets it tell them apart. The tree describes branches as planned / alternative while
 the policy answers in Flatland's LEFT / FORWARD / RIGHT, so the branch actions (zeros off the map,
-where MOVE_FORWARD dispatches) are what let it act on what it sees: without them the first monolithic
-agent could not tell which action follows its path, and learned never to dispatch.
+where MOVE_FORWARD dispatches) are what let it act on what it sees: without them a policy cannot
+tell which action follows its path.
 """
 
 from __future__ import annotations
