@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines
+.PHONY: run test setup clean bench baselines tables
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,23 @@ run: $(STAMP)
 # The baseline table of results/baselines.md, quickly: greedy and Deadlock Avoidance on level 0.
 baselines: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy dla --levels 0 --seeds 10 --out logs/quickstart/level0
+
+# Every results table: the evaluations behind results/*.md (resumable: episodes already in the
+# committed CSVs are skipped, so this only rebuilds the tables; delete a CSV to re-measure it), then
+# all methods side by side in results/comparison.md and results/comparison.png.
+LEARNED := results/routing_level1/best_model.zip
+DISPATCHER := results/hierarchical_level1/best_model.zip
+tables: $(STAMP)
+	$(PY) scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines --no-progress
+	$(PY) scripts/evaluate.py --controller pp --levels 0-4 --seeds 50 --workers 2 --out results/pp --no-progress
+	$(PY) scripts/evaluate.py --controller greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
+	  --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress
+	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/learned_baselines.csv \
+	  --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
+	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
+	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
+	  --label "results/tree_lstm_level1/best_model.zip=TreeLSTM" --out results/comparison
 
 test: $(STAMP)
 	$(PY) -m pytest -q
