@@ -38,6 +38,8 @@ tables: $(STAMP)
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
 	  --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/learned_baselines.csv \
+	  --controllers greedy conflict_aware dla pp greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
 	  --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
 	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
