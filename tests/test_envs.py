@@ -257,3 +257,16 @@ def test_finished_episodes_are_freed():
         env.reset(seed=s)
     gc.collect()
     assert first() is None
+
+
+def test_model_of_no_view_is_refused_with_its_space(tmp_path):
+    # E.g. a monolithic model saved before the branch actions were added (Box (60,)).
+    from stable_baselines3 import PPO
+
+    env = gym.make("CartPole-v1")
+    path = tmp_path / "other.zip"
+    PPO("MlpPolicy", env, n_steps=64, batch_size=32, seed=0, device="cpu").save(path)
+    with pytest.raises(PartnerModelError, match=r"no view of this version .*must be retrained"):
+        PolicyController.load(path, view="monolithic")
+    with pytest.raises(PartnerModelError, match="no view of this version"):
+        PolicyController.load(path)

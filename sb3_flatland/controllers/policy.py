@@ -93,8 +93,13 @@ class PolicyController(Controller):
         """
         model = load_model(path)
         found = view_of_space(model.observation_space)
+        if found is None:
+            raise PartnerModelError(
+                f"{str(path)!r} observes {model.observation_space}, which is no view of this version (dispatch: the MADS "
+                "Dict, routing: Box (3, 53), monolithic: Box (66,)); a model saved by an older version must be retrained"
+            )
         if view is not None and found != view:
-            raise PartnerModelError(f"{str(path)!r} is a model of the {found or 'unknown'} view, not of the {view} view")
+            raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {view} view")
         return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)
 
     def reset(self, sim: Simulator) -> None:
