@@ -154,10 +154,17 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     remaining = total - model.num_timesteps
     start = time.perf_counter()
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=CallbackList(callbacks), progress_bar=not args.no_progress,
-                    reset_num_timesteps=resume_ckpt is None, tb_log_name="run")
+        try:
+            model.learn(total_timesteps=remaining, callback=CallbackList(callbacks), progress_bar=not args.no_progress,
+                        reset_num_timesteps=resume_ckpt is None, tb_log_name="run")
+        except KeyboardInterrupt:
+            # Keep what was trained since the last periodic checkpoint: --resume starts from here.
+            model.save(run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
+            raise
     wall = time.perf_counter() - start
     model.save(run_dir / "model.zip")
+    # The end of the run is a checkpoint too, so --resume --timesteps N extends it from where it stopped.
+    model.save(run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
     venv.close()
     with (run_dir / "training_time.txt").open("a") as f:
         f.write(f"{model.num_timesteps} timesteps, {wall:.1f} s this session, n_envs={n_envs}, device={model.device}\n")

@@ -49,7 +49,7 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     # Resume the same run to a larger budget: the folder is reused and training continues.
     res = run("--resume", str(run_dir), "--timesteps", "384", "--eval-seeds", "2", "--eval-workers", "1", "--no-progress")
     assert res.returncode == 0, res.stderr[-2000:]
-    assert "resuming" in res.stdout
+    assert "resuming" in res.stdout and "at 256 timesteps" in res.stdout  # from the end of the first session
     # The validation curve goes on from the first session's evaluations.
     with np.load(run_dir / "evaluations.npz") as log:
         assert log["timesteps"].tolist()[: len(first_evals)] == first_evals and len(log["timesteps"]) > len(first_evals)
@@ -126,3 +126,25 @@ def test_tree_lstm_config_builds_a_tree_lstm_policy_on_the_monolithic_view():
     # The prior lands on MOVE_FORWARD (index 2) only.
     delta = (model.policy.action_net.bias.detach() - bias_before).tolist()
     assert delta == pytest.approx([0.0, 0.0, 2.0, 0.0, 0.0])
+
+
+def test_interrupt_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
+    import signal
+    import time
+
+    from sb3_flatland.training.sb3 import latest_checkpoint
+
+    cmd = [sys.executable, str(TRAIN), "--view", "routing", "--level", "0", "--timesteps", "1000000", "--conf", str(tiny_conf),
+           "--log-root", str(tmp_path), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    run_dir = tmp_path / "maskable_ppo" / "routing_1"
+    deadline = time.time() + 120
+    while not (run_dir / "tb").exists() and time.time() < deadline:  # learn() has started
+        time.sleep(0.2)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "--resume" in err
+    ckpt = latest_checkpoint(run_dir)
+    assert ckpt is not None and int(ckpt.stem.split("_")[1]) > 0
