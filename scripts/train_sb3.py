@@ -14,6 +14,7 @@ Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Ru
 from __future__ import annotations
 
 import shlex
+import signal
 import sys
 import time
 import warnings
@@ -48,7 +49,13 @@ def build_parser() -> ArgumentParser:
     return p
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    # A job stopped with SIGTERM (a scheduler, `kill`) saves its checkpoint like Ctrl-C does.
+    signal.signal(signal.SIGTERM, _interrupt)
     parser = build_parser()
     args = parser.parse_args(argv)
     argv_used = argv if argv is not None else sys.argv[1:]

@@ -128,7 +128,7 @@ def test_tree_lstm_config_builds_a_tree_lstm_policy_on_the_monolithic_view():
     assert delta == pytest.approx([0.0, 0.0, 2.0, 0.0, 0.0])
 
 
-def test_interrupt_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
+def test_termination_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
     import signal
     import time
 
@@ -142,7 +142,8 @@ def test_interrupt_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
     while not (run_dir / "tb").exists() and time.time() < deadline:  # learn() has started
         time.sleep(0.2)
     time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
+    # SIGTERM, not SIGINT: a shell running the suite in the background may start us with SIGINT ignored.
+    proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
     assert "--resume" in err
