@@ -1,9 +1,12 @@
-"""Shared command-line helpers: one-line errors with exit code 2, level and seed parsing."""
+"""Shared command-line helpers: one-line errors with exit code 2, level, seed and KEY=VALUE parsing,
+and the command line recorded beside a result."""
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
+from pathlib import Path
 from typing import NoReturn, Sequence
 
 from sb3_flatland.errors import Sb3FlatlandError
@@ -62,4 +65,29 @@ def non_negative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
-__all__ = ["ArgumentParser", "Sb3FlatlandError", "fail", "non_negative_int", "parse_levels", "positive_int"]
+def key_value_pairs(prog: str, option: str, items: Sequence[str], form: str) -> dict[str, str]:
+    """Values of a repeatable ``KEY=VALUE`` option -> ``{KEY: VALUE}`` (a later KEY wins).
+
+    :param form: how the option is written in the error, e.g. ``SPEC=NAME``.
+    A value without ``=`` or with an empty side is one error line and exit 2.
+    """
+    pairs = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key or not value:
+            fail(prog, f"{option} {item!r} must be {form}")
+        pairs[key] = value
+    return pairs
+
+
+def command_line(script: str, argv: Sequence[str] | None) -> str:
+    """The shell command that ran ``script`` (a path) with ``argv`` (default: ``sys.argv[1:]``),
+    quoted so that it can be pasted back; recorded beside every result."""
+    args = sys.argv[1:] if argv is None else argv
+    return f"python scripts/{Path(script).name} " + " ".join(shlex.quote(str(a)) for a in args)
+
+
+__all__ = [
+    "ArgumentParser", "Sb3FlatlandError", "command_line", "fail", "key_value_pairs", "non_negative_int", "parse_levels",
+    "positive_int",
+]

@@ -14,13 +14,12 @@ and orders the controllers (default: all, in the order they appear); ``--label S
 
 from __future__ import annotations
 
-import shlex
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, fail  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs  # noqa: E402
 
 
 def _span(counts) -> str:
@@ -39,12 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.evaluation import read_records
     from sb3_flatland.reporting import SUMMARY_METRICS, pivot_table, plot_summary, provenance, summarize
 
-    labels = {}
-    for item in args.label:
-        spec, sep, name = item.partition("=")
-        if not sep or not spec or not name:
-            fail(parser.prog, f"--label {item!r} must be SPEC=NAME")
-        labels[spec] = name
+    labels = key_value_pairs(parser.prog, "--label", args.label, "SPEC=NAME")
     rows, source = [], {}
     for path in args.records:
         if not Path(path).is_file():
@@ -71,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    command = "python scripts/compare.py " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+    command = command_line(__file__, argv)
     episodes = {(s["controller"], s["level"]): s["n"] for s in summary}
     sections = [f"# Comparison of {len(wanted)} controllers\n",
                 "Mean over episodes with 95% bootstrap confidence interval; "

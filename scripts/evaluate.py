@@ -11,13 +11,12 @@ episodes), ``OUT.md`` (summary table with the command and git revision) and ``OU
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, fail, non_negative_int, parse_levels, positive_int  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, parse_levels, positive_int  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     wanted = {(c, str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
-    command = "python " + " ".join([os.path.relpath(sys.argv[0])] + (argv if argv is not None else sys.argv[1:]))
+    command = command_line(__file__, argv)
     table = write_report(
         rows, out,
         heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}",

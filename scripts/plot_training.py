@@ -17,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, fail  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, fail, key_value_pairs  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,12 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.training.curves import plot_curves
 
-    runs = {}
-    for item in args.run:
-        label, sep, run_dir = item.partition("=")
-        if not sep or not label or not run_dir:
-            fail(parser.prog, f"--run {item!r} must be LABEL=RUN_DIR")
-        runs[label] = run_dir
+    runs = key_value_pairs(parser.prog, "--run", args.run, "LABEL=RUN_DIR")
     if not args.out.endswith(".png"):
         fail(parser.prog, f"--out {args.out!r} must end in .png")
     try:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, fail, non_negative_int, positive_int  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     out = Path(args.out)
-    command = "python scripts/speed_analysis.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = command_line(__file__, argv)
     md = speed.markdown_report(result, provenance(command))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(md)

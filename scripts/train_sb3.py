@@ -13,7 +13,7 @@ Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Ru
 
 from __future__ import annotations
 
-import shlex
+import shutil
 import signal
 import sys
 import time
@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import yaml  # noqa: E402
 
-from sb3_flatland.cli import ArgumentParser, fail, non_negative_int, positive_int  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -128,8 +128,9 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         run_dir = next_run_dir(args.log_root, args.algo, args.view)
     run_dir = Path(run_dir)
     dump_config(run_dir, dict(vars(args), n_envs=n_envs, timesteps=total), hp)
+    command = command_line(__file__, argv_used)
     with (run_dir / "command.txt").open("a") as f:
-        f.write("python scripts/train_sb3.py " + " ".join(shlex.quote(a) for a in argv_used) + "\n")
+        f.write(command + "\n")
 
     vec_cls = SubprocVecEnv if args.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
     venv = make_vec_env(view_cls, n_envs=n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
@@ -171,7 +172,8 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     wall = time.perf_counter() - start
     model.save(run_dir / "model.zip")
     # The end of the run is a checkpoint too, so --resume --timesteps N extends it from where it stopped.
-    model.save(run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
+    (run_dir / "checkpoints").mkdir(exist_ok=True)
+    shutil.copyfile(run_dir / "model.zip", run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
     venv.close()
     with (run_dir / "training_time.txt").open("a") as f:
         f.write(f"{model.num_timesteps} timesteps, {wall:.1f} s this session, n_envs={n_envs}, device={model.device}\n")
@@ -197,7 +199,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         rows, run_dir / "evaluation",
         heading=f"{args.algo} {args.view} view, level {level.name}: evaluation on seeds 0-{args.eval_seeds - 1}",
         intro=f"Trained for {model.num_timesteps} decisions ({wall:.0f} s wall time this session, {n_envs} envs).",
-        command="python scripts/train_sb3.py " + " ".join(shlex.quote(a) for a in argv_used),
+        command=command,
         figure_title=f"{args.view} view, level {level.name}",
     )
     print(table)

@@ -44,3 +44,19 @@ def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], res.stderr
+
+
+def test_recorded_command_line_is_quoted_and_names_the_script():
+    from sb3_flatland.cli import command_line
+
+    assert command_line(str(EVALUATE), ["--controller", "greedy", "--label", "a b=c"]) == (
+        "python scripts/evaluate.py --controller greedy --label 'a b=c'")
+
+
+def test_key_value_pairs(capsys):
+    from sb3_flatland.cli import key_value_pairs
+
+    assert key_value_pairs("p", "--run", ["a=x", "b=y=z", "a=w"], "LABEL=DIR") == {"a": "w", "b": "y=z"}
+    with pytest.raises(SystemExit) as exc:
+        key_value_pairs("p", "--run", ["a="], "LABEL=DIR")
+    assert exc.value.code == 2 and capsys.readouterr().err == "p: error: --run 'a=' must be LABEL=DIR\n"
