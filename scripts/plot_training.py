@@ -8,6 +8,7 @@ Example::
 
 Each ``--run LABEL=RUN_DIR`` names a folder with the ``evaluations.npz`` written during training
 (validation seeds 900-909, deterministic policy): one line per run, mean return with a ±1 std band.
+Also writes ``OUT.md``: per run the best and the last evaluation, with the command and git revision.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, fail, key_value_pairs  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,16 +29,22 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.training.curves import plot_curves
+    from sb3_flatland.reporting import provenance
+    from sb3_flatland.training.curves import curves_table, plot_curves
 
     runs = key_value_pairs(parser.prog, "--run", args.run, "LABEL=RUN_DIR")
     if not args.out.endswith(".png"):
         fail(parser.prog, f"--out {args.out!r} must end in .png")
     try:
+        table = curves_table(runs)
         out = plot_curves(runs, args.out, title=args.title)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
-    print(f"wrote {out}")
+    md = Path(args.out).with_suffix(".md")
+    md.write_text(f"# {args.title}\n\nValidation return (mean ± std over the validation seeds) of each run.\n\n"
+                  f"{table}\n\n{provenance(command_line(__file__, argv))}\n")
+    print(table)
+    print(f"wrote {out} and {md}")
     return 0
 
 

@@ -109,6 +109,8 @@ def test_validation_curves_load_and_plot(tmp_path):
                          capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert res.returncode == 0, res.stderr
     assert out.stat().st_size > 10_000
+    md = out.with_suffix(".md").read_text()
+    assert "| a | 2 | 20 | 2.00 ± 0.00 | 20 | 2.00 ± 0.00 |" in md and "git revision" in md
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -26,6 +26,18 @@ def load_curve(run_dir: Path | str) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return steps, results.mean(axis=1), results.std(axis=1)
 
 
+def curves_table(runs: Mapping[str, Path | str]) -> str:
+    """Markdown table: per run, its evaluations, the best one (decisions, mean ± std return) and the last."""
+    lines = ["| run | evaluations | best at [decisions] | best return | last at [decisions] | last return |",
+             "|---|---|---|---|---|---|"]
+    for label, run_dir in runs.items():
+        steps, mean, std = load_curve(run_dir)
+        # SB3's eval callback keeps the first of equal best means as best_model.zip.
+        b = int(np.argmax(mean))
+        lines.append(f"| {label} | {len(steps)} | {steps[b]} | {mean[b]:.2f} ± {std[b]:.2f} | {steps[-1]} | {mean[-1]:.2f} ± {std[-1]:.2f} |")
+    return "\n".join(lines)
+
+
 def plot_curves(runs: Mapping[str, Path | str], path: Path | str, title: str = "") -> Path:
     """One line per run (label -> run folder): mean validation return vs decisions, ±1 std band."""
     import matplotlib
