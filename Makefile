@@ -28,7 +28,8 @@ baselines: $(STAMP)
 
 # Every results table: the evaluations behind results/*.md (resumable: episodes already in the
 # committed CSVs are skipped, so this only rebuilds the tables; delete a CSV to re-measure it), then
-# all methods side by side in results/comparison.md and results/comparison.png.
+# all methods side by side in results/comparison.md and results/comparison.png, and the validation
+# curves of the trained agents in results/training_curves.{png,md}.
 LEARNED := results/routing_level1/best_model.zip
 DISPATCHER := results/hierarchical_level1/best_model.zip
 tables: $(STAMP)
@@ -44,6 +45,10 @@ tables: $(STAMP)
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
 	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
 	  --label "results/tree_lstm_level1/best_model.zip=TreeLSTM" --out results/comparison
+	$(PY) scripts/plot_training.py --run "routing agent (routing view)=results/routing_level1" \
+	  --run "hierarchical dispatcher (dispatch view)=results/hierarchical_level1" \
+	  --run "monolithic MLP=results/monolithic_level1" --run "TreeLSTM (monolithic view)=results/tree_lstm_level1" \
+	  --out results/training_curves.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q

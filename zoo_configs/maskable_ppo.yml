@@ -43,7 +43,7 @@ dispatch:
   # Undiscounted Monte-Carlo returns: a waiting train is asked every timestep and a never-dispatched
   # train's cost is paid at the end, hundreds of decisions later. With gamma 0.995 that cost vanished
   # and training drifted from "dispatch all" (validation return 0.63) to "dispatch none" (-0.45);
-  # with gamma 1 but GAE lambda 0.95 it still did (the critic explains ~10% of the return's variance,
+  # with gamma 1 but GAE lambda 0.95 it still did (the critic explained < 25% of the return's variance,
   # too little to carry the end-of-episode cost back), so the advantage is the full return minus V.
   gamma: 1.0
   gae_lambda: 1.0
