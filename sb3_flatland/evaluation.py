@@ -21,6 +21,7 @@ from sb3_flatland.controllers import Controller, FlatlandController, make_contro
 from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.reporting import git_revision
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.sim.metrics import EpisodeMetrics
 from sb3_flatland.sim.simulator import Simulator
 
@@ -47,12 +48,15 @@ class EpisodeRecord:
         }
 
 
-def controller_name(spec: ControllerSpec) -> str:
+def controller_name(spec: ControllerSpec, decision_set: str = DEFAULT_DECISION_SET) -> str:
+    """The ``controller`` column of a record: the spec, with ``@SET`` appended under a non-default decision set."""
     if isinstance(spec, str):
-        return spec
-    if isinstance(spec, Controller):
-        return spec.name
-    return getattr(spec, "__name__", "controller")
+        name = spec
+    elif isinstance(spec, Controller):
+        name = spec.name
+    else:
+        name = getattr(spec, "__name__", "controller")
+    return name if decision_set == DEFAULT_DECISION_SET else f"{name}@{decision_set}"
 
 
 def _build(spec: ControllerSpec) -> Controller:
@@ -83,23 +87,26 @@ def run_episode(controller: Controller, sim: Simulator, on_step: Callable[[Simul
     return sim.metrics()
 
 
-def make_simulator(controller: Controller, level: LevelLike, seed: int, skip_steps: bool | None = None) -> Simulator:
+def make_simulator(
+    controller: Controller, level: LevelLike, seed: int, skip_steps: bool | None = None,
+    decision_set: str = DEFAULT_DECISION_SET,
+) -> Simulator:
     """The simulator for one episode; Flatland-level controllers see every timestep."""
     if skip_steps is None:
         skip_steps = not isinstance(controller, FlatlandController)
-    return Simulator(make_env(level, seed), skip_steps=skip_steps)
+    return Simulator(make_env(level, seed), skip_steps=skip_steps, decision_set=decision_set)
 
 
-def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int) -> EpisodeRecord:
+def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision_set: str = DEFAULT_DECISION_SET) -> EpisodeRecord:
     """Build the controller and the (level, seed) env, play the episode, return its record."""
     controller = _build(spec)
     lvl = get_level(level)
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = make_simulator(controller, lvl, seed)
+        sim = make_simulator(controller, lvl, seed, decision_set=decision_set)
         metrics = run_episode(controller, sim)
-    return EpisodeRecord(controller_name(spec), lvl.name, int(seed), metrics, time.perf_counter() - start)
+    return EpisodeRecord(controller_name(spec, decision_set), lvl.name, int(seed), metrics, time.perf_counter() - start)
 
 
 def _evaluate_task(task: tuple) -> EpisodeRecord:
@@ -151,14 +158,20 @@ def evaluate(
     out_csv: Path | str,
     workers: int = 1,
     progress: bool = True,
+    decision_set: str = DEFAULT_DECISION_SET,
 ) -> list[dict]:
     """Evaluate every controller on every (level, seed) and append records to ``out_csv``.
 
     Triples already in ``out_csv`` are skipped (resume). With ``workers > 1`` episodes run in
     separate processes; controllers must then be given by name or by a picklable factory.
 
+    :param decision_set: the simulator's decision set (a name of
+        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS`); records of another than the default carry it in
+        their controller name (``NAME@SET``).
     :return: all rows of ``out_csv`` after the run.
+    :raises UnknownNameError: for an unknown controller or decision set.
     """
+    check_decision_set(decision_set)
     out_csv = Path(out_csv)
     seeds = [check_seed(s) for s in seeds]
     lvls = [get_level(lv) for lv in levels]
@@ -167,11 +180,11 @@ def evaluate(
             make_controller(spec)  # fail fast on unknown names
     done = {(r["controller"], str(r["level"]), int(r["seed"])) for r in read_records(out_csv)}
     tasks = [
-        (spec, lvl, seed)
+        (spec, lvl, seed, decision_set)
         for lvl in lvls
         for spec in controllers
         for seed in seeds
-        if (controller_name(spec), lvl.name, seed) not in done
+        if (controller_name(spec, decision_set), lvl.name, seed) not in done
     ]
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     new_file = not out_csv.exists() or out_csv.stat().st_size == 0

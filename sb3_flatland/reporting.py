@@ -2,7 +2,9 @@
 
 The confidence interval is the percentile bootstrap of the mean (2,000 resamples, fixed seed), the
 interval the paper's figures show ("95% Confidence Interval"); it needs no normality assumption and
-stays inside [0, 1] for rates.
+stays inside [0, 1] for rates. The resamples index the values in order, so :func:`summarize` puts
+each group's episodes in seed order first: a records file gives the same intervals whatever the
+order of its rows (parallel evaluation appends them as episodes finish).
 """
 
 from __future__ import annotations
@@ -27,7 +29,10 @@ SUMMARY_METRICS = {
 
 
 def bootstrap_ci(values: Sequence[float], n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
-    """(mean, low, high) of the finite ``values``; NaNs are dropped, all-NaN gives NaNs."""
+    """(mean, low, high) of the finite ``values``; NaNs are dropped, all-NaN gives NaNs.
+
+    The result depends on the order of ``values`` (the resampled indices are fixed by ``seed``).
+    """
     x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
     if x.size == 0:
         return math.nan, math.nan, math.nan
@@ -44,7 +49,9 @@ def bootstrap_ci(values: Sequence[float], n_boot: int = 2000, seed: int = 0, lev
 def summarize(rows: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRICS)) -> list[dict]:
     """One summary row per (level, controller): ``n`` episodes and ``{metric}_mean/_lo/_hi``.
 
-    Rows are ordered by level, then by the controllers' first appearance in ``rows``.
+    Rows are ordered by level, then by the controllers' first appearance in ``rows``. Each group's
+    episodes are sorted by seed (then by their metric values, for rows without a seed or with the
+    same seed) before resampling, so the means and intervals do not depend on the order of ``rows``.
     """
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
@@ -52,12 +59,22 @@ def summarize(rows: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRI
     out = []
     order = {c: i for i, c in enumerate(dict.fromkeys(str(r["controller"]) for r in rows))}
     for (level, ctrl), rs in sorted(groups.items(), key=lambda kv: (_level_key(kv[0][0]), order[kv[0][1]])):
+        rs = sorted(rs, key=lambda r: tuple(_order_key(r.get(k)) for k in ("seed", *metrics)))
         row = {"level": level, "controller": ctrl, "n": len(rs)}
         for m in metrics:
             mean, lo, hi = bootstrap_ci([float(r[m]) for r in rs])
             row[f"{m}_mean"], row[f"{m}_lo"], row[f"{m}_hi"] = mean, lo, hi
         out.append(row)
     return out
+
+
+def _order_key(value) -> tuple:
+    """Total order of record cells: numbers (numeric strings included) by value, then NaN, then the rest as text."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return (2, 0.0, str(value))
+    return (1, 0.0, "") if math.isnan(x) else (0, x, "")
 
 
 def _level_key(level: str):

@@ -21,6 +21,7 @@ from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_in
 
 def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.controllers import DESCRIPTIONS
+    from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
 
     parser = ArgumentParser(
         prog="evaluate.py",
@@ -34,6 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
     parser.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes (default 1)")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
+    parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
+                        help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
+                        + f" (default {DEFAULT_DECISION_SET}; records of another set are named CONTROLLER@SET)")
     parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -46,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
             make_controller(spec)
         except Sb3FlatlandError as exc:
             fail(parser.prog, str(exc))
+    if args.decision_set not in DECISION_SETS:
+        fail(parser.prog, f"unknown --decision-set {args.decision_set!r}; known: {', '.join(DECISION_SETS)}")
     try:
         levels = parse_levels(args.levels)
     except ValueError as exc:
@@ -64,18 +70,22 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
-        rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress)
+        rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
+                        decision_set=args.decision_set)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished episodes are kept in {out.with_suffix('.csv')} and skipped on rerun", file=sys.stderr)
         return 130
-    wanted = {(c, str(lv)) for c in args.controller for lv in levels}
+    from sb3_flatland.evaluation import controller_name
+
+    wanted = {(controller_name(c, args.decision_set), str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
     command = command_line(__file__, argv)
     table = write_report(
         rows, out,
-        heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}",
+        heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}"
+        f", decision set {args.decision_set}",
         intro="Mean over episodes with 95% bootstrap confidence interval.",
         command=command,
         figure_title=f"Mean over {args.seeds} seeds per level (95% CI)",

@@ -36,6 +36,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--level", type=non_negative_int, default=1, help="training level 0-4 (default 1)")
     p.add_argument("--timesteps", type=positive_int, help="total decisions to train on (default: the config's n_timesteps)")
     p.add_argument("--partner", help="the other layer: a heuristic name or a trained model path (default: greedy)")
+    p.add_argument("--decision-set", metavar="SET",
+                   help="where on-map trains are asked: signals, single_signals, decision_points or every_cell (default: the config's "
+                   "env_kwargs, else signals); a resumed run must keep the set its checkpoint was trained under")
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
     p.add_argument("--n-envs", type=positive_int, help="parallel envs (default: the config's n_envs)")
     p.add_argument("--vec-env", default="dummy", help="dummy (default) or subproc")
@@ -101,12 +104,13 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from sb3_flatland.envs import VIEW_CLASSES
-    from sb3_flatland.evaluation import drop_records, evaluate
+    from sb3_flatland.evaluation import controller_name, drop_records, evaluate
     from sb3_flatland.levels import get_level
     from sb3_flatland.reporting import write_report
+    from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
     from sb3_flatland.training.sb3 import (
-        VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, dump_config, load_hyperparams, next_run_dir,
-        restore_eval_history,
+        VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, check_checkpoint_decision_set, dump_config,
+        load_hyperparams, next_run_dir, restore_eval_history, tag_decision_set,
     )
 
     warnings.filterwarnings("ignore", category=UserWarning)
@@ -119,6 +123,11 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     if args.view == "monolithic" and args.partner:
         raise ConfigError(f"the monolithic view decides for both layers and takes no --partner (got {args.partner!r})")
     env_kwargs = dict(hp.env_kwargs, level=level.name if level.name.isdigit() else level, partner=partner)
+    if args.decision_set is not None:
+        env_kwargs["decision_set"] = args.decision_set
+    decision_set = env_kwargs.setdefault("decision_set", DEFAULT_DECISION_SET)
+    if resume_ckpt is not None:
+        check_checkpoint_decision_set(resume_ckpt, decision_set)
     if args.algo == "ppo":
         env_kwargs["masked_action"] = "default"
     # Fail fast (a bad partner path or view) before any folder is made.
@@ -143,6 +152,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     else:
         model = cls(hp.policy, venv, seed=args.seed, device=args.device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp.algo_kwargs)
         apply_action_prior(model, hp.action_prior)
+    tag_decision_set(model, decision_set)
 
     every = max(hp.checkpoint_freq // n_envs, 1)
     callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model")]
@@ -191,13 +201,16 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         specs = [str(trained), "greedy"]
     if remaining > 0:
         # Rows of an earlier session of this run describe an older checkpoint; the partner's stay valid.
-        drop_records(run_dir / "evaluation.csv", specs[0])
+        drop_records(run_dir / "evaluation.csv", controller_name(specs[0], decision_set))
     seeds = range(args.eval_seeds)
-    rows = evaluate(specs, [level], seeds, run_dir / "evaluation.csv", workers=args.eval_workers, progress=not args.no_progress)
-    rows = [r for r in rows if r["controller"] in specs and r["seed"] < args.eval_seeds]
+    rows = evaluate(specs, [level], seeds, run_dir / "evaluation.csv", workers=args.eval_workers, progress=not args.no_progress,
+                    decision_set=decision_set)
+    names = [controller_name(spec, decision_set) for spec in specs]
+    rows = [r for r in rows if r["controller"] in names and r["seed"] < args.eval_seeds]
     table = write_report(
         rows, run_dir / "evaluation",
-        heading=f"{args.algo} {args.view} view, level {level.name}: evaluation on seeds 0-{args.eval_seeds - 1}",
+        heading=f"{args.algo} {args.view} view, level {level.name}: evaluation on seeds 0-{args.eval_seeds - 1}, "
+        f"decision set {decision_set}",
         intro=f"Trained for {model.num_timesteps} decisions ({wall:.0f} s wall time this session, {n_envs} envs).",
         command=command,
         figure_title=f"{args.view} view, level {level.name}",

@@ -97,6 +97,37 @@ def test_bootstrap_ci_exact_cases():
     assert bootstrap_ci([1.0, float("nan"), 3.0])[0] == 2.0
 
 
+def test_summary_does_not_depend_on_the_order_of_the_records(tmp_path):
+    from sb3_flatland.reporting import SUMMARY_METRICS
+
+    rng = np.random.default_rng(7)
+    rows = [
+        {"controller": c, "level": lv, "seed": s, **{m: float(rng.random()) for m in SUMMARY_METRICS}}
+        for c in ("greedy", "pp") for lv in ("0", "1") for s in range(12)
+    ]
+    for r in rows[::5]:
+        r["arrival_delay"] = float("nan")  # no arrival: left out of the delay
+    path = tmp_path / "records.csv"
+
+    def summary_of(rs):
+        with path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rs[0]))
+            w.writeheader()
+            w.writerows(rs)
+        cells = {}
+        for s in summarize(read_records(path)):
+            cells[(s["level"], s["controller"])] = [s["n"]] + [s[f"{m}_{k}"] for m in SUMMARY_METRICS for k in ("mean", "lo", "hi")]
+        return cells
+
+    expected = summary_of(rows)
+    for _ in range(3):
+        shuffled = [rows[i] for i in rng.permutation(len(rows))]
+        got = summary_of(shuffled)
+        assert got.keys() == expected.keys()
+        for key in expected:
+            np.testing.assert_array_equal(got[key], expected[key], err_msg=str(key))  # exact, NaN == NaN
+
+
 def test_summary_table_and_plot(tmp_path):
     rows = [
         {"controller": "b", "level": "1", "success_rate": 1.0, "deadlock_rate": 0.0, "cancelled_rate": 0.0, "arrival_delay": 2.0, "normalized_reward": 1.0},

@@ -9,6 +9,7 @@ from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
 from sb3_flatland.controllers.policy import PolicyController, load_model, resolve_partner
+from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
 from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.sim.decisions import DecisionKind
@@ -20,6 +21,7 @@ CONTROLLERS: dict[str, Callable[[], Controller]] = {
     "dla": lambda: DeadlockAvoidanceController(),
     "random": lambda: RandomController(seed=0),
     "pp": lambda: PrioritisedPlanningController(),
+    "pp_decisions": lambda: PPDecisionController(),
 }
 
 #: Named single-layer controllers usable as a view's partner.
@@ -27,10 +29,12 @@ PARTNERS: dict[DecisionKind, dict[str, Callable[[], Controller]]] = {
     DecisionKind.DISPATCH: {
         "greedy": GreedyDispatcher,
         "conflict_aware": ConflictAwareDispatcher,
+        "pp_decisions": lambda: PPDecisionController(kinds={DecisionKind.DISPATCH}, name="pp_decisions_dispatcher"),
         "random": lambda: RandomController(seed=0, kinds={DecisionKind.DISPATCH}),
     },
     DecisionKind.ROUTING: {
         "greedy": GreedyRouter,
+        "pp_decisions": lambda: PPDecisionController(kinds={DecisionKind.ROUTING}, name="pp_decisions_router"),
         "random": lambda: RandomController(seed=0, kinds={DecisionKind.ROUTING}),
     },
 }
@@ -42,6 +46,8 @@ DESCRIPTIONS = {
     "dla": "Deadlock Avoidance policy of flatland-baselines (Flatland-level actions)",
     "random": "uniformly random allowed decisions (seed 0)",
     "pp": "prioritised planning: SIPP in longest-first order + LNS, MCP execution, replanning on malfunctions",
+    "pp_decisions": "the same plans carried out only through Dispatch/Wait + Planned/Deviate/Stop decisions "
+    "(the imitation expert; also a DISPATCHER or ROUTER part)",
 }
 
 
@@ -80,6 +86,7 @@ __all__ = [
     "GreedyRouter",
     "HierarchicalController",
     "PARTNERS",
+    "PPDecisionController",
     "PolicyController",
     "RandomController",
     "load_model",

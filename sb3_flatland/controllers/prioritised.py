@@ -61,10 +61,14 @@ class PrioritisedPlanningController(FlatlandController):
         planned are cancelled. Replanning is bounded per search by ``max_expansions``.
     :param lns_time_s: seconds of large-neighbourhood search (:mod:`sb3_flatland.planning.lns`) after the
         orderings, within what is left of ``time_budget_s``, to fit cancelled trains in (0: none).
-    :param wait_at_decisions_only: plan on-map waits only at decision points, the only places a decision-level
-        simulator can hold a train (for :meth:`decision_action`). None: when the simulator skips steps (is driven
-        by :meth:`Simulator.step`). Such plans cannot re-time themselves by MCP projection after a breakdown
-        (it waits anywhere), so malfunctions trigger a full replanning instead.
+    :param wait_at_decisions_only: plan on-map waits only in the simulator's decision states (its decision set),
+        the only places a decision-level simulator can hold a train, and behind a train ahead (for
+        :meth:`decision_action`). None: when the simulator skips steps (is driven by :meth:`Simulator.step`).
+        After a breakdown such plans are re-timed by MCP projection and partially replanned like Flatland-level
+        ones: MCP only holds a train where the decision set asks it, or where the cell ahead is taken.
+    :param full_replan_on_malfunction: replan every train from where it stands after a breakdown instead of
+        projection + partial replanning (slower, and it cancels trains the partial replanning keeps; for
+        comparison).
     :param seed: seed of the random orderings.
     :param max_expansions: node expansions per SIPP search before the train counts as infeasible.
     :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or a non-positive budget.
@@ -85,6 +89,7 @@ class PrioritisedPlanningController(FlatlandController):
         max_expansions: int = MAX_EXPANSIONS,
         lns_time_s: float = 0.3,
         wait_at_decisions_only: Optional[bool] = None,
+        full_replan_on_malfunction: bool = False,
     ) -> None:
         self.ordering = check_ordering(ordering)
         if n_random_orders < 0:
@@ -95,6 +100,7 @@ class PrioritisedPlanningController(FlatlandController):
             raise ValueError(f"lns_time_s={lns_time_s!r} must be >= 0")
         self.lns_time_s = float(lns_time_s)
         self.wait_at_decisions_only = wait_at_decisions_only
+        self.full_replan_on_malfunction = bool(full_replan_on_malfunction)
         self.decision_level = False  # resolved per episode in reset()
         self.n_random_orders = int(n_random_orders)
         self.replan = bool(replan)
@@ -254,7 +260,7 @@ class PrioritisedPlanningController(FlatlandController):
         self._counters = counters
         if new_broken:
             self.stats["malfunction_events"] += len(new_broken)
-            if self.replan and self.decision_level:
+            if self.replan and self.full_replan_on_malfunction:
                 self._full_replan(sim)
             elif self.replan:
                 self._replan_after_malfunction(sim, new_broken, counters)
@@ -318,9 +324,11 @@ class PrioritisedPlanningController(FlatlandController):
 
         The controller follows ``sim`` by itself (planning on first use, replanning from the current state when
         the trains leave the plan), so it can be asked at any decision of a simulator driven by another
-        controller. A decision-level simulator holds trains only at decision points: with
-        ``wait_at_decisions_only`` (the default for step-skipping simulators) the plans stop trains only there,
-        which makes them executable by decisions alone but fits fewer trains in than Flatland-level control.
+        controller. A decision-level simulator holds trains only in its decision states: with
+        ``wait_at_decisions_only`` (the default for step-skipping simulators) the plans stop trains only there
+        (and queue them behind trains ahead), which makes them executable by decisions alone. With the
+        ``"signals"`` decision set that costs almost nothing against Flatland-level control; with the paper's
+        ``"decision_points"`` a train can only be held on a switch, and far fewer trains fit in.
         """
         self.flatland_actions(sim)
         h = decision.handle

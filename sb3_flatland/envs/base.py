@@ -16,6 +16,7 @@ from sb3_flatland.controllers.policy import resolve_partner
 from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.sim.decisions import Decision, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 
@@ -29,12 +30,18 @@ class DecisionView(gym.Env):
     :param level: level id or :class:`~sb3_flatland.levels.Level`.
     :param seeds: level seeds to cycle through, one per episode (e.g. evaluation seeds); if None,
         each episode draws a seed from ``seed_range`` with the env's RNG (seeded by ``reset(seed=...)``).
+        Either way ``reset(seed=...)`` restarts the stream (the cycle from ``seeds[0]``), so that the
+        same seed gives the same episodes (as Gymnasium's ``check_env`` requires).
     :param seed_range: ``[low, high)`` of drawn level seeds.
     :param partner: controller of the other layer: a name (``"greedy"``, ``"conflict_aware"``...),
         a :class:`Controller`, or the path of a trained model of the other view.
     :param reward: :class:`RewardConfig` or a dict of its weights.
     :param masked_action: ``"raise"`` (default) raises :class:`InvalidActionError` on a masked action;
-        ``"default"`` replaces it by the layer's default action (action 0), for algorithms without masks.
+        ``"default"`` replaces it by the first allowed action, for algorithms without masks and for
+        the env checkers of SB3 and Gymnasium (their random actions ignore masks).
+    :param decision_set: where on-map trains are asked, a name of
+        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``: decision points and a
+        holding decision before every junction; ``"decision_points"`` is the paper's).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -50,8 +57,10 @@ class DecisionView(gym.Env):
         partner: Any = None,
         reward: RewardConfig | dict | None = None,
         masked_action: str = "raise",
+        decision_set: str = DEFAULT_DECISION_SET,
     ) -> None:
         super().__init__()
+        self.decision_set = check_decision_set(decision_set)
         self.level = get_level(level)
         self.seeds = [check_seed(s) for s in seeds] if seeds is not None else None
         if self.seeds is not None and not self.seeds:
@@ -103,13 +112,15 @@ class DecisionView(gym.Env):
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)
+        if seed is not None:
+            self._episode = 0
         if options and "level_seed" in options:
             level_seeds = [check_seed(options["level_seed"])]
         else:
             level_seeds = None
         for _ in range(50):
             level_seed = level_seeds[0] if level_seeds else self._next_level_seed()
-            sim = Simulator(make_env(self.level, level_seed))
+            sim = Simulator(make_env(self.level, level_seed), decision_set=self.decision_set)
             self.sim = sim
             self.level_seed = level_seed
             if self.partner is not None:

@@ -49,7 +49,7 @@ class PlanningProblem:
     :ivar steps_per_cell: int64 ``[n]``: timesteps per cell (1 at speed 1).
     :ivar deadline: T_max, the last timestep at which an arrival counts.
     :ivar can_wait: ``can_wait[s]``: trains may stop in state ``s``; None: everywhere (Flatland-level control).
-        For a decision-level simulator only decision points (see :meth:`from_simulator`).
+        For a decision-level simulator only its decision states (see :meth:`from_simulator`).
     """
 
     graph: RailGraph
@@ -90,8 +90,9 @@ class PlanningProblem:
     def from_simulator(cls, sim: Simulator, wait_at_decisions_only: bool = False) -> "PlanningProblem":
         """The planning instance of ``sim``'s episode.
 
-        :param wait_at_decisions_only: plan waits only at decision points and off the map, as a decision-level
-            simulator (:meth:`Simulator.step`) can hold a train nowhere else.
+        :param wait_at_decisions_only: plan waits only in the simulator's decision states (its decision set) and
+            off the map, as a decision-level simulator (:meth:`Simulator.step`) can hold a train nowhere else
+            (queueing behind a train ahead is still planned anywhere: Flatland enforces it).
         """
         graph = sim.graph
         tables: dict[int, list[int]] = {}
@@ -112,5 +113,5 @@ class PlanningProblem:
             earliest_entry=np.maximum(sim.earliest_departure, 1) + 1,
             steps_per_cell=sim.steps_per_cell.copy(),
             deadline=int(sim.max_episode_steps),
-            can_wait=sim.graph.is_decision.tolist() if wait_at_decisions_only else None,
+            can_wait=sim.is_decision_state.tolist() if wait_at_decisions_only else None,
         )

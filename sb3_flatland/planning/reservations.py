@@ -96,6 +96,28 @@ class ReservationTable:
             return safe[i]
         return None
 
+    def queue_end(self, cell: int, t: int, from_cell: int) -> Optional[int]:
+        """When ``cell`` becomes free for a train queued in ``from_cell`` behind the trains holding it at ``t``.
+
+        Returns the end of the unbroken run of reservations of ``cell`` that covers timestep ``t``, provided every
+        reservation of the run was entered from ``from_cell`` (the trains ahead on the same track, which Flatland
+        does not let a follower pass); None if ``cell`` is free at ``t`` or another train holds it then.
+        """
+        lst = self._cells.get(cell)
+        if not lst:
+            return None
+        i = bisect.bisect_right(lst, (t, INF_TIME + 1, 0, 0)) - 1
+        if i < 0 or lst[i][1] <= t:
+            return None
+        end = None
+        for t_in, t_out, _, frm in lst[i:]:
+            if end is not None and t_in > end:
+                break
+            if frm != from_cell:
+                return None
+            end = t_out
+        return end if end is not None and end < INF_TIME else None
+
     def copy(self) -> "ReservationTable":
         """An independent table with the same reservations."""
         out = ReservationTable()

@@ -67,7 +67,9 @@ def sipp(
     :param wait_early: move the path's waits as early as possible, off the map where it can
         (:func:`move_waits_early`); same route and arrival.
     :param can_wait: ``can_wait[s]``: a train may stop in state ``s`` (None: everywhere). A decision-level
-        simulator holds trains only at decision points, so plans for it may wait only there (and off the map).
+        simulator holds trains only in its decision states, so plans for it wait only there (and off the map) —
+        and, anywhere, behind the train ahead while it holds the next cell (a queue, which Flatland enforces:
+        :meth:`~sb3_flatland.planning.reservations.ReservationTable.queue_end`).
     :return: the path with the earliest arrival (ties: first found), or None if the target cannot be reached by
         ``deadline`` without conflict.
     """
@@ -121,6 +123,7 @@ def sipp(
 
     expansions = 0
     best_get = best.get
+    queue_end = reservations.queue_end
     heappush, heappop = heapq.heappush, heapq.heappop
     while heap:
         _, neg_t, nid = heappop(heap)
@@ -139,13 +142,19 @@ def sipp(
         if n_par[nid] < 0 and start.on_map:
             t_min = max(t_min, start.first_move)
         # Latest time the train may stand in the next cell: while its cell is free, or at once if it cannot stop.
-        t_max = hi if can_wait is None or can_wait[s] else min(hi, t_min)
+        queued = can_wait is not None and not can_wait[s]
+        t_max = min(hi, t_min) if queued else hi
         for s2 in successors[s]:
             h2 = h[s2]
             if h2 >= INF_TIME:
                 continue
             c2 = s2 >> 2
             h2k = h2 * k
+            if queued:
+                # Where it may not stop, a train still waits while the train ahead of it holds the next cell:
+                # Flatland keeps it out of an occupied cell, no decision needed.
+                q = queue_end(c2, t_min, s >> 2)
+                t_max = min(hi, q) if q is not None else min(hi, t_min)
             # The train may stand in c2 from tau with t_min <= tau <= t_max (it holds c until tau, so tau <= hi)
             # and tau inside a safe interval of c2 with room for at least one timestep there.
             for lo2, hi2, nf2 in safe(c2):

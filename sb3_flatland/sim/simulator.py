@@ -8,8 +8,10 @@ Each timestep the simulator lists the *pending decisions* (:attr:`Simulator.pend
 - **dispatch** for off-map trains that are ready to depart and can still reach their target before
   the episode ends (``now + 1 + travel time <= T_max``); trains that cannot are never asked and stay
   cancelled;
-- **routing** for on-map trains in a decision-point state (more than one exit) that can move this
-  timestep (not broken down). A train held by *Stop* stays in its decision point and is asked again.
+- **routing** for on-map trains in a state of the simulator's *decision set* that can move this timestep
+  (not broken down, not deadlocked): by default the decision points (more than one exit) and a holding
+  decision before every junction (:mod:`sb3_flatland.sim.decision_sets`). A train held by *Stop* stays where
+  it is and is asked again.
 
 :meth:`Simulator.step` takes one action per pending train, translates it to Flatland actions, gives
 every other train its automatic action (follow the planned path; wait off the map), steps the env,
@@ -40,6 +42,7 @@ from flatland.envs.step_utils.states import TrainState
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.levels import LevelLike, make_env
 from sb3_flatland.sim.deadlocks import find_deadlocked
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, decision_states
 from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.metrics import EpisodeMetrics, compute_metrics
 from sb3_flatland.sim.rail_graph import RailGraph
@@ -77,13 +80,23 @@ class Simulator:
     :param env: a freshly reset ``RailEnv`` (e.g. from :func:`sb3_flatland.levels.make_env`).
     :param skip_steps: simulate timesteps with no pending decision without returning (default True).
     :param graph: a :class:`RailGraph` of this env's rail to reuse; built if omitted.
+    :param decision_set: where on-map trains are asked, a name of
+        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``).
+    :raises UnknownNameError: for an unknown decision set.
+
+    :ivar is_decision_state: bool ``[n_states]``, the states of the decision set (read-only).
     """
 
-    def __init__(self, env: RailEnv, *, skip_steps: bool = True, graph: RailGraph | None = None) -> None:
+    def __init__(
+        self, env: RailEnv, *, skip_steps: bool = True, graph: RailGraph | None = None,
+        decision_set: str = DEFAULT_DECISION_SET,
+    ) -> None:
         self.env = env
         self.skip_steps = skip_steps
         self.graph = graph if graph is not None else RailGraph(env.rail)
         g = self.graph
+        self.is_decision_state = decision_states(g, decision_set)
+        self.decision_set = decision_set
         agents = env.agents
         n = len(agents)
         self.n_trains = n
@@ -346,13 +359,14 @@ class Simulator:
             self._update_deadlocks(np.flatnonzero(onmap), elapsed)
 
         pending: list[Decision] = []
+        asked = self.is_decision_state
         if not self._done:
             for h in range(self.n_trains):
                 st = tstate[h]
                 if st == _READY or (st == _MALF_OFF and not in_malf[h] and elapsed >= self.earliest_departure[h]):
                     if elapsed + self.min_travel_time[h] <= self.max_episode_steps:
                         pending.append(Decision(h, DecisionKind.DISPATCH, _DISPATCH_MASK))
-                elif pos[h] >= 0 and not in_malf[h] and cell_exit[h] and g.is_decision[pos[h]] and self._deadlock_step[h] < 0:
+                elif pos[h] >= 0 and not in_malf[h] and cell_exit[h] and asked[pos[h]] and self._deadlock_step[h] < 0:
                     alt_ok = self.alt_next[self.target_index[h], pos[h]] >= 0
                     pending.append(Decision(h, DecisionKind.ROUTING, np.array([True, alt_ok, True])))
         self._pending = pending

@@ -133,6 +133,38 @@ def apply_action_prior(model, prior: Optional[list]) -> None:
         bias += torch.as_tensor(prior, dtype=bias.dtype, device=bias.device)
 
 
+#: Attribute of a model that names the decision set it was trained under (saved in the model's zip by SB3).
+DECISION_SET_ATTR = "sb3_flatland_decision_set"
+#: The decision set of models saved before decision sets existed.
+LEGACY_DECISION_SET = "decision_points"
+
+
+def tag_decision_set(model, decision_set: str) -> None:
+    """Record in ``model`` (and so in every file it is saved to) the decision set it is trained under."""
+    setattr(model, DECISION_SET_ATTR, decision_set)
+
+
+def checkpoint_decision_set(path: Path | str) -> str:
+    """The decision set a saved model was trained under (:data:`LEGACY_DECISION_SET` for older files)."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    return str((data or {}).get(DECISION_SET_ATTR, LEGACY_DECISION_SET))
+
+
+def check_checkpoint_decision_set(path: Path | str, decision_set: str) -> None:
+    """Refuse to continue training a checkpoint under another decision set than its own.
+
+    :raises ConfigError: naming both sets.
+    """
+    trained = checkpoint_decision_set(path)
+    if trained != decision_set:
+        raise ConfigError(
+            f"{str(path)!r} was trained under decision set {trained!r}, not {decision_set!r}; "
+            f"pass --decision-set {trained} to continue it"
+        )
+
+
 def next_run_dir(root: Path | str, algo: str, view: str) -> Path:
     """``root/algo/view_N`` with N one more than the largest existing run number."""
     base = Path(root) / algo

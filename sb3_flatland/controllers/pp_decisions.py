@@ -1,0 +1,45 @@
+"""``pp_decisions``: prioritised planning carried out only through the views' actions.
+
+The expert that behavioural cloning imitates and the ceiling of any learned MADS + MAPF agent: the plan of
+:class:`~sb3_flatland.controllers.prioritised.PrioritisedPlanningController` (planned with waits only where the
+simulator's decision set can hold a train), answered decision by decision as Dispatch/Wait and
+Planned/Deviate/Stop in a step-skipping simulator. Trains between decisions follow their shortest path, as for
+every decision-level controller; the planner follows the simulator by itself and replans when trains leave
+its plan (e.g. when it answers only one layer and another controller the other).
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Optional, Sequence
+
+from sb3_flatland.controllers.base import Controller
+from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
+from sb3_flatland.sim.decisions import Decision, DecisionKind
+from sb3_flatland.sim.simulator import Simulator
+
+
+class PPDecisionController(Controller):
+    """Prioritised planning answering decisions (Dispatch/Wait, Planned/Deviate/Stop) of a step-skipping simulator.
+
+    :param kinds: the decision kinds it answers (both by default; one, to serve as a dispatcher or router part).
+    :param name: label in result files.
+    :param planner_kwargs: passed to :class:`PrioritisedPlanningController` (``wait_at_decisions_only`` is True).
+    :raises ValueError: for a simulator that does not skip steps (a decision-level controller's simulator).
+    """
+
+    def __init__(self, kinds: Optional[Iterable[DecisionKind]] = None, name: str = "pp_decisions", **planner_kwargs) -> None:
+        self.planner = PrioritisedPlanningController(wait_at_decisions_only=True, **planner_kwargs)
+        if kinds is not None:
+            self.kinds = frozenset(kinds)
+        self.name = name
+
+    def __repr__(self) -> str:
+        return f"PPDecisionController(kinds={sorted(k.name for k in self.kinds)}, planner={self.planner!r})"
+
+    def reset(self, sim: Simulator) -> None:
+        if not sim.skip_steps:
+            raise ValueError("pp_decisions answers decisions: give it a step-skipping Simulator (skip_steps=True)")
+        self.planner.reset(sim)
+
+    def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
+        return {d.handle: self.planner.decision_action(sim, d) for d in decisions}
