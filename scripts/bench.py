@@ -48,14 +48,14 @@ class _Recorder(Simulator):
         return super()._advance(action_dict)
 
 
-def bench_step(level: int, seed: int, repeats: int) -> tuple[float, float]:
+def bench_step(level: int, seed: int, repeats: int, decision_set: str) -> tuple[float, float]:
     """(simulator s/timestep, raw env.step s/timestep), best of ``repeats`` episodes each."""
     sim_times, raw_times = [], []
     for _ in range(repeats):
         controller = make_controller("greedy")
         env = make_env(level, seed)
         t0 = time.perf_counter()
-        sim = _Recorder(env)
+        sim = _Recorder(env, decision_set=decision_set)
         controller.reset(sim)
         while not sim.done:
             sim.step(controller.act(sim, sim.pending))
@@ -115,7 +115,7 @@ def bench_routing_view(level: int, seed: int, decisions: int) -> float:
     return decisions / (time.perf_counter() - t0)
 
 
-def bench_observations(level: int, seed: int) -> tuple[float, float]:
+def bench_observations(level: int, seed: int, decision_set: str) -> tuple[float, float]:
     """(building every pending train's routing and dispatch observations, one raw step) per timestep, in s.
 
     Averaged over the timesteps of a greedy episode that have pending decisions; the raw step is
@@ -125,7 +125,7 @@ def bench_observations(level: int, seed: int) -> tuple[float, float]:
     from sb3_flatland.sim.decisions import DecisionKind
 
     controller = make_controller("greedy")
-    sim = Simulator(make_env(level, seed))
+    sim = Simulator(make_env(level, seed), decision_set=decision_set)
     routing, dispatch = RoutingObservation(sim), DispatchObservation(sim)
     controller.reset(sim)
     obs_t, step_t = [], []
@@ -168,6 +168,19 @@ def bench_pp_planning(level: int, seeds: range) -> tuple[float, float, float]:
     return statistics.mean(with_lns), statistics.mean(without), statistics.mean(steps)
 
 
+def bench_decisions_per_episode(level: int, seeds: range) -> dict[str, float]:
+    """Mean decisions per episode of the ``pp_decisions`` expert under each decision set (what a policy answers)."""
+    from sb3_flatland.evaluation import run_episode
+    from sb3_flatland.sim.decision_sets import DECISION_SETS
+
+    out = {}
+    for name in DECISION_SETS:
+        counts = [run_episode(make_controller("pp_decisions"), Simulator(make_env(level, s), decision_set=name)).n_decisions
+                  for s in seeds]
+        out[name] = statistics.mean(counts)
+    return out
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -183,21 +196,26 @@ def main() -> int:
     parser.add_argument("--level", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="episodes per side; the best is kept")
+    parser.add_argument("--decision-set", default="signals", help="decision set of the simulator and observation timings")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     print(f"machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
-    sim_t, raw_t = bench_step(args.level, args.seed, args.repeats)
-    print(f"level {args.level} seed {args.seed}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
+    ds = args.decision_set
+    sim_t, raw_t = bench_step(args.level, args.seed, args.repeats, ds)
+    print(f"level {args.level} seed {args.seed}, decision set {ds}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
     print(f"  ratio simulator / raw step      = {sim_t / raw_t:.2f}  (target <= 1.5)")
     snap_t, deep_t, step_t = bench_snapshot(args.level, args.seed, reps=200)
     print(f"snapshot+restore {snap_t * 1e3:.3f} ms, copy.deepcopy(env) {deep_t * 1e3:.1f} ms, one raw step {step_t * 1e3:.3f} ms")
     print(f"  ratio snapshot+restore / step   = {snap_t / step_t:.2f}  (target <= 1.0)")
     print(f"  ratio deepcopy(env) / step      = {deep_t / step_t:.1f}  (what snapshot/restore replaces)")
-    obs_t, raw_t = bench_observations(args.level, args.seed)
+    obs_t, raw_t = bench_observations(args.level, args.seed, ds)
     print(f"observations of all pending trains {obs_t * 1e3:.2f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
     print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 2.0)")
     pp_t, pp0_t, step_t = bench_pp_planning(args.level, range(args.seed, args.seed + 5))
     print(f"prioritised planning of a level-{args.level} instance (5 seeds): {pp_t:.3f} s with LNS, {pp0_t:.3f} s without")
+    per_set = bench_decisions_per_episode(args.level, range(args.seed, args.seed + 3))
+    print(f"decisions per level-{args.level} episode of pp_decisions (3 seeds): "
+          + ", ".join(f"{k} {v:.0f}" for k, v in per_set.items()))
     rate = bench_routing_view(args.level, args.seed, decisions=2000)
     print(f"routing view, random masked policy: {rate:.0f} decisions/s at level {args.level}")
     return 0

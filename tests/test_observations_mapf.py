@@ -20,6 +20,9 @@ from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
 from sb3_flatland.sim.rail_graph import UNREACHABLE
 from sb3_flatland.sim.simulator import Simulator
 
+#: These tests describe the paper's decision set (branch choices only); holding decisions: tests/test_decision_sets.py.
+PAPER = "decision_points"
+
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
 from rails import E, N, S, W, Train, build_env  # noqa: E402
@@ -64,7 +67,7 @@ def test_feature_list_and_docstring():
 
 
 def test_space_bounds():
-    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30))
+    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30), decision_set=PAPER)
     space = MapfObservation(sim).space
     assert space.shape == (3, 53) and space.dtype == np.float32
     low = np.zeros((3, 53), dtype=np.float32)
@@ -77,7 +80,7 @@ def test_space_bounds():
 # ------------------------------------------------------------------------------ static segments
 def test_static_segments_of_the_passing_loop():
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     seg = segment_table(sim.graph)
     assert segment_table(sim.graph) is seg  # cached per graph
     st = sim.graph.state_id
@@ -105,7 +108,7 @@ def test_static_segments_of_the_passing_loop():
 
 def test_static_segments_of_a_ring_stop_before_coming_back():
     env = build_env(rails.ring(), [Train((0, 1), E, (2, 1))], 30)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     seg = segment_table(sim.graph)
     valid = np.flatnonzero(sim.graph.valid)
     assert valid.size == 16
@@ -117,7 +120,7 @@ def test_static_segments_of_a_ring_stop_before_coming_back():
 # --------------------------------------------------------------------------- passing-loop scenes
 def at_switch(trains, t_max=30, **kw) -> Simulator:
     """Simulator stepped (dispatching everyone) until train 0 is asked to route."""
-    sim = Simulator(build_env(rails.passing_loop(), trains, t_max, **kw))
+    sim = Simulator(build_env(rails.passing_loop(), trains, t_max, **kw), decision_set=PAPER)
     for _ in range(20):
         if any(d.handle == 0 and d.kind == DecisionKind.ROUTING for d in sim.pending):
             return sim
@@ -224,7 +227,7 @@ def deadlock_scene(skip_steps: bool) -> Simulator:
         Train((1, 4), W, (1, 1)),
         Train((1, 1), E, (1, 6), earliest_departure=2),
     ]
-    return Simulator(build_env(rails.passing_loop(), trains, 30), skip_steps=skip_steps)
+    return Simulator(build_env(rails.passing_loop(), trains, 30), skip_steps=skip_steps, decision_set=PAPER)
 
 
 def test_deadlocked_pair_on_the_branch_and_at_depth_2():
@@ -263,7 +266,7 @@ def test_deadlocked_pair_on_the_branch_and_at_depth_2():
 
 def test_depth_2_at_m_and_off_map_view_from_the_start_state():
     # Heading west from (1, 6): the next cell M is a decision; behind it the main line and the siding.
-    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 6), W, (1, 1), latest_arrival=20)], 30), skip_steps=False)
+    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 6), W, (1, 1), latest_arrival=20)], 30), skip_steps=False, decision_set=PAPER)
     obs = MapfObservation(sim)
     off = obs.train_vectors([0])[0]  # step 0, off the map
     assert where(sim) == [None]
@@ -302,7 +305,7 @@ def test_stopped_train_and_arrived_train():
 
 def test_no_alternative_and_unreachable_branch():
     # trap_spur: at S the branch cannot reach the target, so it is no alternative (row 2 and block zero).
-    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6))], 30))
+    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6))], 30), decision_set=PAPER)
     sim.step({0: 0})
     assert where(sim) == [((3, 2), E)]
     x = MapfObservation(sim).build([0])[0]
@@ -314,7 +317,7 @@ def test_no_alternative_and_unreachable_branch():
 
 def test_unreachable_target_gives_worst_values():
     # On the trap's ring (clockwise) the target can never be reached.
-    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6)), Train((0, 3), E, (3, 6))], 30))
+    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6)), Train((0, 3), E, (3, 6))], 30), decision_set=PAPER)
     obs = MapfObservation(sim)
     assert sim.dist[sim.target_index[1], sim.start_state[1]] == UNREACHABLE
     v = feats(obs.train_vectors([1])[0])

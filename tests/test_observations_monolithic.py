@@ -13,6 +13,9 @@ from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingActi
 from sb3_flatland.sim.monolithic_actions import flatland_mask, to_decision_action
 from sb3_flatland.sim.simulator import Simulator
 
+#: These tests describe the paper's decision set (branch choices only); holding decisions: tests/test_decision_sets.py.
+PAPER = "decision_points"
+
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
 from rails import E, Train, build_env  # noqa: E402
@@ -22,7 +25,7 @@ PLANNED_TURN, ALT_TURN, STATE = slice(60, 63), slice(63, 66), slice(53, 60)
 
 def first_routing_decision(rail, train: Train):
     """Dispatch the single train and advance to its first routing decision: (sim, decision, obs [66])."""
-    sim = Simulator(build_env(rail, [train], 40))
+    sim = Simulator(build_env(rail, [train], 40), decision_set=PAPER)
     obs = MonolithicObservation(sim)
     (d,) = sim.pending
     assert d.kind == DecisionKind.DISPATCH

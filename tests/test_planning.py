@@ -408,15 +408,26 @@ def test_fractional_speed_trains_arrive_as_planned():
     assert arrivals == [28, 17]
 
 
-def test_decision_level_plans_stop_only_at_decision_points():
-    sim = Simulator.from_level(1, 0, skip_steps=False)
+@pytest.mark.parametrize("decision_set", ["decision_points", "signals"])
+def test_decision_level_plans_stop_only_in_decision_states_or_in_a_queue(decision_set):
+    sim = Simulator(make_env(3, 0), skip_steps=False, decision_set=decision_set)
     problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=True)
+    assert problem.can_wait == sim.is_decision_state.tolist()
     result = plan_with_search(problem, "longest_first")
     assert_valid_plan(problem, result.paths)
-    waits = [(h, k) for h, p in enumerate(result.paths) if p is not None for k in range(len(p) - 1)
-             if p.times[k + 1] - p.times[k] > 1]
-    assert all(problem.can_wait[result.paths[h].states[k]] for h, k in waits)
-    assert problem.can_wait == sim.graph.is_decision.tolist()
+    queued = 0
+    for h, p in enumerate(result.paths):
+        if p is None:
+            continue
+        others = ReservationTable()
+        others.add_paths((g, q) for g, q in enumerate(result.paths) if g != h)
+        for k in range(len(p) - 1):
+            if p.times[k + 1] - p.times[k] > 1 and not problem.can_wait[p.states[k]]:
+                # Not a decision state: the train ahead holds the next cell until the train moves in.
+                end = others.queue_end(p.states[k + 1] >> 2, p.times[k] + 1, p.states[k] >> 2)
+                assert end == p.times[k + 1], (h, k)
+                queued += 1
+    assert queued > 0  # level 3 has queues: the check above is not vacuous
 
 
 def test_controller_attached_mid_episode_replans_from_the_current_state():

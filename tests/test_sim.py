@@ -36,6 +36,9 @@ from sb3_flatland.sim.metrics import compute_metrics
 from sb3_flatland.sim.rail_graph import UNREACHABLE, RailGraph
 from sb3_flatland.sim.simulator import Simulator
 
+#: These tests describe the paper's decision set (branch choices only); holding decisions: tests/test_decision_sets.py.
+PAPER = "decision_points"
+
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
 from rails import E, N, S, W, Train, build_env  # noqa: E402
@@ -99,7 +102,7 @@ def one_train_loop(**kw) -> Simulator:
     """One train on the passing loop from (1, 1) heading east to (1, 6) (5 cells on the main line)."""
     skip = kw.pop("skip_steps", True)
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6), **kw)], 30)
-    return Simulator(env, skip_steps=skip)
+    return Simulator(env, skip_steps=skip, decision_set=PAPER)
 
 
 # Hand-made rails: (builder, expected decision states).
@@ -297,7 +300,7 @@ def test_dispatch_then_routing_with_alternative():
 
 def test_routing_mask_without_alternative():
     env = build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6))], 30)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     sim.step({0: DispatchAction.DISPATCH})
     assert (sim.elapsed_steps, where(sim)) == (3, [((3, 2), E)])
     assert pending_of(sim) == [(0, DecisionKind.ROUTING, [True, False, True])]
@@ -380,7 +383,7 @@ def test_first_dispatch_decision_at_earliest_departure(ed, first_ask):
 @pytest.mark.parametrize("t_max, asked", [(9, True), (8, False)])
 def test_dispatch_only_when_the_train_can_still_arrive(t_max, asked):
     # 7 cells from (0, 1) to (0, 8): dispatched at step 1 it arrives at 1 + 1 + 7 = 9.
-    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8), latest_arrival=t_max)], t_max))
+    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8), latest_arrival=t_max)], t_max), decision_set=PAPER)
     assert sim.min_travel_time.tolist() == [8]
     if asked:
         assert pending_of(sim) == [(0, DecisionKind.DISPATCH, [True, True])]
@@ -395,7 +398,7 @@ def test_dispatch_only_when_the_train_can_still_arrive(t_max, asked):
 
 
 def test_waiting_train_stops_being_asked_when_it_can_no_longer_arrive():
-    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8))], 12), skip_steps=True)
+    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8))], 12), skip_steps=True, decision_set=PAPER)
     asked = []
     while not sim.done:
         asked.append(sim.elapsed_steps)
@@ -409,7 +412,7 @@ def test_waiting_train_stops_being_asked_when_it_can_no_longer_arrive():
 def test_decisions_translate_to_flatland_actions():
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1), earliest_departure=35)], 40)
     log = record_env_calls(env)
-    sim = Simulator(env, skip_steps=False)
+    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
     sim.step({})
     # Train 1 departs too late for its 5-cell trip (35 + 6 > 40): never asked, gets no action.
     assert sim.min_travel_time.tolist() == [6, 6]
@@ -447,7 +450,7 @@ def test_decisions_translate_to_flatland_actions():
 )
 def test_invalid_dispatch_answers(actions, pattern):
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1), earliest_departure=5)], 30)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     before = (sim.elapsed_steps, pending_of(sim), where(sim))
     with pytest.raises(InvalidActionError, match=pattern) as info:
         sim.step(actions)
@@ -508,7 +511,7 @@ def test_head_on_meeting_is_a_deadlock_at_the_meeting_step():
         Train((0, 8), W, (0, 1)),
         Train((0, 1), E, (0, 8), earliest_departure=2),  # follows train 0 one cell behind
     ], 30)
-    sim = Simulator(env, skip_steps=False)
+    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 6)
     assert trace[3] == (4, [(0, 3), (0, 6), (0, 2)], [-1, -1, -1])
     # Step 5: trains 0 and 1 meet head-on; train 2 is queued behind train 0: all stuck for good.
@@ -526,7 +529,7 @@ def test_head_on_meeting_is_a_deadlock_at_the_meeting_step():
 
 def test_two_train_head_on_deadlock_with_skipping():
     env = build_env(rails.single_track(), [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))], 30)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     sim.step({0: 0, 1: 0})
     assert sim.done  # no decision after the dispatch: the rest of the episode is skipped
     assert sim.deadlock_step.tolist() == [5, 5]
@@ -540,7 +543,7 @@ def test_switch_facing_opposing_trains_on_both_branches_is_deadlocked():
         Train((1, 1), E, (0, 4)),
         Train((2, 3), W, (1, 0)),
     ], 30)
-    sim = Simulator(env, skip_steps=False)
+    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 4)
     assert trace[2] == (3, [(0, 2), (1, 2), (2, 2)], [3, 3, 3])
     assert trace[3] == (4, [(0, 2), (1, 2), (2, 2)], [3, 3, 3])
@@ -551,7 +554,7 @@ def test_switch_facing_opposing_trains_on_both_branches_is_deadlocked():
 
 def test_switch_with_one_free_branch_is_not_deadlocked():
     env = build_env(rails.fork(), [Train((0, 3), W, (1, 0)), Train((1, 1), E, (2, 4))], 30)
-    sim = Simulator(env, skip_steps=False)
+    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 3)
     assert trace[2] == (3, [(0, 2), (1, 2)], [-1, -1])
     # Train 1 at F may still take the free lower branch: it is asked, and the planned exit is south. The
@@ -571,7 +574,7 @@ def _full_ring(malfunctions=None):
 def test_full_ring_of_trains_rotates_and_is_not_a_deadlock():
     # Every train's only next cell holds the next train: a cycle of 8 "each waiting for the next one".
     # Flatland's motion check lets the whole chain advance together, so none of them is deadlocked.
-    sim = Simulator(_full_ring(), skip_steps=False)
+    sim = Simulator(_full_ring(), skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 3)
     assert trace[1][1] == [c for c, _ in RING_CW]  # step 2: all 8 cells full
     assert trace[2][1] == [RING_CW[(i + 1) % 8][0] for i in range(8)]  # step 3: all moved one cell
@@ -585,7 +588,7 @@ def test_full_ring_of_trains_rotates_and_is_not_a_deadlock():
 def test_full_ring_stalled_by_a_breakdown_is_not_a_deadlock():
     # Train 0 breaks down at step 3 for 2 steps: the whole ring stands still (every train keeps its cell
     # and every next cell is occupied), then rotates on. Nobody may be reported deadlocked.
-    sim = Simulator(_full_ring(malfunctions={(3, 0): 2}), skip_steps=False)
+    sim = Simulator(_full_ring(malfunctions={(3, 0): 2}), skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 10)
     assert trace[1][1] == trace[2][1] == trace[3][1] == [c for c, _ in RING_CW]  # steps 2-4 stalled
     assert trace[4][1] == [RING_CW[(i + 1) % 8][0] for i in range(8)]  # step 5 moving again
@@ -598,7 +601,7 @@ def test_full_ring_stalled_by_a_breakdown_is_not_a_deadlock():
 def test_train_waiting_behind_a_broken_train_is_not_deadlocked():
     env = build_env(rails.single_track(), [Train((0, 2), E, (0, 8)), Train((0, 1), E, (0, 8))], 30,
                     malfunctions={(3, 0): 3})
-    sim = Simulator(env, skip_steps=False)
+    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 8)
     assert [t[1] for t in trace[:7]] == [
         [None, None],
@@ -618,7 +621,7 @@ def test_train_waiting_behind_a_broken_train_is_not_deadlocked():
 
 def test_train_following_a_moving_train_is_not_deadlocked():
     env = build_env(rails.single_track(), [Train((0, 2), E, (0, 8)), Train((0, 1), E, (0, 8))], 30)
-    sim = Simulator(env, skip_steps=False)
+    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
     trace = _per_step(sim, 4)
     assert trace[3] == (4, [(0, 4), (0, 3)], [-1, -1])
     run_to_end(sim)
@@ -679,7 +682,7 @@ def test_metrics_of_a_constructed_episode():
         Train((0, 1), E, (0, 8), earliest_departure=25),  # 25 + 8 > 30: never asked, cancelled
     ], 30)
     calls = record_env_calls(env)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     assert pending_of(sim) == [(0, DecisionKind.DISPATCH, [True, True]), (1, DecisionKind.DISPATCH, [True, True])]
     total = sim.step({0: 0, 1: 0})
     log = rewards_of(calls)
@@ -719,7 +722,7 @@ def test_metrics_when_nobody_arrives_is_nan_delay():
     env = build_env(rails.single_track(), [Train((0, 1), E, (0, 8), latest_arrival=12),
                                           Train((0, 8), W, (0, 1), latest_arrival=12)], 20)
     calls = record_env_calls(env)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     run_to_end(sim)
     log = rewards_of(calls)
     m = sim.metrics()
@@ -735,7 +738,7 @@ def test_metrics_when_nobody_arrives_is_nan_delay():
 def test_normalized_reward_matches_flatland_on_levels(level, seed):
     env = make_env(level, seed)
     calls = record_env_calls(env)
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     rng = np.random.default_rng(seed)
     run_to_end(sim, lambda s: {d.handle: int(rng.choice(d.allowed())) for d in s.pending})
     log = rewards_of(calls)
@@ -929,7 +932,7 @@ def _static(env) -> tuple:
 
 
 def _greedy(env) -> tuple[list, dict]:
-    sim = Simulator(env)
+    sim = Simulator(env, decision_set=PAPER)
     trace = []
     while not sim.done:
         r = sim.step(answer_all(sim))
