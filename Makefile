@@ -27,21 +27,33 @@ baselines: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy dla --levels 0 --seeds 10 --out logs/quickstart/level0
 
 # Every results table: the evaluations behind results/*.md (resumable: episodes already in the
-# committed CSVs are skipped, so this only rebuilds the tables; delete a CSV to re-measure it), then
-# all methods side by side in results/comparison.md and results/comparison.png, and the validation
-# curves of the trained agents in results/training_curves.{png,md}.
+# committed CSVs are skipped, so this only rebuilds the tables; delete a CSV to re-measure it), the
+# decision sets compared (results/decision_sets.md), all methods side by side in
+# results/comparison.md and results/comparison.png, and the validation curves of the trained agents
+# in results/training_curves.{png,md}.
 LEARNED := results/routing_level1/best_model.zip
 DISPATCHER := results/hierarchical_level1/best_model.zip
 tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines --no-progress
 	$(PY) scripts/evaluate.py --controller pp --levels 0-4 --seeds 50 --workers 2 --out results/pp --no-progress
+	# pp's plans carried out through decisions, under every decision set (the default, signals, last: its table is OUT.md).
+	for set in decision_points single_signals every_cell signals; do \
+	  $(PY) scripts/evaluate.py --controller pp_decisions --decision-set $$set --levels 0-4 --seeds 50 --workers 2 --out results/pp_decisions --no-progress || exit 1; \
+	done
+	$(PY) scripts/compare.py --records results/pp.csv results/pp_decisions.csv \
+	  --controllers pp pp_decisions pp_decisions@single_signals pp_decisions@decision_points pp_decisions@every_cell \
+	  --metrics success_rate deadlock_rate cancelled_rate n_decisions \
+	  --label "pp=pp (Flatland-level actions)" --label "pp_decisions=pp_decisions, signals (default)" \
+	  --label "pp_decisions@single_signals=pp_decisions, single_signals" \
+	  --label "pp_decisions@decision_points=pp_decisions, decision_points (paper)" \
+	  --label "pp_decisions@every_cell=pp_decisions, every_cell" --out results/decision_sets
 	$(PY) scripts/evaluate.py --controller greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
 	  --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress
-	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/learned_baselines.csv \
-	  --controllers greedy conflict_aware dla pp greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
+	  --controllers greedy conflict_aware dla pp pp_decisions greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
-	  --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
+	  --label "pp_decisions=pp through decisions" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
 	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
 	  --label "results/tree_lstm_level1/best_model.zip=TreeLSTM" --out results/comparison

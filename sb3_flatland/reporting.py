@@ -26,6 +26,20 @@ SUMMARY_METRICS = {
     "arrival_delay": "delay [steps]",
     "normalized_reward": "norm. reward",
 }
+#: Further per-episode columns that summaries can show on request (``scripts/compare.py --metrics``).
+EXTRA_METRICS = {
+    "n_decisions": "decisions per episode",
+    "n_arrived": "trains arrived",
+}
+
+
+def metric_label(metric: str) -> str:
+    """Column title of a metric."""
+    return SUMMARY_METRICS.get(metric) or EXTRA_METRICS.get(metric, metric)
+
+
+def _digits(metric: str) -> int:
+    return {"arrival_delay": 1, "n_decisions": 0, "n_arrived": 1}.get(metric, 2)
 
 
 def bootstrap_ci(values: Sequence[float], n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
@@ -89,11 +103,11 @@ def _fmt(mean: float, lo: float, hi: float, digits: int) -> str:
 
 def markdown_table(summary: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRICS)) -> str:
     """Markdown table: one row per (level, controller), cells ``mean [95% CI]``."""
-    header = "| level | controller | episodes | " + " | ".join(SUMMARY_METRICS.get(m, m) for m in metrics) + " |"
+    header = "| level | controller | episodes | " + " | ".join(metric_label(m) for m in metrics) + " |"
     sep = "|---|---|---|" + "---|" * len(metrics)
     lines = [header, sep]
     for row in summary:
-        cells = [_fmt(row[f"{m}_mean"], row[f"{m}_lo"], row[f"{m}_hi"], 1 if m == "arrival_delay" else 2) for m in metrics]
+        cells = [_fmt(row[f"{m}_mean"], row[f"{m}_lo"], row[f"{m}_hi"], _digits(m)) for m in metrics]
         lines.append(f"| {row['level']} | {row['controller']} | {row['n']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -107,7 +121,7 @@ def pivot_table(summary: Sequence[dict], metric: str = "success_rate") -> str:
     controllers = list(dict.fromkeys(r["controller"] for r in summary))
     levels = sorted(dict.fromkeys(r["level"] for r in summary), key=_level_key)
     cell = {(r["controller"], r["level"]): r for r in summary}
-    digits = 1 if metric == "arrival_delay" else 2
+    digits = _digits(metric)
     lines = ["| controller | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---|" + "---|" * len(levels)]
     for c in controllers:
         cells = [

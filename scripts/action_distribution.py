@@ -1,14 +1,18 @@
 #!/usr/bin/env python
-"""Action distribution of a monolithic policy: OFF-MAP vs ON-MAP decisions and their Flatland actions.
+"""Action distribution of a monolithic policy: OFF-MAP, ON-MAP BRANCH and ON-MAP HOLDING decisions, their Flatland actions.
 
 Example::
 
     python scripts/action_distribution.py --model logs/maskable_ppo/monolithic_1/best_model.zip --level 2 --episodes 20 --out results/action_distribution
     python scripts/action_distribution.py --controller random --level 0 --episodes 20
+    python scripts/action_distribution.py --controller random --level 0 --episodes 20 --decision-set decision_points
 
 Runs the MonolithicView on level seeds ``SEED_START..SEED_START+EPISODES-1`` with the trained model
 (deterministic, with the view's action masks) or, with ``--controller random``, a seeded uniformly
-random allowed action. Writes ``OUT.png`` and ``OUT.md`` (shares, histograms, the fraction of
+random allowed action, under the view's ``--decision-set`` (default ``signals``; the paper's is
+``decision_points``). Each decision is OFF-MAP (a dispatch), ON-MAP BRANCH (at a decision point, a state
+with more than one exit) or ON-MAP HOLDING (elsewhere on the map: a holding decision of the set, empty
+under ``decision_points``). Writes ``OUT.png`` and ``OUT.md`` (shares, histograms, the fraction of
 off-map actions that are departures, provenance).
 """
 
@@ -26,6 +30,8 @@ POLICIES = ("random",)
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
+
     parser = ArgumentParser(prog="action_distribution.py", description="Flatland action distribution of a monolithic policy.")
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", metavar="PATH.zip", help="trained MonolithicView model (MaskablePPO)")
@@ -34,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=positive_int, default=20, help="episodes (default 20)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first level seed (default 0)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="RNG seed of the random policy (default 0)")
+    parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
+                        help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
+                        + f" (default {DEFAULT_DECISION_SET})")
     parser.add_argument("--out", default="results/action_distribution", help="output prefix: writes OUT.png, OUT.md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -45,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
         level = get_level(args.level)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
+    if args.decision_set not in DECISION_SETS:
+        fail(parser.prog, f"unknown --decision-set {args.decision_set!r}; known: {', '.join(DECISION_SETS)}")
     model, label = None, None
     if args.model is not None:
         if not Path(args.model).is_file():
@@ -68,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dist = actions.collect_action_distribution(
             level, args.episodes, model=model, seed=args.seed, seed_start=args.seed_start,
-            progress=not args.no_progress, label=label,
+            progress=not args.no_progress, label=label, decision_set=args.decision_set,
         )
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))

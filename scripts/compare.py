@@ -32,11 +32,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--records", nargs="+", required=True, help="per-episode CSVs written by scripts/evaluate.py")
     parser.add_argument("--controllers", nargs="+", help="controller specs to show, in this order (default: all)")
     parser.add_argument("--label", action="append", default=[], metavar="SPEC=NAME", help="display name of a controller (repeatable)")
+    parser.add_argument("--metrics", nargs="+", metavar="NAME",
+                        help="metrics to tabulate, in this order (default: the summary metrics; more: n_decisions, n_arrived)")
     parser.add_argument("--out", default="results/comparison", help="output prefix: writes OUT.md and OUT.png")
     args = parser.parse_args(argv)
 
     from sb3_flatland.evaluation import read_records
-    from sb3_flatland.reporting import SUMMARY_METRICS, pivot_table, plot_summary, provenance, summarize
+    from sb3_flatland.reporting import EXTRA_METRICS, SUMMARY_METRICS, metric_label, pivot_table, plot_summary, provenance, summarize
+
+    metrics = args.metrics or list(SUMMARY_METRICS)
+    bad = [m for m in metrics if m not in SUMMARY_METRICS and m not in EXTRA_METRICS]
+    if bad:
+        fail(parser.prog, f"unknown metric {bad[0]!r}; known: {', '.join([*SUMMARY_METRICS, *EXTRA_METRICS])}")
 
     labels = key_value_pairs(parser.prog, "--label", args.label, "SPEC=NAME")
     rows, source = [], {}
@@ -59,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(parser.prog, f"--label names controllers that are not shown: {', '.join(unknown_labels)}")
     order = {c: i for i, c in enumerate(wanted)}
     rows = sorted((r for r in rows if r["controller"] in order), key=lambda r: order[r["controller"]])
-    summary = summarize(rows)
+    summary = summarize(rows, list(dict.fromkeys([*SUMMARY_METRICS, *metrics])))
     for s in summary:
         s["controller"] = labels.get(s["controller"], s["controller"])
 
@@ -73,8 +80,8 @@ def main(argv: list[str] | None = None) -> int:
                 + ", ".join(f"`{p}`" for p in args.records) + ".\n"]
     if labels:
         sections.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
-    for metric, title in SUMMARY_METRICS.items():
-        sections.append(f"## {title}\n\n{pivot_table(summary, metric)}\n")
+    for metric in metrics:
+        sections.append(f"## {metric_label(metric)}\n\n{pivot_table(summary, metric)}\n")
     sections.append(provenance(command, [r.get("git_rev", "") for r in rows]) + "\n")
     out.with_suffix(".md").write_text("\n".join(sections))
     plot_summary(summary, out.with_suffix(".png"), title="all controllers")

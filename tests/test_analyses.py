@@ -81,6 +81,7 @@ def test_speed_script_outputs(tmp_path, capsys):
         ("action_distribution", ["--controller", "random", "--level", "x"], "unknown level"),
         ("action_distribution", ["--controller", "greedy"], "cannot decide"),
         ("action_distribution", [], "required"),
+        ("action_distribution", ["--controller", "random", "--decision-set", "nowhere"], "unknown --decision-set 'nowhere'"),
     ],
 )
 def test_bad_args_one_line_exit_2(name, args, needle, capsys):
@@ -96,17 +97,66 @@ def random_dist():
     return actions.collect_action_distribution(0, 2, model=None, seed=0)
 
 
+@pytest.fixture(scope="module")
+def paper_dist():
+    return actions.collect_action_distribution(0, 2, model=None, seed=0, decision_set="decision_points")
+
+
 def test_action_shares(random_dist):
     d = random_dist
     assert d.seeds == [0, 1]
+    assert d.decision_set == "signals"
+    assert d.counts.shape == (2, len(actions.CLASSES), 5) == (2, 3, 5)
     assert sum(d.class_shares().values()) == pytest.approx(1.0)
     for cls in actions.CLASSES:
         assert sum(d.action_shares(cls).values()) == pytest.approx(1.0)
     off = d.totals[0]
     allowed = {actions.ACTION_NAMES.index("DO_NOTHING"), actions.ACTION_NAMES.index("MOVE_FORWARD")}
     assert all(off[a] == 0 for a in range(5) if a not in allowed)
-    assert d.totals[1][actions.ACTION_NAMES.index("DO_NOTHING")] == 0  # masked at decision points
+    noop = actions.ACTION_NAMES.index("DO_NOTHING")
+    assert d.totals[1][noop] == 0 and d.totals[2][noop] == 0  # masked on the map
     assert 0 <= d.departure_fraction() <= 1
+
+
+def test_holding_class_follows_decision_set(random_dist, paper_dist):
+    branch, holding = actions.CLASSES.index("on_map_branch"), actions.CLASSES.index("on_map_holding")
+    assert paper_dist.decision_set == "decision_points"
+    assert paper_dist.totals[holding].sum() == 0  # the paper's set asks only at decision points
+    assert paper_dist.totals[branch].sum() > 0
+    assert sum(paper_dist.class_shares().values()) == pytest.approx(1.0)
+    assert np.isnan(list(paper_dist.action_shares("on_map_holding").values())).all()
+    assert random_dist.totals[holding].sum() > 0  # signals adds holding decisions before junctions
+    # a holding state has one exit: Planned (one of LEFT/FORWARD/RIGHT) or STOP_MOVING, never DO_NOTHING
+    assert random_dist.totals[holding][actions.ACTION_NAMES.index("DO_NOTHING")] == 0
+    for d in (random_dist, paper_dist):
+        md = actions.markdown_report(d)
+        assert f"decision set `{d.decision_set}`" in md
+        assert all(f"| {label} |" in md for label in actions.CLASS_LABELS.values())
+    from sb3_flatland.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="unknown decision set"):
+        actions.collect_action_distribution(0, 1, decision_set="nowhere")
+
+
+def test_class_counts_add_up_to_decisions(monkeypatch):
+    """Per episode, the three classes together count every decision the simulator was asked."""
+    from sb3_flatland.envs.monolithic import MonolithicView
+
+    asked: list[int] = []
+    step = MonolithicView.step
+
+    def recording_step(self, action):
+        out = step(self, action)
+        if out[2]:
+            asked.append(out[4]["metrics"]["n_decisions"])
+        return out
+
+    monkeypatch.setattr(MonolithicView, "step", recording_step)
+    for name in ("signals", "decision_points"):
+        asked.clear()
+        d = actions.collect_action_distribution(0, 2, model=None, seed=1, decision_set=name)
+        assert d.counts.sum(axis=(1, 2)).tolist() == asked
+        assert d.n_decisions == sum(asked) == int(d.totals.sum())
 
 
 def test_action_collection_is_seeded(random_dist):
@@ -123,6 +173,19 @@ def test_action_script_outputs(tmp_path):
     assert out.with_suffix(".png").stat().st_size > 10_000
     md = out.with_suffix(".md").read_text()
     assert "fraction of off-map actions that are departures" in md and "git revision" in md
+    assert "decision set `signals`" in md and "ON-MAP HOLDING" in md
+
+
+def test_action_script_decision_set(tmp_path):
+    out = tmp_path / "ad_paper"
+    rc = _script("action_distribution").main(
+        ["--controller", "random", "--level", "0", "--episodes", "1", "--decision-set", "decision_points",
+         "--out", str(out), "--no-progress"]
+    )
+    assert rc == 0
+    md = out.with_suffix(".md").read_text()
+    assert "decision set `decision_points`" in md
+    assert "- ON-MAP HOLDING decisions: 0.0% (0)" in md
 
 
 def test_action_script_with_untrained_model(tmp_path):

@@ -37,6 +37,7 @@ def test_evaluate_writes_csv_md_png(tmp_path):
         (["--seeds", "-2"], "must be >= 1"),
         (["--seeds", "1.5"], "not an integer"),
         (["--render", "out.png"], "must end in .gif"),
+        (["--decision-set", "junctions"], "unknown --decision-set 'junctions'; known: signals"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):

@@ -35,7 +35,8 @@ def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed
     rows = read_records(RESULTS / "routing_level1" / "evaluation.csv")
     (trained,) = {r["controller"] for r in rows if r["controller"] != "greedy+greedy"}
     row = _row(rows, trained, 1, seed)
-    m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed).metrics.as_dict()
+    # The run folder's evaluation was made at training time, before holding decisions existed: the paper's set.
+    m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed, "decision_points").metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
 

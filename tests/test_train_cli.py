@@ -46,6 +46,11 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     with np.load(run_dir / "evaluations.npz") as log:
         first_evals = log["timesteps"].tolist()
     assert first_evals
+    from sb3_flatland.training.sb3 import checkpoint_decision_set
+
+    assert checkpoint_decision_set(run_dir / "best_model.zip") == "signals"  # recorded in the model file
+    res = run("--resume", str(run_dir), "--decision-set", "every_cell", "--no-progress")
+    assert res.returncode == 2 and "pass --decision-set signals to continue it" in res.stderr
     # Resume the same run to a larger budget: the folder is reused and training continues.
     res = run("--resume", str(run_dir), "--timesteps", "384", "--eval-seeds", "2", "--eval-workers", "1", "--no-progress")
     assert res.returncode == 0, res.stderr[-2000:]
@@ -70,6 +75,7 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     (["--conf", "missing.yml"], "does not exist"),
     (["--resume", "no/such/run"], "neither a run folder nor a checkpoint"),
     (["--timesteps", "0"], "must be >= 1"),
+    (["--decision-set", "junctions"], "unknown decision set 'junctions'"),
 ])
 def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
     res = run(*args, "--log-root", str(tmp_path))
@@ -77,6 +83,19 @@ def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], res.stderr
     assert not (tmp_path / "maskable_ppo").exists() or not any((tmp_path / "maskable_ppo").iterdir())
+
+
+def test_a_checkpoint_of_another_decision_set_is_not_continued(tmp_path):
+    # The shipped routing agent was trained before decision sets existed: under the paper's set.
+    import shutil
+
+    ckpt = tmp_path / "old.zip"
+    shutil.copyfile(ROOT / "results" / "routing_level1" / "best_model.zip", ckpt)
+    res = run("--resume", str(ckpt), "--log-root", str(tmp_path))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "trained under decision set 'decision_points', not 'signals'" in lines[0], res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.zip"]  # nothing written
 
 
 def test_unknown_config_key_and_wrong_view_model(tmp_path, tiny_conf):
