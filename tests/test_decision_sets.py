@@ -203,3 +203,15 @@ def test_pp_decisions_is_a_dispatcher_or_router_part_and_needs_a_skipping_simula
     assert m.n_deadlocked == 0 and m.n_arrived > 0
     with pytest.raises(ValueError, match="step-skipping"):
         PPDecisionController().reset(Simulator.from_level(0, 0, skip_steps=False))
+
+
+def test_the_monolithic_view_offers_the_planned_move_and_stop_at_a_holding_decision():
+    from sb3_flatland.sim.monolithic_actions import flatland_mask, to_decision_action
+
+    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30))
+    sim.step({0: DispatchAction.DISPATCH})
+    (d,) = sim.pending  # holding decision at ((1, 1), E)
+    assert flatland_mask(sim, d).tolist() == [False, False, True, False, True]  # MOVE_FORWARD, STOP_MOVING
+    assert to_decision_action(sim, d, 2) == RoutingAction.PLANNED and to_decision_action(sim, d, 4) == RoutingAction.STOP
+    with pytest.raises(InvalidActionError, match="Flatland action 1 is not allowed"):
+        to_decision_action(sim, d, 1)
