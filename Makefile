@@ -47,9 +47,13 @@ tables: $(STAMP)
 	  --label "pp_decisions@single_signals=pp_decisions, single_signals" \
 	  --label "pp_decisions@decision_points=pp_decisions, decision_points (paper)" \
 	  --label "pp_decisions@every_cell=pp_decisions, every_cell" --out results/decision_sets
-	$(PY) scripts/evaluate.py --controller greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
-	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
-	  --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress
+	# The learned agents under the paper's decision set (which they were trained under), then under the default (last:
+	# its table is OUT.md).
+	for set in decision_points signals; do \
+	  $(PY) scripts/evaluate.py --controller greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	    results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
+	    --decision-set $$set --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress || exit 1; \
+	done
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
 	  --controllers greedy conflict_aware dla pp pp_decisions greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
