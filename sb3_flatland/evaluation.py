@@ -21,7 +21,7 @@ from sb3_flatland.controllers import Controller, FlatlandController, make_contro
 from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.reporting import git_revision
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.sim.metrics import EpisodeMetrics
 from sb3_flatland.sim.simulator import Simulator
 
@@ -57,6 +57,12 @@ def controller_name(spec: ControllerSpec, decision_set: str = DEFAULT_DECISION_S
     else:
         name = getattr(spec, "__name__", "controller")
     return name if decision_set == DEFAULT_DECISION_SET else f"{name}@{decision_set}"
+
+
+def split_controller_name(name: str) -> tuple[str, str]:
+    """``(spec, decision set)`` of a record's ``controller`` column (the inverse of :func:`controller_name`)."""
+    spec, sep, decision_set = name.rpartition("@")
+    return (spec, decision_set) if sep and decision_set in DECISION_SETS else (name, DEFAULT_DECISION_SET)
 
 
 def _build(spec: ControllerSpec) -> Controller:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sb3_flatland.evaluation import evaluate_episode, read_records
+from sb3_flatland.evaluation import evaluate_episode, read_records, split_controller_name
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 METRICS = ("success_rate", "deadlock_rate", "cancelled_rate", "arrival_delay", "normalized_reward", "n_decisions")
@@ -49,10 +49,21 @@ def _learned_controllers() -> list[str]:
 @pytest.mark.parametrize("controller", _learned_controllers())
 def test_learned_baseline_rows_reproduce_from_the_committed_checkpoints(controller):
     # Specs name checkpoints relative to the repository root; evaluate from anywhere.
-    spec = controller.replace("results/", f"{RESULTS}/")
+    spec, decision_set = split_controller_name(controller.replace("results/", f"{RESULTS}/"))
     rows = read_records(RESULTS / "learned_baselines.csv")
     for level, seed in ((0, 3), (1, 0)):
         row = _row(rows, controller, level, seed)
-        m = evaluate_episode(spec, level, seed).metrics.as_dict()
+        m = evaluate_episode(spec, level, seed, decision_set).metrics.as_dict()
         for k in METRICS:
             assert _same(float(row[k]), float(m[k])), (controller, level, seed, k, row[k], m[k])
+
+
+@pytest.mark.parametrize("controller", ["pp_decisions", "pp_decisions@single_signals", "pp_decisions@decision_points", "pp_decisions@every_cell"])
+def test_pp_decisions_rows_reproduce(controller):
+    # An episode whose plan cancels nobody: the time-bounded LNS then has nothing to do, so the row is exact anywhere.
+    rows = [r for r in read_records(RESULTS / "pp_decisions.csv") if r["controller"] == controller and r["level"] == "1"]
+    row = next(r for r in rows if r["n_cancelled"] == 0 and r["n_malfunctions"] > 0)
+    spec, decision_set = split_controller_name(controller)
+    m = evaluate_episode(spec, 1, row["seed"], decision_set).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])

@@ -98,13 +98,16 @@ class MadsObservation:
         )
         feats = np.zeros((active.size, self.k, N_CONFLICT), dtype=np.float32)
         feats[:, :, 0] = 1.0
-        slot_of = {int(h): i for i, h in enumerate(active)}
+        slot_of = np.full(n, -1, dtype=np.int64)
+        slot_of[active] = np.arange(active.size)
         reservations = self._reservations_for(sim)
         for j, path in enumerate(candidate_paths(sim, handle, self.k)):
             length = max(len(path), 1)
-            for c in reservations.conflicts(path, offset=1, exclude=handle):
-                i = slot_of[c.other]
-                feats[i, j] = (c.dist_conflict / length, min(c.n_conflict_cells / length, 1.0), float(c.opposing and c.time_overlap))
+            other, dist, n_cells, opposing, overlap = reservations.conflict_arrays(path, offset=1, exclude=handle)
+            rows = slot_of[other]
+            feats[rows, j, 0] = dist / length
+            feats[rows, j, 1] = np.minimum(n_cells / length, 1.0)
+            feats[rows, j, 2] = opposing & overlap
         if active.size > self.n_slots:
             keep = np.sort(np.argsort(feats[:, :, 0].min(axis=1), kind="stable")[: self.n_slots])
             feats = feats[keep]

@@ -12,7 +12,6 @@ overlapping times meet head-on — on single track that is a deadlock.
 
 from __future__ import annotations
 
-from collections import defaultdict
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -41,14 +40,15 @@ class PathConflict:
 
 
 class Reservations:
-    """Which active trains pass each cell, and when: ``cell -> [(handle, steps from now)]``.
+    """Which active trains pass each cell, and when (``steps from now``), as arrays sorted by cell.
 
     :param sim: the simulator at the current timestep.
     :param handles: trains to include (default: all on-map trains).
     """
 
     def __init__(self, sim: Simulator, handles: Sequence[int] | None = None) -> None:
-        self.by_cell: dict[int, list[tuple[int, int]]] = defaultdict(list)
+        self._parts: list[tuple[np.ndarray, int, int]] = []  # (cells, handle, offset) in insertion order
+        self._sorted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if handles is None:
             handles = np.flatnonzero(sim.positions >= 0).tolist()
         for h in handles:
@@ -56,32 +56,64 @@ class Reservations:
 
     def add(self, handle: int, path: Sequence[int], offset: int) -> None:
         """Reserve ``path`` (state ids) for ``handle``, standing on index ``j`` at ``offset + j``."""
-        by_cell = self.by_cell
-        for j, s in enumerate(path):
-            by_cell[s // 4].append((handle, offset + j))
+        self._parts.append((np.asarray(path, dtype=np.int64) // 4, int(handle), int(offset)))
+        self._sorted = None
+
+    def _index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """int64 ``[m]`` cells (sorted), handles and times of every reserved visit; insertion order within a cell."""
+        if self._sorted is None:
+            if self._parts:
+                cells = np.concatenate([c for c, _, _ in self._parts])
+                handles = np.concatenate([np.full(c.size, h, dtype=np.int64) for c, h, _ in self._parts])
+                times = np.concatenate([np.arange(o, o + c.size, dtype=np.int64) for c, _, o in self._parts])
+            else:
+                cells = handles = times = np.zeros(0, dtype=np.int64)
+            order = np.argsort(cells, kind="stable")
+            self._sorted = (cells[order], handles[order], times[order])
+        return self._sorted
+
+    def conflict_arrays(
+        self, path: Sequence[int], offset: int = 1, margin: int = 0, exclude: int = -1
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The fields of :meth:`conflicts` as arrays, one entry per conflicting train (vectorised).
+
+        :return: ``(other, dist_conflict, n_conflict_cells, opposing, time_overlap)``: int64, int64, int64, bool,
+            bool arrays ``[n_conflicts]``, in the order the path meets the trains.
+        """
+        cells, handles, times = self._index()
+        pc = np.asarray(path, dtype=np.int64) // 4
+        empty = np.zeros(0, dtype=np.int64)
+        if cells.size == 0 or pc.size == 0:
+            return empty, empty, empty, empty.astype(bool), empty.astype(bool)
+        lo = np.searchsorted(cells, pc, side="left")
+        cnt = np.searchsorted(cells, pc, side="right") - lo
+        total = int(cnt.sum())
+        # Every match, ordered by path index, then by insertion: index of the match in the sorted arrays.
+        path_i = np.repeat(np.arange(pc.size), cnt)
+        idx = np.arange(total) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        h, t = handles[idx], times[idx]
+        if exclude >= 0:
+            keep = h != exclude
+            path_i, h, t = path_i[keep], h[keep], t[keep]
+        if h.size == 0:
+            return empty, empty, empty, empty.astype(bool), empty.astype(bool)
+        uniq, first, count = np.unique(h, return_index=True, return_counts=True)
+        last = h.size - 1 - np.unique(h[::-1], return_index=True)[1]
+        order = np.argsort(first, kind="stable")
+        uniq, first, last, count = uniq[order], first[order], last[order], count[order]
+        i0, i1, t0, t1 = path_i[first], path_i[last], t[first], t[last]
+        opposing = (count > 1) & (t1 < t0)
+        # Own occupation of the shared stretch [offset+i0, offset+i1]; the other's [min(t), max(t)].
+        overlap = (offset + i0 <= np.maximum(t0, t1) + margin) & (np.minimum(t0, t1) <= offset + i1 + margin)
+        return uniq, i0, count, opposing, overlap
 
     def conflicts(self, path: Sequence[int], offset: int = 1, margin: int = 0, exclude: int = -1) -> list[PathConflict]:
-        """Conflicts of a candidate ``path`` (standing on index ``i`` at ``offset + i``) with the reservations."""
-        first: dict[int, list[int]] = {}  # handle -> [i_first, t_other_first, i_last, t_other_last, count]
-        by_cell = self.by_cell
-        for i, s in enumerate(path):
-            for h, t in by_cell.get(s // 4, ()):
-                if h == exclude:
-                    continue
-                rec = first.get(h)
-                if rec is None:
-                    first[h] = [i, t, i, t, 1]
-                else:
-                    rec[2], rec[3] = i, t
-                    rec[4] += 1
-        out = []
-        for h, (i0, t0, i1, t1, count) in first.items():
-            opposing = count > 1 and t1 < t0
-            # Own occupation of the shared stretch [offset+i0, offset+i1]; the other's [min(t), max(t)].
-            lo, hi = min(t0, t1), max(t0, t1)
-            overlap = offset + i0 <= hi + margin and lo <= offset + i1 + margin
-            out.append(PathConflict(h, i0, count, opposing, overlap))
-        return out
+        """Conflicts of a candidate ``path`` (standing on index ``i`` at ``offset + i``) with the reservations.
+
+        One per active train sharing a cell with the path, in the order the path meets them.
+        """
+        other, dist, n, opposing, overlap = self.conflict_arrays(path, offset, margin, exclude)
+        return [PathConflict(*row) for row in zip(other.tolist(), dist.tolist(), n.tolist(), opposing.tolist(), overlap.tolist())]
 
 
 def candidate_paths(sim: Simulator, handle: int, k: int) -> list[list[int]]:

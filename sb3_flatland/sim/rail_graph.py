@@ -111,6 +111,8 @@ class RailGraph:
         self._tables: dict[tuple[int, ...], DistanceTable] = {}
         self._nx: nx.DiGraph | None = None
         self._kpaths: dict[tuple[int, tuple[int, ...], int], list[list[int]]] = {}
+        self._paths: dict[tuple[int, tuple[int, ...]], list[int]] = {}
+        self._next_lists: dict[tuple[int, ...], list[int]] = {}
 
     # ------------------------------------------------------------------ ids
     def state_id(self, state: State) -> int:
@@ -184,17 +186,26 @@ class RailGraph:
 
     # ---------------------------------------------------------------- paths
     def follow(self, start: int, table: DistanceTable, max_len: int | None = None) -> list[int]:
-        """States of the planned path from ``start`` to the target (both included)."""
-        path = [int(start)]
-        limit = max_len if max_len is not None else self.n_states
-        nxt = table.planned_next
-        s = int(start)
-        while len(path) < limit:
-            s = int(nxt[s])
-            if s < 0:
-                break
-            path.append(s)
-        return path
+        """States of the planned path from ``start`` to the target (both included).
+
+        Whole paths are cached per (start, target): observations ask for every active train's path at every
+        timestep, and the rail is static.
+        """
+        key = (int(start), table.targets)
+        path = self._paths.get(key)
+        if path is None:
+            path = [int(start)]
+            nxt = self._next_lists.get(table.targets)
+            if nxt is None:
+                nxt = self._next_lists[table.targets] = table.planned_next.tolist()
+            s = int(start)
+            while len(path) < self.n_states:
+                s = nxt[s]
+                if s < 0:
+                    break
+                path.append(s)
+            self._paths[key] = path
+        return list(path if max_len is None else path[:max_len])
 
     def k_shortest_paths(self, start: int, key: tuple[int, ...], k: int) -> list[list[int]]:
         """Up to ``k`` loop-free shortest state paths from ``start`` to the target set ``key``, shortest first.
