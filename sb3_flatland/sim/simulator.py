@@ -135,7 +135,8 @@ class Simulator:
         self._pos = np.full(n, -1, dtype=np.int64)  # current state id, -1 off map / arrived
         self._tstate = np.zeros(n, dtype=np.int64)  # TrainState value
         self._in_malf = np.zeros(n, dtype=bool)
-        self._cell_exit = np.zeros(n, dtype=bool)
+        self._unit_speed = (self.steps_per_cell == 1).tolist()
+        self._cell_exit = self.steps_per_cell == 1  # constant True for speed-1 trains
         self._departure_step = np.full(n, -1, dtype=np.int64)
         self._deadlock_step = np.full(n, -1, dtype=np.int64)
         self.total_reward = 0.0
@@ -334,6 +335,7 @@ class Simulator:
         g = self.graph
         width = g.width
         pos, tstate, in_malf, cell_exit = self._pos, self._tstate, self._in_malf, self._cell_exit
+        unit_speed = self._unit_speed
         for h, a in enumerate(self.env.agents):
             cfg = a.current_configuration
             st = int(a.state_machine._state)
@@ -345,8 +347,9 @@ class Simulator:
                 pos[h] = (r * width + c) * 4 + d
             mh = a.malfunction_handler
             in_malf[h] = mh._malfunction_down_counter > 0
-            sc = a.speed_counter
-            cell_exit[h] = sc._max_speed == 1 or sc.is_cell_exit(sc._max_speed)
+            if not unit_speed[h]:  # at speed 1 every step ends at a cell exit (and Fractions compare slowly)
+                sc = a.speed_counter
+                cell_exit[h] = sc.is_cell_exit(sc._max_speed)
         elapsed = self.elapsed_steps
         onmap = pos >= 0
         new = onmap & (self._departure_step < 0)
