@@ -1,7 +1,9 @@
 """The two decision layers: what a pending decision is and the actions it admits.
 
 - Dispatch (MADS) decisions are asked of trains still off the map: :class:`DispatchAction`.
-- Routing (MAPF) decisions are asked of trains on the map at a decision point: :class:`RoutingAction`.
+- Routing (MAPF) decisions are asked of trains on the map in a state of the simulator's decision set
+  (:mod:`sb3_flatland.sim.decision_sets`): at a decision point (a branch choice) or, by default, at a holding
+  decision before a junction (Planned or Stop; Deviate masked): :class:`RoutingAction`.
 """
 
 from __future__ import annotations
@@ -27,10 +29,11 @@ class DispatchAction(enum.IntEnum):
 
 
 class RoutingAction(enum.IntEnum):
-    """Actions of an on-map train at a decision point.
+    """Actions of an on-map train at a routing decision.
 
     PLANNED follows the planned (shortest) path; DEVIATE takes the alternative branch and replans the
-    shortest path from there (other trains ignored); STOP holds the train in its cell for one timestep.
+    shortest path from there (other trains ignored; only at a decision point); STOP holds the train in its
+    cell for one timestep.
     """
 
     PLANNED = 0

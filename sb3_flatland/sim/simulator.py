@@ -9,8 +9,8 @@ Each timestep the simulator lists the *pending decisions* (:attr:`Simulator.pend
   the episode ends (``now + 1 + travel time <= T_max``); trains that cannot are never asked and stay
   cancelled;
 - **routing** for on-map trains in a state of the simulator's *decision set* that can move this timestep
-  (not broken down, not deadlocked): by default the decision points (more than one exit) and a holding
-  decision before every junction (:mod:`sb3_flatland.sim.decision_sets`). A train held by *Stop* stays where
+  (not broken down, not deadlocked): by default the decision points (more than one exit) and holding
+  decisions in the last two cells before every junction (:mod:`sb3_flatland.sim.decision_sets`). A train held by *Stop* stays where
   it is and is asked again.
 
 :meth:`Simulator.step` takes one action per pending train, translates it to Flatland actions, gives
@@ -84,6 +84,7 @@ class Simulator:
         :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``).
     :raises UnknownNameError: for an unknown decision set.
 
+    :ivar decision_set: the decision set's name.
     :ivar is_decision_state: bool ``[n_states]``, the states of the decision set (read-only).
     """
 
