@@ -60,10 +60,21 @@ def test_learned_baseline_rows_reproduce_from_the_committed_checkpoints(controll
 
 @pytest.mark.parametrize("controller", ["pp_decisions", "pp_decisions@single_signals", "pp_decisions@decision_points", "pp_decisions@every_cell"])
 def test_pp_decisions_rows_reproduce(controller):
-    # An episode whose plan cancels nobody: the time-bounded LNS then has nothing to do, so the row is exact anywhere.
-    rows = [r for r in read_records(RESULTS / "pp_decisions.csv") if r["controller"] == controller and r["level"] == "1"]
-    row = next(r for r in rows if r["n_cancelled"] == 0 and r["n_malfunctions"] > 0)
+    # An episode whose first plan cancels nobody: the time-bounded LNS then has nothing to do, so the row is exact
+    # on any machine.
+    from sb3_flatland.controllers import PPDecisionController
+    from sb3_flatland.sim.simulator import Simulator
+
     spec, decision_set = split_controller_name(controller)
+    rows = [r for r in read_records(RESULTS / "pp_decisions.csv")
+            if r["controller"] == controller and r["level"] == "1" and r["n_malfunctions"] > 0]
+    for row in rows:
+        probe = PPDecisionController()
+        probe.reset(Simulator.from_level(1, row["seed"], decision_set=decision_set))
+        if probe.planner.stats.get("lns_iterations", 0) == 0:
+            break
+    else:
+        pytest.fail("no level-1 episode without LNS work to compare")
     m = evaluate_episode(spec, 1, row["seed"], decision_set).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
