@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             fail(parser.prog, f"--resume {args.resume!r} is neither a run folder nor a checkpoint file")
         saved = yaml.safe_load((run_dir / "config.yml").read_text())["args"] if (run_dir / "config.yml").exists() else {}
-        for key in ("algo", "view", "level", "partner", "seed", "conf", "n_envs", "vec_env"):
+        for key in ("algo", "view", "level", "partner", "decision_set", "seed", "conf", "n_envs", "vec_env"):
             if key in saved and f"--{key.replace('_', '-')}" not in argv_used:
                 setattr(args, key, saved[key])
     if args.algo not in ALGOS:

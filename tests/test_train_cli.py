@@ -168,3 +168,19 @@ def test_termination_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
     assert "--resume" in err
     ckpt = latest_checkpoint(run_dir)
     assert ckpt is not None and int(ckpt.stem.split("_")[1]) > 0
+
+
+def test_a_run_keeps_its_decision_set_when_resumed(tmp_path, tiny_conf):
+    from sb3_flatland.training.sb3 import checkpoint_decision_set
+
+    common = ("--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    res = run("--view", "routing", "--level", "0", "--timesteps", "128", "--decision-set", "decision_points",
+              "--conf", str(tiny_conf), "--log-root", str(tmp_path), *common)
+    assert res.returncode == 0, res.stderr[-2000:]
+    run_dir = tmp_path / "maskable_ppo" / "routing_1"
+    assert "decision set decision_points" in (run_dir / "evaluation.md").read_text()
+    res = run("--resume", str(run_dir), "--timesteps", "192", *common)  # no --decision-set: the run's own
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert checkpoint_decision_set(run_dir / "model.zip") == "decision_points"
+    rows = read_records(run_dir / "evaluation.csv")
+    assert {r["controller"].rsplit("@", 1)[-1] for r in rows} == {"decision_points"}
