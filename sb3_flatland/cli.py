@@ -25,6 +25,24 @@ def fail(prog: str, message: str) -> NoReturn:
     raise SystemExit(2)
 
 
+def add_decision_set_option(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """``--decision-set SET`` (default ``signals``), with the known sets in its help; check it with
+    :func:`check_decision_set_option`."""
+    from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
+
+    parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
+                        help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
+                        + f" (default {DEFAULT_DECISION_SET}{note})")
+
+
+def check_decision_set_option(prog: str, name: str) -> None:
+    """Exit 2 with one line for an unknown ``--decision-set``."""
+    from sb3_flatland.sim.decision_sets import DECISION_SETS
+
+    if name not in DECISION_SETS:
+        fail(prog, f"unknown --decision-set {name!r}; known: {', '.join(DECISION_SETS)}")
+
+
 def parse_levels(values: Sequence[str]) -> list[int]:
     """``["0-4"]``, ``["0,2"]`` or ``["0", "3"]`` -> level ids, order kept, duplicates dropped."""
     out: list[int] = []

@@ -23,14 +23,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int  # noqa: E402
+from sb3_flatland.cli import (  # noqa: E402
+    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, non_negative_int, positive_int,
+)
 
 #: Policies usable without a model on the MonolithicView (no named controller decides in Flatland actions there).
 POLICIES = ("random",)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
 
     parser = ArgumentParser(prog="action_distribution.py", description="Flatland action distribution of a monolithic policy.")
     who = parser.add_mutually_exclusive_group(required=True)
@@ -40,9 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=positive_int, default=20, help="episodes (default 20)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first level seed (default 0)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="RNG seed of the random policy (default 0)")
-    parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
-                        help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
-                        + f" (default {DEFAULT_DECISION_SET})")
+    add_decision_set_option(parser)
     parser.add_argument("--out", default="results/action_distribution", help="output prefix: writes OUT.png, OUT.md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -54,8 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         level = get_level(args.level)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
-    if args.decision_set not in DECISION_SETS:
-        fail(parser.prog, f"unknown --decision-set {args.decision_set!r}; known: {', '.join(DECISION_SETS)}")
+    check_decision_set_option(parser.prog, args.decision_set)
     model, label = None, None
     if args.model is not None:
         if not Path(args.model).is_file():

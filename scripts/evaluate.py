@@ -16,12 +16,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, parse_levels, positive_int  # noqa: E402
+from sb3_flatland.cli import (  # noqa: E402
+    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, non_negative_int, parse_levels,
+    positive_int,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.controllers import DESCRIPTIONS
-    from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
 
     parser = ArgumentParser(
         prog="evaluate.py",
@@ -35,9 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
     parser.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes (default 1)")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
-    parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
-                        help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
-                        + f" (default {DEFAULT_DECISION_SET}; records of another set are named CONTROLLER@SET)")
+    add_decision_set_option(parser, "; records of another set are named CONTROLLER@SET")
     parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -50,8 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             make_controller(spec)
         except Sb3FlatlandError as exc:
             fail(parser.prog, str(exc))
-    if args.decision_set not in DECISION_SETS:
-        fail(parser.prog, f"unknown --decision-set {args.decision_set!r}; known: {', '.join(DECISION_SETS)}")
+    check_decision_set_option(parser.prog, args.decision_set)
     try:
         levels = parse_levels(args.levels)
     except ValueError as exc:

@@ -40,8 +40,8 @@ class DecisionView(gym.Env):
         ``"default"`` replaces it by the first allowed action, for algorithms without masks and for
         the env checkers of SB3 and Gymnasium (their random actions ignore masks).
     :param decision_set: where on-map trains are asked, a name of
-        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``: decision points and a
-        holding decision before every junction; ``"decision_points"`` is the paper's).
+        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``: decision points and
+        holding decisions in the last two cells before every junction; ``"decision_points"`` is the paper's).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}

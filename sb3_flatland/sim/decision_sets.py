@@ -81,9 +81,8 @@ def holding_states(graph: RailGraph, cells: int) -> np.ndarray:
     """
     if cells < 1:
         raise ValueError(f"cells={cells!r} must be >= 1")
-    single = graph.n_exits == 1
-    succ = np.where(single, graph.successor.max(axis=1), -1)
+    succ = graph.single_next
     out = graph.before_junction.copy()
     for _ in range(cells - 1):
-        out = out | (single & (succ >= 0) & out[np.maximum(succ, 0)])
+        out = out | ((succ >= 0) & out[np.maximum(succ, 0)])
     return out

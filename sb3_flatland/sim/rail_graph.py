@@ -57,6 +57,7 @@ class RailGraph:
     :ivar n_exits: int8 array ``[n_states]``; ``is_decision`` is ``n_exits > 1``.
     :ivar is_junction_cell: bool array ``[height * width]``, the cell's tracks reach three or four of its
         neighbours: a switch (facing or trailing, depending on the heading) or a diamond crossing.
+    :ivar single_next: int64 array ``[n_states]``, the successor of a single-exit state (-1 for the others).
     :ivar before_junction: bool array ``[n_states]``, a single-exit state whose next cell is a junction: where a
         signal protecting the junction would stand (holding a train there blocks no other route).
     """
@@ -102,8 +103,8 @@ class RailGraph:
 
         cell_dirs = exits.reshape(-1, 4, 4).any(axis=1)  # [n_cells, 4]: directions the cell's tracks lead to
         self.is_junction_cell = cell_dirs.sum(axis=1) >= 3
-        single_succ = np.where(self.n_exits == 1, successor.max(axis=1), _NO_STATE)
-        self.before_junction = (single_succ >= 0) & self.is_junction_cell[np.maximum(single_succ, 0) // 4]
+        self.single_next = np.where(self.n_exits == 1, successor.max(axis=1), _NO_STATE)
+        self.before_junction = (self.single_next >= 0) & self.is_junction_cell[np.maximum(self.single_next, 0) // 4]
 
         # Exit preference for tie-breaks between equally short routes: straight, left, right, back.
         self._exit_order = np.stack([(heading + k) % 4 for k in (0, 3, 1, 2)], axis=1)
