@@ -25,6 +25,23 @@ def fail(prog: str, message: str) -> NoReturn:
     raise SystemExit(2)
 
 
+def interrupt_on_termination() -> None:
+    """Make SIGTERM (a scheduler, ``kill``) and SIGINT raise :class:`KeyboardInterrupt`, so a long job
+    saves what it has like Ctrl-C does.
+
+    Both signals are also unblocked: a job started by a supervisor that blocks or ignores them (seen
+    in CI-like background runs) would otherwise never notice them and run on.
+    """
+    import signal
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
+
+
 def add_decision_set_option(parser: argparse.ArgumentParser, note: str = "") -> None:
     """``--decision-set SET`` (default ``signals``), with the known sets in its help; check it with
     :func:`check_decision_set_option`."""
@@ -106,6 +123,6 @@ def command_line(script: str, argv: Sequence[str] | None) -> str:
 
 
 __all__ = [
-    "ArgumentParser", "Sb3FlatlandError", "command_line", "fail", "key_value_pairs", "non_negative_int", "parse_levels",
+    "ArgumentParser", "Sb3FlatlandError", "command_line", "fail", "interrupt_on_termination", "key_value_pairs", "non_negative_int", "parse_levels",
     "positive_int",
 ]

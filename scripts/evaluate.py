@@ -17,12 +17,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sb3_flatland.cli import (  # noqa: E402
-    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, non_negative_int, parse_levels,
-    positive_int,
+    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, interrupt_on_termination,
+    non_negative_int, parse_levels, positive_int,
 )
 
 
 def main(argv: list[str] | None = None) -> int:
+    interrupt_on_termination()  # SIGTERM keeps the finished episodes, like Ctrl-C
     from sb3_flatland.controllers import DESCRIPTIONS
 
     parser = ArgumentParser(

@@ -14,7 +14,6 @@ Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Ru
 from __future__ import annotations
 
 import shutil
-import signal
 import sys
 import time
 import warnings
@@ -24,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import yaml  # noqa: E402
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, command_line, fail, interrupt_on_termination, non_negative_int, positive_int  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -52,13 +51,9 @@ def build_parser() -> ArgumentParser:
     return p
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     # A job stopped with SIGTERM (a scheduler, `kill`) saves its checkpoint like Ctrl-C does.
-    signal.signal(signal.SIGTERM, _interrupt)
+    interrupt_on_termination()
     parser = build_parser()
     args = parser.parse_args(argv)
     argv_used = argv if argv is not None else sys.argv[1:]

@@ -155,7 +155,9 @@ def test_termination_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
 
     cmd = [sys.executable, str(TRAIN), "--view", "routing", "--level", "0", "--timesteps", "1000000", "--conf", str(tiny_conf),
            "--log-root", str(tmp_path), "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    # The child starts with SIGTERM and SIGINT blocked, as a supervisor may start a job: the script must still stop.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            preexec_fn=lambda: signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT}))
     run_dir = tmp_path / "maskable_ppo" / "routing_1"
     deadline = time.time() + 120
     while not (run_dir / "tb").exists() and time.time() < deadline:  # learn() has started
@@ -163,7 +165,12 @@ def test_termination_keeps_a_checkpoint_to_resume_from(tmp_path, tiny_conf):
     time.sleep(2.0)
     # SIGTERM, not SIGINT: a shell running the suite in the background may start us with SIGINT ignored.
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # never leave a 1M-step training running behind the rest of the suite
+        proc.communicate()
+        pytest.fail("train_sb3.py did not stop within 120 s of SIGTERM")
     assert proc.returncode == 130, err[-2000:]
     assert "--resume" in err
     ckpt = latest_checkpoint(run_dir)
