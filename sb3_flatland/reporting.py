@@ -14,7 +14,7 @@ import platform
 import subprocess
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -132,6 +132,34 @@ def pivot_table(summary: Sequence[dict], metric: str = "success_rate") -> str:
     return "\n".join(lines)
 
 
+def labelled_summary(rows: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRICS),
+                     labels: Mapping[str, str] | None = None) -> list[dict]:
+    """:func:`summarize` of ``rows`` over ``metrics`` and the summary metrics (the ones :func:`plot_summary`
+    draws), with each controller renamed by ``labels`` (spec -> display name; unnamed ones keep their spec)."""
+    summary = summarize(rows, list(dict.fromkeys([*SUMMARY_METRICS, *metrics])))
+    for s in summary:
+        s["controller"] = (labels or {}).get(s["controller"], s["controller"])
+    return summary
+
+
+def episode_span(summary: Sequence[dict]) -> str:
+    """Episodes per (controller, level) cell of a summary: ``50``, or ``48-50`` when the cells differ."""
+    counts = [s["n"] for s in summary] or [0]
+    lo, hi = min(counts), max(counts)
+    return str(lo) if lo == hi else f"{lo}-{hi}"
+
+
+def pivot_report(summary: Sequence[dict], metrics: Sequence[str], header: Sequence[str], command: Sequence[str] | str,
+                 revisions: Sequence[str] = ()) -> str:
+    """Markdown of several controllers side by side: the ``header`` paragraphs, one controllers x levels table
+    (:func:`pivot_table`) per metric, then the :func:`provenance` of ``command`` and the rows' ``revisions``."""
+    sections = list(header)
+    for metric in metrics:
+        sections.append(f"## {metric_label(metric)}\n\n{pivot_table(summary, metric)}\n")
+    sections.append(provenance(command, revisions) + "\n")
+    return "\n".join(sections)
+
+
 def provenance(command: Sequence[str] | str, revisions: Sequence[str] = ()) -> str:
     """Markdown lines naming the command, git revision(s) and machine that produced a result.
 
@@ -199,8 +227,16 @@ def save_figure(fig, path: Path | str) -> Path:
     return path
 
 
-def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> Path:
-    """The paper's results figure: the four metrics per level, 95% CI error bars, one colour per controller."""
+#: Marker of the n-th controller in a line figure (colour alone is hard to tell apart in print).
+_MARKERS = "osD^vPX*"
+
+
+def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "", lines: bool = False) -> Path:
+    """The paper's results figure: the four metrics per level, 95% CI error bars, one colour per controller.
+
+    :param lines: one line with markers per controller across the levels (the paper's ablation figure)
+        instead of grouped bars.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -210,7 +246,8 @@ def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> 
     controllers = list(dict.fromkeys(r["controller"] for r in summary))
     levels = sorted(dict.fromkeys(r["level"] for r in summary), key=_level_key)
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
-    width = 0.8 / max(len(controllers), 1)
+    # Lines need only enough offset to keep the error bars of one level apart.
+    width = (0.3 if lines else 0.8) / max(len(controllers), 1)
     colours = plt.get_cmap("tab10")
     for ax, m in zip(axes, metrics):
         for ci, ctrl in enumerate(controllers):
@@ -223,7 +260,11 @@ def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "") -> 
                 ys.append(row[f"{m}_mean"])
                 lo.append(row[f"{m}_mean"] - row[f"{m}_lo"])
                 hi.append(row[f"{m}_hi"] - row[f"{m}_mean"])
-            ax.bar(xs, ys, width=width, yerr=[lo, hi], capsize=2, color=colours(ci), label=ctrl)
+            if lines:
+                ax.errorbar(xs, ys, yerr=[lo, hi], capsize=2, color=colours(ci), marker=_MARKERS[ci % len(_MARKERS)],
+                            markersize=4, linewidth=1.2, label=ctrl)
+            else:
+                ax.bar(xs, ys, width=width, yerr=[lo, hi], capsize=2, color=colours(ci), label=ctrl)
         ax.set_xticks(range(len(levels)), [f"Test {lv}" for lv in levels])
         ax.set_title(SUMMARY_METRICS[m])
         if m != "arrival_delay":

@@ -11,6 +11,10 @@ On one level-4 instance (80 trains):
    dispatch decisions) against one raw step. Target: <= 2x.
 4. prioritised planning time of the instance (default 0.3 s LNS, and without LNS).
 5. routing-view decisions per second with a random masked policy (absolute, for orientation).
+6. imitation data collection: expert-labelled decisions per second of the ``pp_decisions`` expert recording
+   both layers (planning, simulation and observations included; absolute, for orientation).
+7. behavioural cloning: training samples per second of the routing MLP (256, 256) on two level-1 episodes
+   (absolute, for orientation).
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -181,6 +185,43 @@ def bench_decisions_per_episode(level: int, seeds: range) -> dict[str, float]:
     return out
 
 
+def bench_collection(level: int, seeds: range, decision_set: str) -> tuple[float, int]:
+    """(expert-labelled decisions per second, decisions) of ``pp_decisions`` collecting ``seeds`` of ``level``
+    with both layers recorded, as ``scripts/train_bc.py`` collects them (one process)."""
+    from sb3_flatland.levels import get_level
+    from sb3_flatland.training.trajectories import EpisodeTask, collect_episode
+
+    n, total = 0, 0.0
+    for seed in seeds:
+        task = EpisodeTask(level=get_level(level), seed=seed, record=("dispatch", "routing"), decision_set=decision_set)
+        t0 = time.perf_counter()
+        arrays, _ = collect_episode(task)
+        total += time.perf_counter() - t0
+        n += sum(int(arrays[f"{layer}__mask"].shape[0]) for layer in task.record)
+    return n / total, n
+
+
+def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, int, int]:
+    """(training samples per second, training samples per epoch, torch threads) of behavioural cloning of the
+    routing MLP (256, 256) on level-1 ``pp_decisions`` episodes, stored as shards and loaded back as train_bc.py does."""
+    import tempfile
+
+    import torch
+
+    from sb3_flatland.levels import get_level
+    from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model
+    from sb3_flatland.training.trajectories import EpisodeTask, collect_episode, load_dataset, write_shard
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in seeds:
+            task = EpisodeTask(level=get_level(1), seed=seed, record=("routing",), decision_set=decision_set)
+            write_shard(Path(tmp) / task.shard_name, *collect_episode(task))
+        dataset = load_dataset([tmp], "routing")
+    model = new_model("routing", "MlpPolicy", {"net_arch": [256, 256]}, decision_set=decision_set)
+    result = behaviour_clone(model, dataset, BCConfig(epochs=epochs, val_fraction=0.0), progress=False)
+    return result.samples_per_s, result.n_train, torch.get_num_threads()
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -218,6 +259,14 @@ def main() -> int:
           + ", ".join(f"{k} {v:.0f}" for k, v in per_set.items()))
     rate = bench_routing_view(args.level, args.seed, decisions=2000)
     print(f"routing view, random masked policy: {rate:.0f} decisions/s at level {args.level}")
+    seeds = range(args.seed, args.seed + 2)
+    rate, n = bench_collection(args.level, seeds, ds)
+    print(f"collection, pp_decisions expert recording both layers: {rate:.0f} expert-labelled decisions/s at level {args.level} "
+          f"({n} decisions, 2 seeds)")
+    rate, n, threads = bench_bc(seeds, ds)
+    # The thread count matters: torch's pool of 2 threads on 2 busy cores runs many times slower than 1 thread.
+    print(f"behavioural cloning, routing MLP (256, 256): {rate:.0f} samples/s ({n} samples x 3 epochs, 2 level-1 episodes, "
+          f"{threads} torch threads)")
     return 0
 
 

@@ -22,11 +22,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs  # noqa: E402
 
 
-def _span(counts) -> str:
-    lo, hi = min(counts), max(counts)
-    return str(lo) if lo == hi else f"{lo}-{hi}"
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="compare.py", description="Side-by-side table and figure of several evaluations.")
     parser.add_argument("--records", nargs="+", required=True, help="per-episode CSVs written by scripts/evaluate.py")
@@ -38,7 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from sb3_flatland.evaluation import read_records
-    from sb3_flatland.reporting import EXTRA_METRICS, SUMMARY_METRICS, metric_label, pivot_table, plot_summary, provenance, summarize
+    from sb3_flatland.reporting import (
+        EXTRA_METRICS, SUMMARY_METRICS, episode_span, labelled_summary, pivot_report, pivot_table, plot_summary,
+    )
 
     metrics = args.metrics or list(SUMMARY_METRICS)
     bad = [m for m in metrics if m not in SUMMARY_METRICS and m not in EXTRA_METRICS]
@@ -66,24 +63,18 @@ def main(argv: list[str] | None = None) -> int:
         fail(parser.prog, f"--label names controllers that are not shown: {', '.join(unknown_labels)}")
     order = {c: i for i, c in enumerate(wanted)}
     rows = sorted((r for r in rows if r["controller"] in order), key=lambda r: order[r["controller"]])
-    summary = summarize(rows, list(dict.fromkeys([*SUMMARY_METRICS, *metrics])))
-    for s in summary:
-        s["controller"] = labels.get(s["controller"], s["controller"])
+    summary = labelled_summary(rows, metrics, labels)
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     command = command_line(__file__, argv)
-    episodes = {(s["controller"], s["level"]): s["n"] for s in summary}
-    sections = [f"# Comparison of {len(wanted)} controllers\n",
-                "Mean over episodes with 95% bootstrap confidence interval; "
-                f"{_span(episodes.values())} episodes per cell. Records: "
-                + ", ".join(f"`{p}`" for p in args.records) + ".\n"]
+    header = [f"# Comparison of {len(wanted)} controllers\n",
+              "Mean over episodes with 95% bootstrap confidence interval; "
+              f"{episode_span(summary)} episodes per cell. Records: "
+              + ", ".join(f"`{p}`" for p in args.records) + ".\n"]
     if labels:
-        sections.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
-    for metric in metrics:
-        sections.append(f"## {metric_label(metric)}\n\n{pivot_table(summary, metric)}\n")
-    sections.append(provenance(command, [r.get("git_rev", "") for r in rows]) + "\n")
-    out.with_suffix(".md").write_text("\n".join(sections))
+        header.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
+    out.with_suffix(".md").write_text(pivot_report(summary, metrics, header, command, [r.get("git_rev", "") for r in rows]))
     plot_summary(summary, out.with_suffix(".png"), title="all controllers")
     print(pivot_table(summary, "success_rate"))
     print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.png')}")

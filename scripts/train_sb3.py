@@ -6,6 +6,7 @@ Examples::
     python scripts/train_sb3.py --algo maskable_ppo --view routing --level 1 --partner greedy
     python scripts/train_sb3.py --view dispatch --partner logs/maskable_ppo/routing_1/best_model.zip   # hierarchical
     python scripts/train_sb3.py --resume logs/maskable_ppo/routing_1                                   # continue a run
+    python scripts/train_sb3.py --view routing --init results/maze/routing.zip                        # fine-tune a cloned policy
 
 Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Runs live in
 ``logs/{algo}/{view}_{N}/`` with the model, config, command, checkpoints and TensorBoard logs.
@@ -44,6 +45,10 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "maskable_ppo.yml"), help="hyper-parameter YAML")
     p.add_argument("--log-root", default=str(ROOT / "logs"), help="root of the run folders (default logs/)")
     p.add_argument("--resume", metavar="RUN_DIR_OR_CHECKPOINT", help="continue a run from its latest checkpoint (or the given .zip)")
+    p.add_argument("--init", metavar="MODEL",
+                   help="start a new run from the policy weights of a saved model (e.g. a behavioural clone of "
+                   "scripts/train_bc.py) instead of a fresh policy; it must be of --view, of the run's decision set and "
+                   "of the config's network; the config's action_prior is not applied")
     p.add_argument("--eval-seeds", type=positive_int, default=50, help="test seeds 0..N-1 of the final evaluation (default 50)")
     p.add_argument("--eval-workers", type=positive_int, default=2, help="processes for the final evaluation (default 2)")
     p.add_argument("--device", default="auto", help="torch device (default auto)")
@@ -60,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.training.sb3 import ALGOS, latest_checkpoint
 
+    if args.init and args.resume:
+        # A resumed run continues its own checkpoint; the weights it started from are in its config.yml.
+        fail(parser.prog, "--init starts a new run and cannot be combined with --resume")
     resume_ckpt = None
     if args.resume:
         target = Path(args.resume)
@@ -74,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             fail(parser.prog, f"--resume {args.resume!r} is neither a run folder nor a checkpoint file")
         saved = yaml.safe_load((run_dir / "config.yml").read_text())["args"] if (run_dir / "config.yml").exists() else {}
-        for key in ("algo", "view", "level", "partner", "decision_set", "seed", "conf", "n_envs", "vec_env"):
+        # ``init`` only goes back into config.yml: a resumed run loads its checkpoint, not the init weights.
+        for key in ("algo", "view", "level", "partner", "decision_set", "seed", "conf", "n_envs", "vec_env", "init"):
             if key in saved and f"--{key.replace('_', '-')}" not in argv_used:
                 setattr(args, key, saved[key])
     if args.algo not in ALGOS:
@@ -90,6 +99,77 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted: the latest checkpoint is kept; continue with --resume RUN_DIR", file=sys.stderr)
         return 130
+
+
+def _plain(value) -> str:
+    """``policy_kwargs`` as the YAML would write them (classes by name), for error messages."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_plain(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_plain(v) for v in value) + "]"
+    return getattr(value, "__name__", repr(value))
+
+
+def read_init_policy(path: str, view: str, decision_set: str) -> dict:
+    """The policy weights (and build settings) of the saved model ``path``, to start a ``view`` run under
+    ``decision_set`` from.
+
+    :param path: a model saved by SB3 (``.zip`` may be left out).
+    :return: ``{"state": policy state dict, "policy_kwargs": the model's policy_kwargs}``.
+    :raises ConfigError: for a missing file, a file that is no SB3 model, or a model of another view or decision set.
+    """
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from sb3_flatland.controllers.policy import view_of_space
+    from sb3_flatland.training.sb3 import ConfigError, checkpoint_decision_set
+
+    file = Path(path)
+    if not file.exists() and file.with_suffix(".zip").is_file():
+        file = file.with_suffix(".zip")
+    if not file.is_file():
+        raise ConfigError(f"--init model {path!r} does not exist")
+    try:
+        data, params, _ = load_from_zip_file(file, device="cpu", load_data=True)
+    except Exception as exc:  # SB3 raises several kinds for files that are no model
+        raise ConfigError(f"--init {path!r} is not a Stable-Baselines3 model ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+    if not data or "observation_space" not in data or "policy" not in (params or {}):
+        raise ConfigError(f"--init {path!r} is not a Stable-Baselines3 model (no observation space or policy weights)")
+    found = view_of_space(data["observation_space"])
+    if found != view:
+        what = f"a model of the {found} view" if found else f"a model observing {data['observation_space']}, no view of this version"
+        raise ConfigError(f"--init {path!r} is {what}, not of the {view} view")
+    trained = checkpoint_decision_set(file)
+    if trained != decision_set:
+        raise ConfigError(f"--init {path!r} was trained under decision set {trained!r}, not {decision_set!r}; "
+                          f"pass --decision-set {trained} to start from it")
+    from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
+
+    return {"state": params["policy"], "policy_kwargs": dict(data.get("policy_kwargs") or {}),
+            "mapf_layout": str(data.get(MAPF_LAYOUT_ATTR, "paper"))}
+
+
+def load_init_policy(model, init: dict, path: str) -> None:
+    """Copy the policy weights ``init`` (of :func:`read_init_policy`) into ``model.policy``.
+
+    :raises ConfigError: when the model's network (layers, widths, activation) is not the one of ``path``.
+    """
+    import torch
+
+    from sb3_flatland.training.sb3 import ConfigError
+
+    hint = f"(the model was built with policy_kwargs {_plain(init['policy_kwargs'])})"
+    # Same shapes with another activation would load without complaint and compute something else.
+    saved_act = init["policy_kwargs"].get("activation_fn", torch.nn.Tanh)
+    own_act = getattr(model.policy, "activation_fn", saved_act)
+    if saved_act is not own_act:
+        raise ConfigError(f"the network of {path!r} does not match the config's policy_kwargs; activation_fn "
+                          f"{saved_act.__name__} in the model, {own_act.__name__} in the config {hint}")
+    try:
+        model.policy.load_state_dict(init["state"], strict=True)
+    except RuntimeError as exc:
+        details = [line.strip() for line in str(exc).splitlines()[1:] if line.strip()]
+        detail = details[0] if details else str(exc)
+        raise ConfigError(f"the network of {path!r} does not match the config's policy_kwargs; {detail} {hint}") from None
 
 
 def train(args, argv_used, resume_ckpt, run_dir) -> int:
@@ -123,18 +203,23 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     decision_set = env_kwargs.setdefault("decision_set", DEFAULT_DECISION_SET)
     if resume_ckpt is not None:
         check_checkpoint_decision_set(resume_ckpt, decision_set)
+    # On a resumed run, args.init is only the record of what the run started from: the checkpoint is loaded.
+    init_policy = read_init_policy(args.init, args.view, decision_set) if args.init and resume_ckpt is None else None
+    if args.view == "routing":
+        # The routing view builds the MAPF layout the policy was trained on (a clone's or the checkpoint's own).
+        from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
+
+        if init_policy is not None:
+            env_kwargs["mapf_layout"] = init_policy["mapf_layout"]
+        elif resume_ckpt is not None:
+            from stable_baselines3.common.save_util import load_from_zip_file
+
+            data, _, _ = load_from_zip_file(resume_ckpt, device="cpu", load_data=True)
+            env_kwargs["mapf_layout"] = str((data or {}).get(MAPF_LAYOUT_ATTR, env_kwargs.get("mapf_layout", "paper")))
     if args.algo == "ppo":
         env_kwargs["masked_action"] = "default"
     # Fail fast (a bad partner path or view) before any folder is made.
     view_cls(**env_kwargs)
-
-    if run_dir is None:
-        run_dir = next_run_dir(args.log_root, args.algo, args.view)
-    run_dir = Path(run_dir)
-    dump_config(run_dir, dict(vars(args), n_envs=n_envs, timesteps=total), hp)
-    command = command_line(__file__, argv_used)
-    with (run_dir / "command.txt").open("a") as f:
-        f.write(command + "\n")
 
     vec_cls = SubprocVecEnv if args.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
     venv = make_vec_env(view_cls, n_envs=n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
@@ -142,12 +227,35 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
 
     cls = algo_class(args.algo)
     if resume_ckpt is not None:
-        model = cls.load(resume_ckpt, env=venv, device=args.device, tensorboard_log=str(run_dir / "tb"))
-        print(f"resuming {resume_ckpt} at {model.num_timesteps} timesteps")
+        model = cls.load(resume_ckpt, env=venv, device=args.device)
     else:
-        model = cls(hp.policy, venv, seed=args.seed, device=args.device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp.algo_kwargs)
-        apply_action_prior(model, hp.action_prior)
+        model = cls(hp.policy, venv, seed=args.seed, device=args.device, verbose=0, **hp.algo_kwargs)
+        # No action_prior on an --init policy: a cloned policy already has the expert's preferences.
+        if init_policy is not None:
+            try:
+                load_init_policy(model, init_policy, args.init)
+            except ConfigError:
+                venv.close()
+                raise
+        else:
+            apply_action_prior(model, hp.action_prior)
     tag_decision_set(model, decision_set)
+    if args.view == "routing":
+        setattr(model, MAPF_LAYOUT_ATTR, env_kwargs.get("mapf_layout", "paper"))
+
+    # The folder is made only once nothing can refuse the run (an --init of another network refuses it above).
+    if run_dir is None:
+        run_dir = next_run_dir(args.log_root, args.algo, args.view)
+    run_dir = Path(run_dir)
+    model.tensorboard_log = str(run_dir / "tb")
+    dump_config(run_dir, dict(vars(args), n_envs=n_envs, timesteps=total), hp)
+    command = command_line(__file__, argv_used)
+    with (run_dir / "command.txt").open("a") as f:
+        f.write(command + "\n")
+    if resume_ckpt is not None:
+        print(f"resuming {resume_ckpt} at {model.num_timesteps} timesteps")
+    elif init_policy is not None:
+        print(f"starting from the policy of {args.init}")
 
     every = max(hp.checkpoint_freq // n_envs, 1)
     callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model")]

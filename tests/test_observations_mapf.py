@@ -482,3 +482,28 @@ def test_empty_batch_and_bench_smoke():
     assert obs.train_vectors([]).shape == (0, 53)
     r = mapf.bench(0, 0, max_decisions=3)
     assert r["timesteps"] == 3 and r["build_ms"] > 0 and r["raw_step_ms"] > 0
+
+
+def test_look_through_layout_shows_the_track_beyond_the_junction_at_a_holding_decision():
+    # Train 0 at (1, 1) heading east: a holding decision (signals) in the cell before the switch S, whose planned
+    # segment is only S itself. Train 1 stands at M heading west, on the main line beyond S, against train 0.
+    trains = [Train((1, 1), E, (1, 6), latest_arrival=20), Train((1, 5), W, (1, 0), latest_arrival=20)]
+    sim = Simulator(build_env(rails.passing_loop(), trains, 30), decision_set="signals")
+    sim.step({d.handle: 0 for d in sim.pending})  # dispatch both
+    assert where(sim) == [((1, 1), E), ((1, 5), W)]
+    assert [(d.handle, d.mask.tolist()) for d in sim.pending if d.handle == 0] == [(0, [True, False, True])]
+    paper = MapfObservation(sim).build([0])[0]
+    through = MapfObservation(sim, layout="look_through").build([0])[0]
+    # The paper's layout: no alternative branch, so nothing about the main line beyond S, and no row 2.
+    assert not paper[0, 23:37].any() and not paper[0, 45:53].any() and not paper[2].any()
+    np.testing.assert_array_equal(through[0, :23], paper[0, :23])
+    np.testing.assert_array_equal(through[0, 37:45], paper[0, 37:45])
+    alt_block = {name for name, _ in MAPF_FEATURES[23:37]}
+    assert {k: v for k, v in feats(through[0]).items() if k in alt_block} == expect({
+        "alt_exists": 1, "alt_is_shortest": 1,  # marked as lying on the planned path
+        "alt_seg_len": 3 / D_LOOP, "alt_dist_target": 4 / D_LOOP,  # (1, 3)..M, then one cell to (1, 6)
+        "alt_n_opposing": 0.1, "alt_dist_opposing": 3 / D_LOOP, "alt_dist_same": 1, "alt_n_predicted_conflicts": 0.1,
+    })
+    np.testing.assert_array_equal(through[2], MapfObservation(sim).train_vectors([1])[0])  # row 2: train 1 met there
+    with pytest.raises(KeyError, match="unknown MAPF layout"):
+        MapfObservation(sim, layout="nope")

@@ -191,3 +191,89 @@ def test_a_run_keeps_its_decision_set_when_resumed(tmp_path, tiny_conf):
     assert checkpoint_decision_set(run_dir / "model.zip") == "decision_points"
     rows = read_records(run_dir / "evaluation.csv")
     assert {r["controller"].rsplit("@", 1)[-1] for r in rows} == {"decision_points"}
+
+
+#: A dispatch network small enough for a test (the MADS extractor's own embed_dim/net_arch, then the policy's).
+TINY_MADS = {"features_extractor": "mads", "features_extractor_kwargs": {"embed_dim": 8, "net_arch": [8]}, "net_arch": [8]}
+
+
+@pytest.fixture(scope="module")
+def init_models(tmp_path_factory) -> dict[str, Path]:
+    """Saved clones to start from: the tiny_conf routing network, and models --init must refuse."""
+    import torch
+
+    from sb3_flatland.training.bc import new_model, save_model
+
+    d = tmp_path_factory.mktemp("init")
+    routing = new_model("routing", "MlpPolicy", {"net_arch": [8]})
+    # Weights no fresh policy starts with, whatever its seed: a run that ignored --init cannot match them.
+    with torch.no_grad():
+        for p in routing.policy.parameters():
+            p.add_(0.25)
+    junk = d / "junk.zip"
+    junk.write_text("not a model")
+    return {
+        "routing": save_model(routing, d / "routing.zip"),
+        "wide": save_model(new_model("routing", "MlpPolicy", {"net_arch": [16]}), d / "wide.zip"),
+        "dispatch": save_model(new_model("dispatch", "MultiInputPolicy", TINY_MADS), d / "dispatch.zip"),
+        "decision_points": save_model(new_model("routing", "MlpPolicy", {"net_arch": [8]}, decision_set="decision_points"),
+                                      d / "decision_points.zip"),
+        "junk": junk,
+        "missing": d / "missing.zip",
+    }
+
+
+def _policy_weights(path: Path) -> dict:
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    return load_from_zip_file(path, device="cpu")[1]["policy"]
+
+
+def test_init_starts_a_run_from_the_saved_policy(tmp_path, tiny_conf, init_models):
+    import torch
+
+    init = init_models["routing"]
+    common = ("--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    res = run("--view", "routing", "--level", "0", "--timesteps", "256", "--init", str(init), "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), *common)
+    assert res.returncode == 0, res.stderr[-2000:]
+    run_dir = tmp_path / "maskable_ppo" / "routing_1"
+    assert f"starting from the policy of {init}" in res.stdout
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["args"]["init"] == str(init)
+    want = _policy_weights(init)
+    # The checkpoint at 128 decisions is saved at the last step of the first rollout, before any gradient
+    # step: exactly the init's weights (so no action_prior was added to the action head either).
+    first = _policy_weights(run_dir / "checkpoints" / "model_128_steps.zip")
+    assert first.keys() == want.keys()
+    assert [k for k in want if not torch.equal(first[k], want[k])] == []
+    # ...and PPO trained on from there.
+    final = _policy_weights(run_dir / "model.zip")
+    assert any(not torch.equal(final[k], want[k]) for k in want)
+    # A resumed run continues its checkpoint (not the init again) and keeps the record of where it started.
+    res = run("--resume", str(run_dir), "--timesteps", "384", *common)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "at 256 timesteps" in res.stdout and "starting from" not in res.stdout
+    assert yaml.safe_load((run_dir / "config.yml").read_text())["args"]["init"] == str(init)
+
+
+@pytest.mark.parametrize("which, needle", [
+    ("dispatch", "is a model of the dispatch view, not of the routing view"),
+    ("wide", "the network of {path!r} does not match the config's policy_kwargs; size mismatch for"),
+    ("decision_points", "was trained under decision set 'decision_points', not 'signals'"),
+    ("junk", "is not a Stable-Baselines3 model"),
+    ("missing", "does not exist"),
+])
+def test_init_refuses_a_model_of_another_view_network_or_decision_set(which, needle, tmp_path, tiny_conf, init_models):
+    path = init_models[which]
+    res = run("--view", "routing", "--level", "0", "--timesteps", "64", "--init", str(path), "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), "--no-progress")
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle.format(path=str(path)) in lines[0], res.stderr
+    assert not (tmp_path / "maskable_ppo").exists() or not any((tmp_path / "maskable_ppo").iterdir())  # no run folder
+
+
+def test_init_and_resume_do_not_combine(tmp_path, init_models):
+    res = run("--init", str(init_models["routing"]), "--resume", str(tmp_path), "--log-root", str(tmp_path))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and "cannot be combined with --resume" in lines[0], res.stderr

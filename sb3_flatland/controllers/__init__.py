@@ -9,6 +9,7 @@ from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
 from sb3_flatland.controllers.policy import PolicyController, load_model, resolve_partner
+from sb3_flatland.controllers.maze import maze_controller
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
 from sb3_flatland.errors import UnknownNameError
@@ -22,6 +23,7 @@ CONTROLLERS: dict[str, Callable[[], Controller]] = {
     "random": lambda: RandomController(seed=0),
     "pp": lambda: PrioritisedPlanningController(),
     "pp_decisions": lambda: PPDecisionController(),
+    "maze": lambda: maze_controller(),
 }
 
 #: Named single-layer controllers usable as a view's partner.
@@ -48,6 +50,8 @@ DESCRIPTIONS = {
     "pp": "prioritised planning: SIPP in longest-first order + LNS, MCP execution, replanning on malfunctions",
     "pp_decisions": "the same plans carried out only through Dispatch/Wait + Planned/Deviate/Stop decisions "
     "(the imitation expert; also a DISPATCHER or ROUTER part)",
+    "maze": "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router (results/maze/, "
+    "behavioural cloning + DAgger of pp_decisions)",
 }
 
 
@@ -92,4 +96,5 @@ __all__ = [
     "load_model",
     "resolve_partner",
     "make_controller",
+    "maze_controller",
 ]

@@ -83,6 +83,10 @@ class PolicyController(Controller):
         }[view]
         self.name = name or f"{view}_policy"
         self._maskable = hasattr(model.policy, "action_dist") and "Maskable" in type(model.policy).__name__
+        from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
+
+        #: The MAPF layout the model was trained on (models saved before layouts existed: the paper's).
+        self.mapf_layout = str(getattr(model, MAPF_LAYOUT_ATTR, "paper"))
         self._builder = None
 
     @classmethod
@@ -105,7 +109,7 @@ class PolicyController(Controller):
     def reset(self, sim: Simulator) -> None:
         from sb3_flatland.observations.builders import observation_for_view
 
-        self._builder = observation_for_view(self.view, sim, self.model.observation_space)
+        self._builder = observation_for_view(self.view, sim, self.model.observation_space, mapf_layout=self.mapf_layout)
 
     def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
         """bool ``[len(decisions), n_actions]``: the masks the view would give."""
@@ -115,26 +119,34 @@ class PolicyController(Controller):
             return np.stack([flatland_mask(sim, d) for d in decisions])
         return np.stack([d.mask for d in decisions])
 
+    def predict(self, obs, masks: np.ndarray) -> np.ndarray:
+        """int64 ``[m]``: the model's actions for a batch of observations of its view and their masks ``[m, A]``.
+
+        A masked action (only an unmasked algorithm, PPO, can pick one) falls back to the first allowed action,
+        as the view does.
+        """
+        if self._maskable:
+            actions, _ = self.model.predict(obs, deterministic=self.deterministic, action_masks=masks)
+        else:
+            actions, _ = self.model.predict(obs, deterministic=self.deterministic)
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        bad = ~masks[np.arange(len(actions)), actions]
+        if bad.any():
+            actions[bad] = masks[bad].argmax(axis=1)
+        return actions
+
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         if not decisions:
             return {}
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
-        obs = self._builder.batch(decisions)
         masks = self.masks(sim, decisions)
-        if self._maskable:
-            actions, _ = self.model.predict(obs, deterministic=self.deterministic, action_masks=masks)
-        else:
-            actions, _ = self.model.predict(obs, deterministic=self.deterministic)
+        actions = self.predict(self._builder.batch(decisions), masks).tolist()
+        if self.view != "monolithic":
+            return {d.handle: int(a) for d, a in zip(decisions, actions)}
         from sb3_flatland.sim.monolithic_actions import to_decision_action
 
-        actions = np.asarray(actions).reshape(-1)
-        out = {}
-        for d, a, m in zip(decisions, actions.tolist(), masks):
-            if not m[a]:  # only an unmasked algorithm (PPO) can pick these: fall back like the view does
-                a = int(np.flatnonzero(m)[0])
-            out[d.handle] = int(to_decision_action(sim, d, a) if self.view == "monolithic" else a)
-        return out
+        return {d.handle: int(to_decision_action(sim, d, a)) for d, a in zip(decisions, actions)}
 
 
 def resolve_partner(partner: Any, kind: DecisionKind) -> Controller:

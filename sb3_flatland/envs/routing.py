@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from sb3_flatland.envs.base import DecisionView
+from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.observations.builders import RoutingObservation
 from sb3_flatland.observations.mapf import mapf_space
 from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
@@ -14,20 +15,26 @@ class RoutingView(DecisionView):
     """One step = one routing decision: ``Discrete(3)`` (0 Planned, 1 Deviate, 2 Stop), MAPF ``[3, 53]`` observation.
 
     Dispatch decisions are answered by ``partner`` (default ``"greedy"``: dispatch when ready).
-    Parameters: see :class:`~sb3_flatland.envs.base.DecisionView`.
+    :param mapf_layout: the MAPF observation layout, ``"paper"`` (default) or ``"look_through"``
+        (:mod:`sb3_flatland.observations.mapf`). Other parameters: see :class:`~sb3_flatland.envs.base.DecisionView`.
     """
 
     kinds = frozenset({DecisionKind.ROUTING})
     partner_kind = DecisionKind.DISPATCH
     default_partner = "greedy"
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args, mapf_layout: str = "paper", **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        from sb3_flatland.observations.mapf import MAPF_LAYOUTS
+
+        if mapf_layout not in MAPF_LAYOUTS:
+            raise UnknownNameError(f"unknown mapf_layout {mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
+        self.mapf_layout = mapf_layout
         self.observation_space = mapf_space()
         self.action_space = gym.spaces.Discrete(len(RoutingAction))
 
     def _start(self, sim) -> None:
-        self._builder = RoutingObservation(sim)
+        self._builder = RoutingObservation(sim, layout=self.mapf_layout)
 
     def _observe(self, sim, decisions):
         return self._builder.each(decisions)

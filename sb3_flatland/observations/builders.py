@@ -58,9 +58,9 @@ class DispatchObservation(ViewObservation):
 class RoutingObservation(ViewObservation):
     """MAPF observations (:mod:`sb3_flatland.observations.mapf`), float32 ``[m, 3, 53]``."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: Simulator, layout: str = "paper") -> None:
         super().__init__(sim)
-        self.builder = MapfObservation(sim)
+        self.builder = MapfObservation(sim, layout=layout)
         self.space = self.builder.space
 
     def batch(self, decisions):
@@ -81,15 +81,16 @@ class MonolithicObservation(ViewObservation):
         return monolithic_vectors(self.builder.train_vectors(handles), self.sim.train_states[handles], planned, alt)
 
 
-def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None) -> ViewObservation:
-    """The builder of ``view`` (``dispatch``, ``routing`` or ``monolithic``); ``space`` fixes MADS slots and k."""
+def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None, mapf_layout: str = "paper") -> ViewObservation:
+    """The builder of ``view`` (``dispatch``, ``routing`` or ``monolithic``); ``space`` fixes MADS slots and k,
+    ``mapf_layout`` the routing view's layout (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`)."""
     if view == "dispatch":
         if space is not None:
             n_slots, k, _ = space.spaces["conflicts"].shape
             return DispatchObservation(sim, n_slots=n_slots, k=k)
         return DispatchObservation(sim)
     if view == "routing":
-        return RoutingObservation(sim)
+        return RoutingObservation(sim, layout=mapf_layout)
     if view == "monolithic":
         return MonolithicObservation(sim)
     raise ValueError(f"unknown view {view!r}; known: dispatch, routing, monolithic")

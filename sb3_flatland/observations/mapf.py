@@ -119,6 +119,17 @@ alternative->planned 45-48, alternative->alternative 49-52, 4 each).
 | 52 | `alt_alt_travel_cost` | depth 2, alternative -> alternative: cells from the current state to the target through the depth-1 segment and this sub-branch | / D, clip [0, 1]; unreachable 1 |
 
 The same list is :data:`MAPF_FEATURES` (and :func:`feature_table`).
+
+## Layouts
+
+``paper`` (the default) is the layout above. ``look_through`` (``MapfObservation(sim, layout="look_through")``,
+used by the imitation-trained ``maze`` agent) differs in one place: where a train has no alternative branch
+(above all at a holding decision in the last cells before a junction, whose planned segment is only the stub
+up to the junction), the alternative block 23-36 and row 2 describe the *planned track beyond the planned
+segment's end* instead (the next segment along the planned path: the section that holding the train protects),
+marked by ``alt_is_shortest`` = 1; the depth-2 block of that half follows from its end as usual. Without it a
+holding decision does not show the trains on the section it is about. Both layouts have the same space; a
+model records its layout (:data:`MAPF_LAYOUT_ATTR`), so it is always fed the layout it was trained on.
 """
 
 from __future__ import annotations
@@ -135,6 +146,10 @@ from sb3_flatland.sim.rail_graph import UNREACHABLE, RailGraph
 
 N_FEATURES = 53
 N_ROWS = 3
+#: Attribute of a model (saved in its zip) naming the MAPF layout it was trained on; older models: ``paper``.
+MAPF_LAYOUT_ATTR = "sb3_flatland_mapf_layout"
+#: Observation layouts: ``paper`` (the paper's, the default) and ``look_through`` (see the module docstring).
+MAPF_LAYOUTS = ("paper", "look_through")
 #: Train counts are divided by this and clipped to 1.
 COUNT_NORM = 10.0
 #: Malfunction durations are divided by this and clipped to 1 (the paper's levels: 20-50 steps).
@@ -352,7 +367,13 @@ class MapfObservation:
     N_FEATURES = N_FEATURES
     N_ROWS = N_ROWS
 
-    def __init__(self, sim) -> None:
+    def __init__(self, sim, layout: str = "paper") -> None:
+        if layout not in MAPF_LAYOUTS:
+            from sb3_flatland.errors import UnknownNameError
+
+            raise UnknownNameError(f"unknown MAPF layout {layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
+        self.layout = layout
+        self._look_through = layout == "look_through"
         self.sim = sim
         g = sim.graph
         self.graph = g
@@ -542,6 +563,14 @@ class MapfObservation:
 
         # ---- B: depth-1 branches, batched as [planned x m, alternative x m]
         first = np.concatenate([self._branch_p[t, s], self._branch_a[t, s]])
+        if self._look_through:
+            # No alternative (a holding decision before a junction, mostly): the second half describes the
+            # planned track beyond the end of the planned segment instead, the section a held train protects.
+            bp = self._segments(ctx, first[:m], t, handles)
+            go_p = bp.exists & ~bp.has_target
+            beyond = self._branch_p[t, np.where(go_p, bp.end, ns)]
+            through = (first[m:] >= ns) & go_p & (beyond < ns)
+            first[m:] = np.where(through, beyond, first[m:])
         t2 = np.concatenate([t, t])
         own2 = np.concatenate([handles, handles])
         b = self._segments(ctx, first, t2, own2)
@@ -564,6 +593,8 @@ class MapfObservation:
         feats = np.zeros((nb, 14), dtype=np.float64)
         feats[:, 0] = 1.0
         feats[:m, 1] = 1.0
+        if self._look_through:
+            feats[m:, 1] = through  # the look-through half lies on the planned path
         feats[:, 2] = np.minimum(b.length / D, 1.0)
         feats[:, 3] = np.minimum(d_branch / D, 1.0)
         feats[:, 4] = np.clip((d_branch - d_plan) / D, 0.0, 1.0)

@@ -91,13 +91,7 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
     if unknown:
         raise ConfigError(f"{path} [{view}]: {cls.__name__} does not know {', '.join(map(repr, unknown))}")
     algo_kwargs = {k: v for k, v in section.items() if k not in META_KEYS}
-    pk = dict(algo_kwargs.get("policy_kwargs") or {})
-    if "features_extractor" in pk:
-        pk["features_extractor_class"] = extractor_class(pk.pop("features_extractor"))
-    if "activation_fn" in pk and isinstance(pk["activation_fn"], str):
-        from sb3_flatland.nets.common import get_activation
-
-        pk["activation_fn"] = get_activation(pk["activation_fn"])
+    pk = resolve_policy_kwargs(algo_kwargs.get("policy_kwargs"))
     if pk:
         algo_kwargs["policy_kwargs"] = pk
     return Hyperparams(
@@ -111,6 +105,19 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
         action_prior=[float(x) for x in section["action_prior"]] if section.get("action_prior") is not None else None,
         raw=section,
     )
+
+
+def resolve_policy_kwargs(policy_kwargs: Optional[dict]) -> dict:
+    """``policy_kwargs`` of a YAML file with names resolved: ``features_extractor`` (a name of
+    :func:`extractor_class`) becomes ``features_extractor_class``, a string ``activation_fn`` a torch module class."""
+    pk = dict(policy_kwargs or {})
+    if "features_extractor" in pk:
+        pk["features_extractor_class"] = extractor_class(pk.pop("features_extractor"))
+    if "activation_fn" in pk and isinstance(pk["activation_fn"], str):
+        from sb3_flatland.nets.common import get_activation
+
+        pk["activation_fn"] = get_activation(pk["activation_fn"])
+    return pk
 
 
 def apply_action_prior(model, prior: Optional[list]) -> None:

@@ -1,0 +1,28 @@
+"""``maze``: the shipped Maze-Flatland agent, a learned MADS dispatcher and a learned MAPF router.
+
+Both policies were trained by behavioural cloning and DAgger of the ``pp_decisions`` expert
+(``scripts/train_bc.py``, ``zoo_configs/bc.yml``); the checkpoints live in ``results/maze/``. The paper's
+evaluation gives every train its own copy of the two policies. Copies of one network with the same weights
+answer exactly as the one network does, so one batched forward pass per layer and timestep answers every
+pending train (deterministic, the most likely allowed action).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sb3_flatland.controllers.base import HierarchicalController
+from sb3_flatland.controllers.policy import PolicyController
+
+#: Where the shipped checkpoints are (``dispatch.zip``: MADS, ``routing.zip``: MAPF).
+MAZE_DIR = Path(__file__).resolve().parents[2] / "results" / "maze"
+
+
+def maze_controller(dispatch: Path | str | None = None, routing: Path | str | None = None, name: str = "maze") -> HierarchicalController:
+    """The learned dispatcher and router (the shipped checkpoints unless other paths are given).
+
+    :raises PartnerModelError: for a missing checkpoint or one of the wrong view.
+    """
+    d = PolicyController.load(dispatch or MAZE_DIR / "dispatch.zip", view="dispatch", name="maze_dispatch")
+    r = PolicyController.load(routing or MAZE_DIR / "routing.zip", view="routing", name="maze_routing")
+    return HierarchicalController(d, r, name=name)

@@ -1,0 +1,272 @@
+"""Behavioural cloning of an expert's decisions into an SB3 (MaskablePPO) policy.
+
+The loss is the masked cross-entropy of the expert's action, computed through the policy's own
+``evaluate_actions`` (so the clone is exactly the distribution MaskablePPO samples from and fine-tunes),
+weighted per class so that the rare actions (Dispatch, Deviate, Stop) count. The validation split is by
+episode (decisions of one episode are correlated), and training stops early when the validation loss has
+not improved for ``patience`` epochs; the best epoch's weights are kept. Decisions with a single allowed
+action carry no information (their masked log-probability is 0) and are dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from sb3_flatland.errors import Sb3FlatlandError
+from sb3_flatland.training.trajectories import Dataset
+
+CLASS_WEIGHTINGS = ("balanced", "none")
+
+
+class BCConfigError(Sb3FlatlandError, ValueError):
+    """A behavioural-cloning setting that cannot be used."""
+
+
+@dataclass
+class BCConfig:
+    """Behavioural-cloning settings (the ``bc`` block of ``zoo_configs/bc.yml``).
+
+    :param epochs: maximum passes over the training split.
+    :param batch_size: decisions per gradient step.
+    :param learning_rate: Adam step size.
+    :param val_fraction: share of the episodes held out for validation (0: no early stopping).
+    :param patience: epochs without a lower validation loss before stopping.
+    :param class_weight: ``"balanced"`` (weight of class c = n / (n_classes * n_c), capped) or ``"none"``.
+    :param max_class_weight: cap of a balanced class weight.
+    :param seed: seed of the split and the minibatch order.
+    """
+
+    epochs: int = 30
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    val_fraction: float = 0.1
+    patience: int = 3
+    class_weight: str = "balanced"
+    max_class_weight: float = 10.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise BCConfigError(f"bc {name}={getattr(self, name)} must be >= 1")
+        if not self.learning_rate > 0:
+            raise BCConfigError(f"bc learning_rate={self.learning_rate} must be > 0")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise BCConfigError(f"bc val_fraction={self.val_fraction} must lie in [0, 1)")
+        if self.patience < 1:
+            raise BCConfigError(f"bc patience={self.patience} must be >= 1")
+        if self.class_weight not in CLASS_WEIGHTINGS:
+            raise BCConfigError(f"bc class_weight={self.class_weight!r}; known: {', '.join(CLASS_WEIGHTINGS)}")
+
+    @classmethod
+    def from_dict(cls, d: Optional[dict]) -> "BCConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d or {}) - known)
+        if unknown:
+            raise BCConfigError(f"unknown bc setting(s) {', '.join(map(repr, unknown))}; known: {', '.join(sorted(known))}")
+        return cls(**(d or {}))
+
+
+@dataclass
+class BCResult:
+    """What one :func:`behaviour_clone` call did.
+
+    :ivar history: one dict per epoch: ``epoch``, ``train_loss``, ``val_loss``, ``val_accuracy`` and
+        ``val_recall_A`` per action ``A`` (NaN where the split has no such label).
+    """
+
+    history: list = field(default_factory=list)
+    best_epoch: int = 0
+    stopped_early: bool = False
+    n_train: int = 0
+    n_val: int = 0
+    wall_time_s: float = 0.0
+
+    @property
+    def samples_per_s(self) -> float:
+        seen = self.n_train * len(self.history)
+        return seen / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+
+def class_weights(labels: np.ndarray, n_actions: int, mode: str = "balanced", cap: float = 10.0) -> np.ndarray:
+    """float32 ``[n_actions]``: per-class loss weights (``balanced``: inverse frequency, mean 1 over the samples
+    before capping; absent classes get weight 1)."""
+    if mode == "none":
+        return np.ones(n_actions, dtype=np.float32)
+    counts = np.bincount(labels, minlength=n_actions).astype(np.float64)
+    present = counts > 0
+    w = np.ones(n_actions)
+    w[present] = counts.sum() / (present.sum() * counts[present])
+    return np.minimum(w, cap).astype(np.float32)
+
+
+def split_by_episode(dataset: Dataset, val_fraction: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validation) row indices, whole episodes on either side; at least one validation episode
+    when ``val_fraction > 0`` and there are two episodes or more."""
+    episodes = np.unique(dataset.episode)
+    n_val = int(round(val_fraction * len(episodes)))
+    if val_fraction > 0 and len(episodes) >= 2:
+        n_val = min(max(n_val, 1), len(episodes) - 1)
+    val_eps = np.random.default_rng(seed).permutation(episodes)[:n_val]
+    is_val = np.isin(dataset.episode, val_eps)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def informative(dataset: Dataset) -> np.ndarray:
+    """bool ``[n]``: decisions with more than one allowed action (the others teach nothing)."""
+    return dataset.mask.sum(axis=1) > 1
+
+
+def _to_tensors(policy, dataset: Dataset, index: np.ndarray):
+    import torch
+
+    obs = {k: v[index] for k, v in dataset.obs.items()} if isinstance(dataset.obs, dict) else dataset.obs[index]
+    obs_t, _ = policy.obs_to_tensor(obs)
+    device = policy.device
+    return (obs_t, torch.as_tensor(dataset.expert_action[index], device=device),
+            torch.as_tensor(dataset.mask[index], device=device))
+
+
+def _slice(obs_t, idx):
+    return {k: v[idx] for k, v in obs_t.items()} if isinstance(obs_t, dict) else obs_t[idx]
+
+
+def behaviour_clone(model: Any, dataset: Dataset, config: BCConfig = BCConfig(), progress: bool = True) -> BCResult:
+    """Fit ``model.policy`` (a MaskablePPO policy of the dataset's view) to the expert's actions, in place.
+
+    :raises BCConfigError: for a dataset with no decision that has a choice, or a model of another action count.
+    """
+    import torch
+
+    policy = model.policy
+    n_actions = int(model.action_space.n)
+    if dataset.mask.shape[1] != n_actions:
+        raise BCConfigError(f"the dataset's decisions have {dataset.mask.shape[1]} actions, the model {n_actions}")
+    keep = np.flatnonzero(informative(dataset))
+    if keep.size == 0:
+        raise BCConfigError("the dataset holds no decision with more than one allowed action: nothing to learn")
+    data = dataset.subset(keep)
+    train_idx, val_idx = split_by_episode(data, config.val_fraction, config.seed)
+    weights = torch.as_tensor(class_weights(data.expert_action[train_idx], n_actions, config.class_weight,
+                                            config.max_class_weight), device=policy.device)
+    tr = _to_tensors(policy, data, train_idx)
+    va = _to_tensors(policy, data, val_idx) if len(val_idx) else None
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    gen = torch.Generator().manual_seed(config.seed)
+    result = BCResult(n_train=len(train_idx), n_val=len(val_idx))
+    best_loss, best_state, bad_epochs = math.inf, None, 0
+    start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=config.epochs, desc=f"BC {dataset.layer}", unit="epoch")
+
+    def loss_of(batch):
+        obs, actions, masks = batch
+        _, log_prob, _ = policy.evaluate_actions(obs, actions, action_masks=masks)
+        w = weights[actions]
+        return -(w * log_prob).sum() / w.sum()
+
+    try:
+        for epoch in range(1, config.epochs + 1):
+            policy.set_training_mode(True)
+            order = torch.randperm(len(train_idx), generator=gen)
+            total, n_batches = 0.0, 0
+            for lo in range(0, len(order), config.batch_size):
+                idx = order[lo: lo + config.batch_size].to(policy.device)
+                loss = loss_of((_slice(tr[0], idx), tr[1][idx], tr[2][idx]))
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                total += float(loss.detach())
+                n_batches += 1
+            row = {"epoch": epoch, "train_loss": total / max(n_batches, 1)}
+            row.update(_validate(policy, va, n_actions, loss_of))
+            result.history.append(row)
+            if bar is not None:
+                bar.set_postfix_str(f"train {row['train_loss']:.4f} val {row['val_loss']:.4f} acc {row['val_accuracy']:.3f}")
+                bar.update(1)
+            score = row["val_loss"] if va is not None else row["train_loss"]
+            if score < best_loss - 1e-6:
+                best_loss, bad_epochs, result.best_epoch = score, 0, epoch
+                best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+            else:
+                bad_epochs += 1
+                if va is not None and bad_epochs >= config.patience:
+                    result.stopped_early = epoch < config.epochs
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+    if best_state is not None:
+        policy.load_state_dict(best_state)
+    policy.set_training_mode(False)
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def _validate(policy, va, n_actions: int, loss_of) -> dict:
+    import torch
+
+    out = {"val_loss": float("nan"), "val_accuracy": float("nan")}
+    out.update({f"val_recall_{a}": float("nan") for a in range(n_actions)})
+    if va is None:
+        return out
+    policy.set_training_mode(False)
+    obs, actions, masks = va
+    losses, preds = [], []
+    with torch.no_grad():
+        for lo in range(0, len(actions), 4096):
+            sl = slice(lo, lo + 4096)
+            batch = (_slice(obs, sl), actions[sl], masks[sl])
+            losses.append(float(loss_of(batch)) * len(batch[1]))
+            dist = policy.get_distribution(batch[0], action_masks=batch[2].cpu().numpy())
+            preds.append(dist.distribution.probs.argmax(dim=1))
+    pred = torch.cat(preds).cpu().numpy()
+    truth = actions.cpu().numpy()
+    out["val_loss"] = sum(losses) / len(truth)
+    out["val_accuracy"] = float((pred == truth).mean())
+    for a in range(n_actions):
+        sel = truth == a
+        out[f"val_recall_{a}"] = float((pred[sel] == a).mean()) if sel.any() else float("nan")
+    return out
+
+
+def new_model(view: str, policy: str, policy_kwargs: Optional[dict] = None, decision_set: str = "signals",
+              seed: int = 0, device: str = "cpu", mapf_layout: str = "paper"):
+    """A fresh MaskablePPO model of ``view`` (``dispatch`` or ``routing``) to clone into, tagged with its decision set
+    and (routing) its MAPF observation layout.
+
+    ``policy_kwargs`` are as in the zoo configs (``features_extractor`` and ``activation_fn`` by name).
+    """
+    from sb3_contrib import MaskablePPO
+
+    from sb3_flatland.envs import VIEW_CLASSES
+    from sb3_flatland.training.sb3 import resolve_policy_kwargs, tag_decision_set
+
+    if view not in ("dispatch", "routing"):
+        raise BCConfigError(f"behavioural cloning trains the dispatch or routing view, not {view!r}")
+    extra = {"mapf_layout": mapf_layout} if view == "routing" else {}
+    env = VIEW_CLASSES[view](level=0, decision_set=decision_set, **extra)
+    model = MaskablePPO(policy, env, policy_kwargs=resolve_policy_kwargs(policy_kwargs), seed=seed, device=device, verbose=0)
+    tag_decision_set(model, decision_set)
+    if view == "routing":
+        from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
+
+        setattr(model, MAPF_LAYOUT_ATTR, mapf_layout)
+    return model
+
+
+def save_model(model: Any, path: Path | str) -> Path:
+    """Save a cloned model where ``MaskablePPO.load`` (and ``--partner`` / ``--init``) read it; no env is stored."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    return path if path.suffix == ".zip" else path.with_suffix(".zip")

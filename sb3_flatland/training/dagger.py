@@ -1,0 +1,318 @@
+"""The imitation loop: iterations of collect (DAgger mixture) -> behavioural cloning -> validation.
+
+A run folder (``logs/bc/{view}_{N}/``) holds ``config.yml``, ``command.txt``, one ``iter_K/`` per iteration
+(``data/`` shards, ``LAYER.zip`` models, ``bc_LAYER.csv`` epoch histories, ``validation.csv`` records),
+``curve.csv`` / ``curve.md`` / ``curve.png`` (validation success per iteration, with the budget spent) and
+``LAYER.zip``, the best iteration's models by mean validation success. Every step of an iteration is
+resumable (shards already collected are skipped, a cloned model already saved is kept, validation records
+are appended per episode); an iteration counts as finished once its row is in ``curve.csv``.
+
+Iteration ``K`` (from 0) collects ``episodes_per_level`` episodes of every training level with the current
+students driving the learned layers (none before the first clone: the expert drives, which is plain BC),
+each recorded decision carried out by the expert with probability ``beta[K]`` and labelled by the expert
+always. The students are then cloned, warm-started from the previous iteration, on the aggregate of all
+iterations' data (DAgger's aggregation).
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from sb3_flatland.errors import Sb3FlatlandError
+from sb3_flatland.levels import get_level
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
+from sb3_flatland.training.trajectories import EXPERT, EXPERTS, LAYERS, collect, episode_tasks, load_dataset
+
+#: Default networks per layer: MAPF an MLP over the flattened [3, 53] observation, MADS the MADS extractor.
+DEFAULT_NETWORKS = {
+    "routing": {"policy": "MlpPolicy", "policy_kwargs": {"net_arch": [256, 256]}},
+    "dispatch": {"policy": "MultiInputPolicy", "policy_kwargs": {
+        "features_extractor": "mads", "features_extractor_kwargs": {"embed_dim": 64, "net_arch": [128, 64], "activation": "tanh"},
+        "net_arch": [64]}},
+}
+SECTION_KEYS = {"expert", "decision_set", "mapf_layout", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
+                "only_arrived", "seed_start", "networks", "bc", "validation"}
+
+
+class DaggerConfigError(Sb3FlatlandError, ValueError):
+    """A section of ``zoo_configs/bc.yml`` that cannot be run."""
+
+
+@dataclass
+class DaggerConfig:
+    """One section of ``zoo_configs/bc.yml`` (see that file for the meaning of each key)."""
+
+    learn: list
+    expert: str = "pp_decisions"
+    decision_set: str = DEFAULT_DECISION_SET
+    mapf_layout: str = "paper"
+    drivers: dict = field(default_factory=dict)
+    init: dict = field(default_factory=dict)
+    levels: list = field(default_factory=lambda: [0, 1, 2])
+    episodes_per_level: int = 10
+    iterations: int = 3
+    beta: list = field(default_factory=lambda: [1.0, 0.5, 0.25])
+    only_arrived: bool = False
+    seed_start: int = 10_000
+    networks: dict = field(default_factory=dict)
+    bc: BCConfig = field(default_factory=BCConfig)
+    validation: dict = field(default_factory=lambda: {"levels": [0, 1, 2], "seeds": 10})
+
+    @classmethod
+    def from_section(cls, section: dict, name: str = "section") -> "DaggerConfig":
+        """:raises DaggerConfigError: for an unknown key, layer, expert, level or a bad value (names the key)."""
+        unknown = sorted(set(section) - SECTION_KEYS)
+        if unknown:
+            raise DaggerConfigError(f"[{name}]: unknown key(s) {', '.join(map(repr, unknown))}; known: {', '.join(sorted(SECTION_KEYS))}")
+        s = dict(section)
+        try:
+            s["bc"] = BCConfig.from_dict(s.get("bc"))
+        except Sb3FlatlandError as exc:
+            raise DaggerConfigError(f"[{name}]: {exc}") from None
+        if "learn" not in s:
+            raise DaggerConfigError(f"[{name}]: 'learn' (the layers to train: dispatch, routing) is missing")
+        cfg = cls(**s)
+        cfg._check(name)
+        return cfg
+
+    def _check(self, name: str) -> None:
+        bad = [x for x in self.learn if x not in LAYERS] + [x for x in {**self.drivers, **self.init} if x not in LAYERS]
+        if bad or not self.learn:
+            raise DaggerConfigError(f"[{name}]: layers must be among {', '.join(LAYERS)} (got learn={self.learn}, "
+                                    f"drivers={list(self.drivers)}, init={list(self.init)})")
+        if set(self.learn) & set(self.drivers):
+            raise DaggerConfigError(f"[{name}]: layer(s) {sorted(set(self.learn) & set(self.drivers))} are learned, "
+                                    "they take no driver")
+        missing = [layer for layer in LAYERS if layer not in self.learn and layer not in self.drivers]
+        if missing:
+            raise DaggerConfigError(f"[{name}]: layer(s) {missing} are neither learned nor given a driver "
+                                    f"(expert, a partner name or a model path)")
+        from sb3_flatland.observations.mapf import MAPF_LAYOUTS
+
+        if self.mapf_layout not in MAPF_LAYOUTS:
+            raise DaggerConfigError(f"[{name}]: unknown mapf_layout {self.mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
+        if self.expert not in EXPERTS:
+            raise DaggerConfigError(f"[{name}]: unknown expert {self.expert!r}; known: {', '.join(EXPERTS)}")
+        try:
+            check_decision_set(self.decision_set)
+            for lv in list(self.levels) + list(self.validation.get("levels", [])):
+                get_level(lv)
+        except Sb3FlatlandError as exc:
+            raise DaggerConfigError(f"[{name}]: {exc}") from None
+        for key in ("episodes_per_level", "iterations"):
+            if int(getattr(self, key)) < 1:
+                raise DaggerConfigError(f"[{name}]: {key}={getattr(self, key)} must be >= 1")
+        if not self.beta or any(not 0.0 <= float(b) <= 1.0 for b in self.beta):
+            raise DaggerConfigError(f"[{name}]: beta={self.beta} must be a non-empty list of expert shares in [0, 1]")
+        if int(self.validation.get("seeds", 0)) < 1 or not self.validation.get("levels"):
+            raise DaggerConfigError(f"[{name}]: validation needs levels and seeds >= 1 (got {self.validation})")
+        for layer, path in self.init.items():
+            if not Path(path).is_file():
+                raise DaggerConfigError(f"[{name}]: init model {path!r} of the {layer} layer does not exist")
+
+    def beta_at(self, iteration: int) -> float:
+        """The expert share of iteration ``iteration`` (0-based; the last value repeats)."""
+        return float(self.beta[min(iteration, len(self.beta) - 1)])
+
+    def network(self, layer: str) -> dict:
+        return {**DEFAULT_NETWORKS[layer], **(self.networks.get(layer) or {})}
+
+    def driver_spec(self, layer: str) -> str:
+        """The partner spec of a non-learned layer as the evaluator names it (the expert by its own name)."""
+        from sb3_flatland.controllers import PARTNERS
+
+        spec = str(self.drivers[layer])
+        if spec != EXPERT:
+            return spec
+        if self.expert not in PARTNERS[LAYERS[layer]]:
+            raise DaggerConfigError(f"expert {self.expert!r} cannot drive the {layer} layer in an evaluation; name a driver")
+        return self.expert
+
+
+CURVE_FIELDS = ["iteration", "beta", "episodes", "decisions_new", "decisions_total", "bc_epochs", "collect_s", "bc_s",
+                "validate_s", "val_success", "val_deadlock"]
+
+
+def validation_seeds(n: int) -> list[int]:
+    """Seeds ``900, 901, ...``: disjoint from the test seeds 0-49 and from every training stream (>= 1000)."""
+    return list(range(900, 900 + int(n)))
+
+
+def read_curve(run_dir: Path) -> list[dict]:
+    path = Path(run_dir) / "curve.csv"
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progress: bool = True,
+               log: Callable[[str], None] = print) -> list[dict]:
+    """Run (or resume) every iteration of ``cfg`` in ``run_dir``; return the curve rows."""
+    run_dir = Path(run_dir)
+    rows = read_curve(run_dir)
+    levels = sorted({lv for lv in cfg.validation["levels"]}, key=str)
+    extra_fields = [f"val_success_L{get_level(lv).name}" for lv in levels]
+    for k in range(len(rows), cfg.iterations):
+        it_dir = run_dir / f"iter_{k}"
+        beta = cfg.beta_at(k)
+        students = _students(run_dir, cfg, k)
+        drivers = tuple((layer, students.get(layer, EXPERT) if layer in cfg.learn else str(cfg.drivers[layer]))
+                        for layer in LAYERS)
+        tasks = episode_tasks(cfg.levels, range(cfg.seed_start + 1000 * k, cfg.seed_start + 1000 * k + cfg.episodes_per_level),
+                              expert=cfg.expert, record=tuple(cfg.learn), drivers=drivers, beta=beta, decision_set=cfg.decision_set,
+                              mapf_layout=cfg.mapf_layout)
+        log(f"iteration {k}: collecting {len(tasks)} episodes (expert share {beta:g}, drivers {dict(drivers)})")
+        t0 = time.perf_counter()
+        summary = collect(tasks, it_dir / "data", workers=workers, progress=progress)
+        collect_s = time.perf_counter() - t0
+        decisions_new, decisions_total, epochs, bc_s = 0, 0, 0, 0.0
+        for layer in cfg.learn:
+            data = load_dataset([run_dir / f"iter_{j}" / "data" for j in range(k + 1)], layer,
+                                only_arrived=cfg.only_arrived, decision_set=cfg.decision_set, mapf_layout=cfg.mapf_layout)
+            this_iter = np.array([Path(f).parent == it_dir / "data" for f in data.shards])
+            decisions_new += int(this_iter[data.episode].sum())
+            decisions_total += len(data)
+            target = it_dir / f"{layer}.zip"
+            if target.exists():
+                continue
+            model = _model_to_train(cfg, layer, students.get(layer))
+            log(f"iteration {k}: cloning the {layer} layer on {len(data)} decisions")
+            result = behaviour_clone(model, data, cfg.bc, progress=progress)
+            _write_history(it_dir / f"bc_{layer}.csv", result)
+            save_model(model, target)
+            epochs += len(result.history)
+            bc_s += result.wall_time_s
+        t0 = time.perf_counter()
+        val = validate(cfg, {layer: it_dir / f"{layer}.zip" for layer in cfg.learn}, it_dir / "validation.csv", workers, progress)
+        row = {"iteration": k, "beta": beta, "episodes": len(tasks), "decisions_new": decisions_new,
+               "decisions_total": decisions_total, "bc_epochs": epochs, "collect_s": round(collect_s, 1), "bc_s": round(bc_s, 1),
+               "validate_s": round(time.perf_counter() - t0, 1), **val}
+        rows.append(row)
+        _write_curve(run_dir, rows, extra_fields)
+        log(f"iteration {k}: validation success {row['val_success']:.3f}, deadlocks {row['val_deadlock']:.3f} "
+            f"({summary['decisions']} new decisions)")
+        _keep_best(run_dir, cfg, rows)
+    _write_curve(run_dir, rows, extra_fields)
+    return rows
+
+
+def _students(run_dir: Path, cfg: DaggerConfig, k: int) -> dict:
+    """The model path of each learned layer that drives iteration ``k`` (the previous iteration's clone, else init)."""
+    out = {}
+    for layer in cfg.learn:
+        prev = run_dir / f"iter_{k - 1}" / f"{layer}.zip"
+        if k > 0 and prev.exists():
+            out[layer] = str(prev)
+        elif layer in cfg.init:
+            out[layer] = str(cfg.init[layer])
+    return out
+
+
+def _model_to_train(cfg: DaggerConfig, layer: str, start: Optional[str]):
+    from sb3_contrib import MaskablePPO
+
+    from sb3_flatland.training.sb3 import check_checkpoint_decision_set, tag_decision_set
+
+    if start is None:
+        net = cfg.network(layer)
+        return new_model(layer, net["policy"], net.get("policy_kwargs"), decision_set=cfg.decision_set, seed=cfg.bc.seed,
+                         mapf_layout=cfg.mapf_layout)
+    check_checkpoint_decision_set(start, cfg.decision_set)
+    model = MaskablePPO.load(start, device="cpu")
+    tag_decision_set(model, cfg.decision_set)
+    return model
+
+
+def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, progress: bool = True) -> dict:
+    """Mean success and deadlock rates of the students (with the configured drivers) on the validation seeds,
+    overall and per level (``val_success_L{level}``)."""
+    from sb3_flatland.evaluation import evaluate
+
+    spec = controller_spec(cfg, models)
+    seeds = validation_seeds(cfg.validation["seeds"])
+    rows = evaluate([spec], cfg.validation["levels"], seeds, out_csv, workers=workers, progress=progress,
+                    decision_set=cfg.decision_set)
+    out = {"val_success": float(np.mean([r["success_rate"] for r in rows])),
+           "val_deadlock": float(np.mean([r["deadlock_rate"] for r in rows]))}
+    for lv in cfg.validation["levels"]:
+        name = get_level(lv).name
+        out[f"val_success_L{name}"] = float(np.mean([r["success_rate"] for r in rows if str(r["level"]) == name]))
+    return out
+
+
+def controller_spec(cfg: DaggerConfig, models: dict) -> str:
+    """``DISPATCHER+ROUTER`` of the students ``models`` (layer -> path) and the configured drivers."""
+    parts = [str(models[layer]) if layer in models else cfg.driver_spec(layer) for layer in ("dispatch", "routing")]
+    return "+".join(parts)
+
+
+def _write_history(path: Path, result) -> None:
+    keys = list(result.history[0]) if result.history else ["epoch"]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys + ["best_epoch", "stopped_early", "n_train", "n_val", "wall_time_s"])
+        w.writeheader()
+        for h in result.history:
+            w.writerow({**h, "best_epoch": result.best_epoch, "stopped_early": result.stopped_early,
+                        "n_train": result.n_train, "n_val": result.n_val, "wall_time_s": round(result.wall_time_s, 2)})
+
+
+def _write_curve(run_dir: Path, rows: list[dict], extra_fields: list[str]) -> None:
+    fields = CURVE_FIELDS + extra_fields
+    with (run_dir / "curve.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    if not rows:
+        return
+    head = ["iteration", "expert share", "decisions (new / total)", "BC epochs", "collect s", "BC s", "validate s",
+            "success", "deadlocks"] + [f.replace("val_success_", "success ") for f in extra_fields]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["iteration"], r["beta"], f"{r['decisions_new']} / {r['decisions_total']}", r["bc_epochs"], r["collect_s"],
+                 r["bc_s"], r["validate_s"], f"{float(r['val_success']):.3f}", f"{float(r['val_deadlock']):.3f}"]
+        cells += [f"{float(r[f]):.3f}" for f in extra_fields]
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
+    wall = sum(float(r["collect_s"]) + float(r["bc_s"]) + float(r["validate_s"]) for r in rows)
+    (run_dir / "curve.md").write_text(
+        f"# Imitation loop: validation success per iteration\n\n{len(rows)} iterations, {wall:.0f} s wall time in all "
+        f"(collection + cloning + validation). Validation seeds 900+, never the test seeds 0-49.\n\n" + "\n".join(lines) + "\n")
+    _plot_curve(run_dir / "curve.png", rows, extra_fields)
+
+
+def _plot_curve(path: Path, rows: list[dict], extra_fields: list[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_flatland.reporting import save_figure
+
+    it = [int(r["iteration"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(it, [float(r["val_success"]) for r in rows], "k-o", label="mean success")
+    for f in extra_fields:
+        ax.plot(it, [float(r[f]) for r in rows], "--.", label=f.replace("val_success_", "level "))
+    ax.plot(it, [float(r["val_deadlock"]) for r in rows], "r:x", label="mean deadlocks")
+    ax.set_xlabel("DAgger iteration")
+    ax.set_ylabel("rate on validation seeds")
+    ax.set_ylim(0, 1)
+    ax.set_xticks(it)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    save_figure(fig, path)
+
+
+def _keep_best(run_dir: Path, cfg: DaggerConfig, rows: list[dict]) -> None:
+    best = max(rows, key=lambda r: (float(r["val_success"]), int(r["iteration"])))
+    for layer in cfg.learn:
+        shutil.copyfile(run_dir / f"iter_{best['iteration']}" / f"{layer}.zip", run_dir / f"{layer}.zip")
+    (run_dir / "best_iteration.txt").write_text(f"{best['iteration']}\n")

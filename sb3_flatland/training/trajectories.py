@@ -1,0 +1,454 @@
+"""Expert-labelled trajectories: collect them (expert or DAgger mixture driving), store them, load them.
+
+One episode is one *shard*, an ``.npz`` file that loads with ``allow_pickle=False``. For every recorded
+layer (``dispatch``: MADS decisions of off-map trains; ``routing``: MAPF decisions of on-map trains) a
+shard holds one row per decision, keys prefixed by the layer:
+
+=========================== ========================= =====================================================
+key                         dtype, shape              meaning
+=========================== ========================= =====================================================
+``L__obs``                  float32 ``[n, 3, 53]``    routing: the MAPF observation the student sees
+``L__obs__K``               per MADS key              dispatch: the MADS dict, one array per key ``K``
+``L__mask``                 bool ``[n, A]``           allowed actions (A = 2 dispatch, 3 routing)
+``L__expert_action``        int64 ``[n]``             the expert's answer (the label)
+``L__action``               int64 ``[n]``             the answer carried out (expert or student)
+``L__handle``               int64 ``[n]``             train id
+``L__timestep``             int64 ``[n]``             simulator timestep of the decision
+``L__arrived``              bool ``[n]``              the train reached its target by the episode's end
+=========================== ========================= =====================================================
+
+and ``meta``, a 0-d string array holding JSON: format version, level, seed, decision set, expert, the drivers
+of both layers, the expert share ``beta`` and the episode's metrics. Shards are written atomically
+(temporary file, then rename), so an interrupted collection keeps every finished episode and a rerun
+skips them.
+
+DAgger (Ross et al. 2011): at a recorded decision the carried-out action is the expert's with probability
+``beta`` and the student's otherwise, and the expert labels every visited decision, so the data covers the
+states the student actually reaches. The expert follows any simulator state (``pp_decisions`` replans when
+trains leave its plan).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+import warnings
+import zipfile
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator, Optional, Sequence
+
+import numpy as np
+
+from sb3_flatland.controllers.base import Controller
+from sb3_flatland.errors import Sb3FlatlandError, UnknownNameError
+from sb3_flatland.levels import Level, LevelLike, get_level, make_env
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.sim.decisions import DecisionKind
+from sb3_flatland.sim.simulator import Simulator
+
+#: Version of the shard layout; shards of another version are refused.
+FORMAT_VERSION = 1
+#: The two recordable layers and their decision kinds.
+LAYERS = {"dispatch": DecisionKind.DISPATCH, "routing": DecisionKind.ROUTING}
+#: A driver spec meaning "the expert answers this layer".
+EXPERT = "expert"
+
+
+class DatasetError(Sb3FlatlandError, ValueError):
+    """A shard that is missing, corrupt, truncated, of another format version, or of another layer or decision set."""
+
+
+def _expert_pp() -> Controller:
+    from sb3_flatland.controllers.pp_decisions import PPDecisionController
+
+    return PPDecisionController()
+
+
+def _expert_named(name: str) -> Callable[[], Controller]:
+    def build() -> Controller:
+        from sb3_flatland.controllers import CONTROLLERS
+
+        return CONTROLLERS[name]()
+
+    return build
+
+
+#: Experts by name: factories of controllers that answer both layers. Add one with :func:`register_expert`.
+EXPERTS: dict[str, Callable[[], Controller]] = {
+    "pp_decisions": _expert_pp,
+    "conflict_aware": _expert_named("conflict_aware"),
+    "greedy": _expert_named("greedy"),
+}
+
+
+def register_expert(name: str, factory: Callable[[], Controller]) -> None:
+    """Make ``factory`` (a picklable callable returning a :class:`Controller` for both layers) an expert."""
+    EXPERTS[name] = factory
+
+
+def make_expert(name: str) -> Controller:
+    """:raises UnknownNameError: for an unknown expert name."""
+    if name not in EXPERTS:
+        raise UnknownNameError(f"unknown expert {name!r}; known: {', '.join(EXPERTS)}")
+    return EXPERTS[name]()
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to collect.
+
+    :param level: the level.
+    :param seed: the level seed.
+    :param expert: a name of :data:`EXPERTS`; it labels every recorded decision.
+    :param record: the layers whose decisions are recorded (``"dispatch"``, ``"routing"``).
+    :param drivers: per layer, who carries out its decisions: :data:`EXPERT`, a partner name (``greedy``...) or
+        a trained model path. At a recorded layer driven by a model (the student), the expert's action is taken
+        with probability ``beta`` instead (DAgger's mixture).
+    :param beta: expert share at recorded decisions of a student-driven layer, in ``[0, 1]``.
+    :param decision_set: the simulator's decision set.
+    :param rng_seed: seed of the mixture's coin flips.
+    :param mapf_layout: layout of the recorded routing observations
+        (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`).
+    """
+
+    level: Level
+    seed: int
+    expert: str = "pp_decisions"
+    record: tuple = ("routing",)
+    drivers: tuple = (("dispatch", EXPERT), ("routing", EXPERT))
+    beta: float = 1.0
+    decision_set: str = DEFAULT_DECISION_SET
+    rng_seed: int = 0
+    mapf_layout: str = "paper"
+
+    @property
+    def shard_name(self) -> str:
+        return f"L{self.level.name}_s{self.seed}.npz"
+
+
+def check_task(task: EpisodeTask) -> None:
+    """Fail early, in the parent process, on what a worker would trip over.
+
+    :raises UnknownNameError: for an unknown expert, layer or decision set.
+    :raises ValueError: for a beta outside [0, 1].
+    :raises PartnerModelError: for a driver model of the wrong view.
+    """
+    make_expert(task.expert)
+    check_decision_set(task.decision_set)
+    from sb3_flatland.observations.mapf import MAPF_LAYOUTS
+
+    if task.mapf_layout not in MAPF_LAYOUTS:
+        raise UnknownNameError(f"unknown MAPF layout {task.mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
+    for layer in task.record:
+        if layer not in LAYERS:
+            raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(LAYERS)}")
+    if not 0.0 <= task.beta <= 1.0:
+        raise ValueError(f"beta={task.beta} must lie in [0, 1]")
+    for layer, spec in task.drivers:
+        if spec != EXPERT:
+            _driver(spec, LAYERS[layer])
+
+
+def _driver(spec: str, kind: DecisionKind) -> Controller:
+    from sb3_flatland.controllers.policy import resolve_partner
+
+    return resolve_partner(spec, kind)
+
+
+class _Recorder:
+    """The rows of one layer in one episode."""
+
+    def __init__(self, layer: str, sim: Simulator, mapf_layout: str = "paper") -> None:
+        from sb3_flatland.observations.builders import observation_for_view
+
+        self.layer = layer
+        self.builder = observation_for_view(layer, sim, mapf_layout=mapf_layout)
+        self.obs: list = []
+        self.cols: dict[str, list] = {k: [] for k in ("mask", "expert_action", "action", "handle", "timestep")}
+
+    def add(self, obs, masks: np.ndarray, expert: np.ndarray, taken: np.ndarray, handles: np.ndarray, t: int) -> None:
+        self.obs.append(obs)
+        for key, value in (("mask", masks), ("expert_action", expert), ("action", taken), ("handle", handles)):
+            self.cols[key].append(value)
+        self.cols["timestep"].append(np.full(len(handles), t, dtype=np.int64))
+
+    def arrays(self, arrived: np.ndarray) -> dict[str, np.ndarray]:
+        p = f"{self.layer}__"
+        n_actions = 2 if self.layer == "dispatch" else 3
+        out = {}
+        if self.layer == "dispatch":
+            for key, space in self.builder.space.spaces.items():
+                parts = [o[key] for o in self.obs]
+                out[f"{p}obs__{key}"] = np.concatenate(parts) if parts else np.zeros((0, *space.shape), dtype=space.dtype)
+        else:
+            shape = self.builder.space.shape
+            out[f"{p}obs"] = np.concatenate(self.obs).astype(np.float32) if self.obs else np.zeros((0, *shape), np.float32)
+        dtypes = {"mask": bool, "expert_action": np.int64, "action": np.int64, "handle": np.int64, "timestep": np.int64}
+        for key, parts in self.cols.items():
+            empty = np.zeros((0, n_actions) if key == "mask" else (0,), dtype=dtypes[key])
+            out[p + key] = np.concatenate(parts).astype(dtypes[key]) if parts else empty
+        out[p + "arrived"] = arrived[out[p + "handle"]]
+        return out
+
+
+def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
+    """Play one episode and return its shard arrays and meta (see the module docstring).
+
+    The expert is asked at every recorded decision (its answer is the label) and answers every layer whose
+    driver is :data:`EXPERT`; one expert instance serves both, so a planner keeps one plan.
+    """
+    from flatland.envs.step_utils.states import TrainState
+
+    from sb3_flatland.controllers.policy import PolicyController
+
+    check_task(task)
+    rng = np.random.default_rng(task.rng_seed)
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulator(make_env(task.level, task.seed), decision_set=task.decision_set)
+        expert = make_expert(task.expert)
+        expert.reset(sim)
+        drivers: dict[DecisionKind, Optional[Controller]] = {}
+        for layer, spec in task.drivers:
+            drivers[LAYERS[layer]] = None if spec == EXPERT else _driver(spec, LAYERS[layer])
+        for d in drivers.values():
+            if d is not None:
+                d.reset(sim)
+        recorders = {LAYERS[layer]: _Recorder(layer, sim, task.mapf_layout) for layer in task.record}
+        while not sim.done:
+            pending = sim.pending
+            answers: dict[int, int] = {}
+            # Routing first, as HierarchicalController does: dispatchers may look at this timestep's moves.
+            for kind in (DecisionKind.ROUTING, DecisionKind.DISPATCH):
+                decisions = [d for d in pending if d.kind == kind]
+                if not decisions:
+                    continue
+                driver = drivers.get(kind)
+                rec = recorders.get(kind)
+                if rec is None:
+                    answers.update((expert if driver is None else driver).act(sim, decisions))
+                    continue
+                handles = np.array([d.handle for d in decisions], dtype=np.int64)
+                masks = np.stack([d.mask for d in decisions])
+                obs = rec.builder.batch(decisions)
+                labels = expert.act(sim, decisions)
+                expert_a = np.array([labels[h] for h in handles.tolist()], dtype=np.int64)
+                taken = expert_a
+                if driver is not None:
+                    if isinstance(driver, PolicyController) and driver.mapf_layout == task.mapf_layout:
+                        student = driver.predict(obs, masks)  # the observation just built, not a second one
+                    else:
+                        chosen = driver.act(sim, decisions)
+                        student = np.array([chosen[h] for h in handles.tolist()], dtype=np.int64)
+                    taken = np.where(rng.random(len(handles)) < task.beta, expert_a, student)
+                rec.add(obs, masks, expert_a, taken, handles, sim.elapsed_steps)
+                answers.update(zip(handles.tolist(), taken.tolist()))
+            sim.step(answers)
+        metrics = sim.metrics()
+    arrived = sim.train_states == int(TrainState.DONE)
+    arrays: dict[str, np.ndarray] = {}
+    for rec in recorders.values():
+        arrays.update(rec.arrays(arrived))
+    meta = {
+        "format_version": FORMAT_VERSION, "level": task.level.name, "level_params": _level_params(task.level),
+        "seed": int(task.seed), "decision_set": task.decision_set, "expert": task.expert, "record": list(task.record),
+        "drivers": {layer: spec for layer, spec in task.drivers}, "beta": float(task.beta), "rng_seed": int(task.rng_seed),
+        "mapf_layout": task.mapf_layout,
+        "metrics": {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.as_dict().items()},
+        "wall_time_s": round(time.perf_counter() - start, 4),
+    }
+    return arrays, meta
+
+
+def _level_params(level: Level) -> dict:
+    return {k: (v if isinstance(v, (int, float, str, bool)) or v is None else str(v)) for k, v in asdict(level).items()}
+
+
+def write_shard(path: Path | str, arrays: dict[str, np.ndarray], meta: dict) -> Path:
+    """Write one shard atomically (a partly written file is never left under ``path``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def read_shard(path: Path | str) -> tuple[dict[str, np.ndarray], dict]:
+    """Arrays and meta of one shard, loaded without pickle.
+
+    :raises DatasetError: for a missing, corrupt or truncated file, or one of another format version.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise DatasetError(f"dataset shard {str(path)!r} does not exist") from None
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError) as exc:
+        raise DatasetError(f"dataset shard {str(path)!r} is corrupt or truncated ({type(exc).__name__}: {exc})") from None
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except (KeyError, json.JSONDecodeError):
+        raise DatasetError(f"dataset shard {str(path)!r} has no readable meta record: not a shard of sb3_flatland") from None
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(
+            f"dataset shard {str(path)!r} has format version {meta.get('format_version')!r}; this version reads "
+            f"{FORMAT_VERSION}: collect it again"
+        )
+    return arrays, meta
+
+
+@dataclass
+class Dataset:
+    """The decisions of one layer from many shards, concatenated.
+
+    :ivar obs: float32 ``[n, 3, 53]`` (routing) or a dict of MADS arrays ``[n, ...]`` (dispatch).
+    :ivar mask: bool ``[n, A]``.
+    :ivar expert_action, action, handle, timestep, seed: int64 ``[n]``.
+    :ivar level: str ``[n]``; ``arrived``: bool ``[n]``.
+    :ivar episode: int64 ``[n]``, index of the sample's shard in ``shards`` (validation splits by episode).
+    """
+
+    layer: str
+    decision_set: str
+    obs: object
+    mask: np.ndarray
+    expert_action: np.ndarray
+    action: np.ndarray
+    handle: np.ndarray
+    timestep: np.ndarray
+    arrived: np.ndarray
+    level: np.ndarray
+    seed: np.ndarray
+    episode: np.ndarray
+    shards: list = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.mask.shape[0])
+
+    def subset(self, index: np.ndarray) -> "Dataset":
+        """The rows ``index`` (int or bool array)."""
+        obs = {k: v[index] for k, v in self.obs.items()} if isinstance(self.obs, dict) else self.obs[index]
+        cols = {k: getattr(self, k)[index] for k in ("mask", "expert_action", "action", "handle", "timestep", "arrived",
+                                                       "level", "seed", "episode")}
+        return Dataset(self.layer, self.decision_set, obs, shards=list(self.shards), **cols)
+
+
+def load_dataset(
+    paths: Iterable[Path | str], layer: str, only_arrived: bool = False, decision_set: Optional[str] = None,
+    mapf_layout: Optional[str] = None,
+) -> Dataset:
+    """Load the ``layer`` decisions of shards (files, or folders whose ``*.npz`` are read).
+
+    :param only_arrived: keep only decisions of trains that reached their target (the paper's filter).
+    :param decision_set: if given, every shard must have been collected under it.
+    :param mapf_layout: if given (routing), every shard must hold observations of this MAPF layout.
+    :raises DatasetError: for a bad shard, a shard without the layer, mixed decision sets, or no shard at all.
+    """
+    if layer not in LAYERS:
+        raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(LAYERS)}")
+    files: list[Path] = []
+    for p in paths:
+        p = Path(p)
+        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
+    if not files:
+        raise DatasetError(f"no dataset shards in {', '.join(map(str, paths)) or 'nothing'}")
+    parts, sets, layouts = [], set(), set()
+    prefix = f"{layer}__"
+    for i, f in enumerate(files):
+        arrays, meta = read_shard(f)
+        if layer not in meta.get("record", []):
+            raise DatasetError(f"dataset shard {str(f)!r} holds no {layer} decisions (it records {meta.get('record')})")
+        sets.add(meta["decision_set"])
+        layouts.add(meta.get("mapf_layout", "paper") if layer == "routing" else "-")
+        cols = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+        n = cols["mask"].shape[0]
+        cols["level"] = np.full(n, meta["level"])
+        cols["seed"] = np.full(n, meta["seed"], dtype=np.int64)
+        cols["episode"] = np.full(n, i, dtype=np.int64)
+        parts.append(cols)
+    if len(sets) > 1 or (decision_set is not None and sets != {decision_set}):
+        want = f" (wanted {decision_set!r})" if decision_set is not None else ""
+        raise DatasetError(f"the shards were collected under decision sets {sorted(sets)}{want}; use one set per dataset")
+    if len(layouts) > 1 or (mapf_layout is not None and layer == "routing" and layouts != {mapf_layout}):
+        want = f" (wanted {mapf_layout!r})" if mapf_layout is not None else ""
+        raise DatasetError(f"the shards hold MAPF observations of layouts {sorted(layouts)}{want}; use one layout per dataset")
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    obs_keys = [k for k in merged if k.startswith("obs__")]
+    obs = {k[len("obs__"):]: merged.pop(k) for k in obs_keys} if obs_keys else merged.pop("obs")
+    ds = Dataset(layer, sets.pop(), obs, shards=[str(f) for f in files], **merged)
+    return ds.subset(ds.arrived) if only_arrived else ds
+
+
+def collect(
+    tasks: Sequence[EpisodeTask], out_dir: Path | str, workers: int = 1, progress: bool = True,
+) -> dict:
+    """Collect ``tasks`` into ``out_dir`` (one shard per episode); shards already there are kept and skipped.
+
+    :return: ``{"episodes", "skipped", "decisions": {layer: n}, "wall_time_s"}`` of this call.
+    :raises UnknownNameError, ValueError, PartnerModelError: for a bad task, before any episode runs.
+    """
+    out_dir = Path(out_dir)
+    for t in tasks:
+        check_task(t)
+    todo = [t for t in tasks if not (out_dir / t.shard_name).exists()]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    counts: dict[str, int] = {}
+    for task, arrays, meta in _progress(_run(todo, workers), len(todo), progress, len(tasks) - len(todo)):
+        write_shard(out_dir / task.shard_name, arrays, meta)
+        for layer in task.record:
+            counts[layer] = counts.get(layer, 0) + int(arrays[f"{layer}__mask"].shape[0])
+    return {"episodes": len(todo), "skipped": len(tasks) - len(todo), "decisions": counts,
+            "wall_time_s": round(time.perf_counter() - start, 2)}
+
+
+def _collect_task(task: EpisodeTask):
+    arrays, meta = collect_episode(task)
+    return task, arrays, meta
+
+
+def _run(tasks: list[EpisodeTask], workers: int) -> Iterator:
+    if workers <= 1 or len(tasks) <= 1:
+        for t in tasks:
+            yield _collect_task(t)
+        return
+    from sb3_flatland.evaluation import _init_worker
+
+    tasks = sorted(tasks, key=lambda t: -t.level.n_trains)  # long episodes first keep the workers busy
+    with mp.get_context("spawn").Pool(processes=workers, initializer=_init_worker) as pool:
+        yield from pool.imap_unordered(_collect_task, tasks)
+
+
+def _progress(it: Iterator, total: int, enabled: bool, skipped: int) -> Iterator:
+    if not enabled:
+        yield from it
+        return
+    from tqdm.auto import tqdm
+
+    n = 0
+    with tqdm(total=total, desc=f"collect ({skipped} already done)" if skipped else "collect", unit="ep") as bar:
+        for item in it:
+            n += sum(int(item[1][f"{layer}__mask"].shape[0]) for layer in item[0].record)
+            bar.set_postfix_str(f"{n} decisions")
+            bar.update(1)
+            yield item
+
+
+def episode_tasks(
+    levels: Sequence[LevelLike], seeds: Sequence[int], **kwargs,
+) -> list[EpisodeTask]:
+    """One :class:`EpisodeTask` per (level, seed), the mixture's coin seeded by both."""
+    out = []
+    for lv in levels:
+        level = get_level(lv)
+        for s in seeds:
+            out.append(EpisodeTask(level=level, seed=int(s), rng_seed=zlib.crc32(f"{level.name}/{s}".encode()), **kwargs))
+    return out

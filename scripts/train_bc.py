@@ -1,0 +1,161 @@
+#!/usr/bin/env python
+"""Train the Maze-Flatland layers by imitation: DAgger on an expert with behavioural cloning.
+
+Examples::
+
+    python scripts/train_bc.py --view routing                                   # MAPF, pp_decisions dispatching
+    python scripts/train_bc.py --view dispatch --driver routing=logs/bc/routing_1/routing.zip
+    python scripts/train_bc.py --view joint --init dispatch=logs/bc/dispatch_1/dispatch.zip \\
+        --init routing=logs/bc/routing_1/routing.zip
+    python scripts/train_bc.py --resume logs/bc/routing_1                        # continue an interrupted run
+    python scripts/train_bc.py --resume logs/bc/routing_1 --iterations 6         # or extend a finished one
+
+Settings come from ``--conf`` (``zoo_configs/bc.yml``, one section per view). Runs live in
+``logs/bc/{view}_{N}/`` (see :mod:`sb3_flatland.training.dagger`); ``--export DIR`` copies the best models,
+the config, the command and the curve there (how ``results/maze/`` is made).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import yaml  # noqa: E402
+
+from sb3_flatland.cli import (  # noqa: E402
+    ArgumentParser, command_line, fail, interrupt_on_termination, key_value_pairs, positive_int,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+VIEWS = ("routing", "dispatch", "joint")
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="train_bc.py", description="DAgger + behavioural cloning of an expert into the MADS/MAPF policies.")
+    p.add_argument("--view", default="routing", help="the config section: routing (default), dispatch or joint")
+    p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "bc.yml"), help="settings YAML (default zoo_configs/bc.yml)")
+    p.add_argument("--expert", help="the expert (overrides the config): pp_decisions, conflict_aware, greedy")
+    p.add_argument("--driver", action="append", default=[], metavar="LAYER=SPEC",
+                   help="who drives a non-learned layer: expert, a partner name or a model path (repeatable)")
+    p.add_argument("--init", action="append", default=[], metavar="LAYER=MODEL", help="starting model of a learned layer (repeatable)")
+    p.add_argument("--iterations", type=positive_int, help="DAgger iterations (overrides the config; extends a resumed run)")
+    p.add_argument("--episodes-per-level", type=positive_int, help="episodes per training level and iteration (overrides the config)")
+    p.add_argument("--workers", type=positive_int, default=2, help="processes for collection and validation (default 2)")
+    p.add_argument("--torch-threads", type=positive_int, default=1,
+                   help="torch threads of the cloning (default 1: small networks gain little from more, and they "
+                   "slow down badly when the cores are busy)")
+    p.add_argument("--log-root", default=str(ROOT / "logs"), help="root of the run folders (default logs/): runs go to ROOT/bc/VIEW_N")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run folder with its own config")
+    p.add_argument("--export", metavar="DIR", help="at the end, copy the best models, config, command and curve to DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    interrupt_on_termination()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    argv_used = argv if argv is not None else sys.argv[1:]
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.training.dagger import DaggerConfig
+    from sb3_flatland.training.sb3 import next_run_dir
+
+    prog = parser.prog
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / "config.yml").is_file():
+            fail(prog, f"--resume {args.resume!r} is not a run folder of train_bc.py (no config.yml)")
+        saved = yaml.safe_load((run_dir / "config.yml").read_text())
+        view, section = saved["view"], saved["section"]
+    else:
+        if args.view not in VIEWS:
+            fail(prog, f"unknown view {args.view!r}; known: {', '.join(VIEWS)}")
+        view = args.view
+        conf = Path(args.conf)
+        if not conf.is_file():
+            fail(prog, f"config file {str(conf)!r} does not exist")
+        try:
+            data = yaml.safe_load(conf.read_text()) or {}
+        except yaml.YAMLError as exc:
+            fail(prog, f"{conf}: not valid YAML ({str(exc).splitlines()[0]})")
+        if view not in data:
+            fail(prog, f"{conf} has no section {view!r} (has: {', '.join(map(str, data))})")
+        section = dict(data[view])
+        run_dir = None
+    section = dict(section)
+    if args.expert:
+        section["expert"] = args.expert
+    if args.driver:
+        section["drivers"] = {**(section.get("drivers") or {}), **key_value_pairs(prog, "--driver", args.driver, "LAYER=SPEC")}
+    if args.init:
+        section["init"] = {**(section.get("init") or {}), **key_value_pairs(prog, "--init", args.init, "LAYER=MODEL")}
+    for key in ("iterations", "episodes_per_level"):
+        if getattr(args, key) is not None:
+            section[key] = getattr(args, key)
+    try:
+        cfg = DaggerConfig.from_section(section, view)
+        for layer, spec in cfg.drivers.items():
+            if spec != "expert":
+                from sb3_flatland.controllers.policy import resolve_partner
+                from sb3_flatland.training.trajectories import LAYERS
+
+                resolve_partner(spec, LAYERS[layer])  # a bad partner fails here, before any folder is made
+        for layer in cfg.learn:
+            if layer not in cfg.drivers and layer in cfg.init:
+                _check_init(cfg.init[layer], layer, cfg.decision_set)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+
+    if run_dir is None:
+        run_dir = next_run_dir(Path(args.log_root), "bc", view)
+    (run_dir / "config.yml").write_text(yaml.safe_dump({"view": view, "section": section}, sort_keys=False))
+    command = command_line(__file__, argv_used)
+    with (run_dir / "command.txt").open("a") as f:
+        f.write(command + "\n")
+    print(f"run folder {run_dir}")
+    import torch
+
+    torch.set_num_threads(args.torch_threads)
+    from sb3_flatland.training.dagger import run_dagger
+
+    start = time.perf_counter()
+    try:
+        rows = run_dagger(run_dir, cfg, workers=args.workers, progress=not args.no_progress)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished episodes and iterations are kept; continue with --resume {run_dir}", file=sys.stderr)
+        return 130
+    with (run_dir / "training_time.txt").open("a") as f:
+        f.write(f"{len(rows)} iterations, {time.perf_counter() - start:.1f} s this session, workers={args.workers}\n")
+    print((run_dir / "curve.md").read_text())
+    if args.export:
+        export(run_dir, Path(args.export), cfg.learn)
+        print(f"exported the best models of {run_dir} to {args.export}")
+    return 0
+
+
+def _check_init(path: str, layer: str, decision_set: str) -> None:
+    from sb3_flatland.controllers.policy import PolicyController
+    from sb3_flatland.training.sb3 import check_checkpoint_decision_set
+
+    PolicyController.load(path, view=layer)
+    check_checkpoint_decision_set(path, decision_set)
+
+
+def export(run_dir: Path, out: Path, layers) -> None:
+    """Copy the best models and the provenance of ``run_dir`` into ``out`` (``LAYER.zip``, ``LAYER_config.yml``...)."""
+    out.mkdir(parents=True, exist_ok=True)
+    for layer in layers:
+        shutil.copyfile(run_dir / f"{layer}.zip", out / f"{layer}.zip")
+        for name in ("config.yml", "command.txt", "curve.md", "curve.csv", "curve.png", "best_iteration.txt", "training_time.txt"):
+            if (run_dir / name).exists():
+                shutil.copyfile(run_dir / name, out / f"{layer}_{name}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+# Behavioural cloning + DAgger of an expert (scripts/train_bc.py), rl-zoo3 layout: one section per stage,
+# picked with --view. The stages build on each other, in this order:
+#   routing   MAPF first: the expert dispatches, the student routes;
+#   dispatch  MADS with the frozen MAPF (--driver routing=PATH) as router;
+#   joint     one more DAgger round with both learned layers driving (--init dispatch=PATH --init routing=PATH).
+#
+# Keys of a section:
+#   learn               layers trained here (dispatch, routing)
+#   drivers             who carries out each other layer: expert, a partner name (greedy, conflict_aware, ...)
+#                       or a trained model path
+#   init                starting models of learned layers (default: fresh networks, first iteration pure expert)
+#   expert              labels every recorded decision: pp_decisions, conflict_aware, greedy
+#   decision_set        the simulator's decision set (signals, the default; decision_points is the paper's)
+#   levels              training levels, mixed: every iteration collects episodes_per_level episodes of each
+#   iterations, beta    DAgger iterations and the expert share of each (the last value repeats); with no init,
+#                       iteration 0 has no student yet and the expert drives (plain behavioural cloning)
+#   only_arrived        keep only decisions of trains that reached their target (the paper's filter)
+#   seed_start          training level seeds: seed_start + 1000 * iteration + episode (>= 1000: never a
+#                       test seed 0-49 or a validation seed 900+)
+#   networks            per layer: policy and policy_kwargs, as in zoo_configs/maskable_ppo.yml
+#   bc                  sb3_flatland.training.bc.BCConfig: epochs, batch_size, learning_rate, val_fraction,
+#                       patience, class_weight (balanced | none), max_class_weight, seed
+#   validation          levels and number of seeds (900, 901, ...) of the per-iteration success curve
+
+routing:
+  learn: [routing]
+  drivers: {dispatch: expert}
+  expert: pp_decisions
+  decision_set: signals
+  # The MAPF layout that also shows, at a holding decision, the track beyond the junction it protects.
+  mapf_layout: look_through
+  levels: [0, 1, 2, 3, 4]
+  episodes_per_level: 12
+  iterations: 6
+  beta: [1.0, 0.5, 0.3, 0.2, 0.1, 0.0]
+  only_arrived: false
+  networks:
+    routing: {policy: MlpPolicy, policy_kwargs: {net_arch: [256, 256]}}
+  # Balanced weights capped at 3: uncapped (10) the clone stops at 12% of the expert's Planned answers.
+  bc: {epochs: 30, batch_size: 512, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: balanced,
+       max_class_weight: 3.0}
+  validation: {levels: [1, 2, 3, 4], seeds: 8}
+
+dispatch:
+  learn: [dispatch]
+  drivers: {routing: results/maze/routing.zip}   # the frozen MAPF; override with --driver routing=PATH
+  expert: pp_decisions
+  decision_set: signals
+  levels: [0, 1, 2, 3, 4]
+  episodes_per_level: 12
+  iterations: 3
+  beta: [1.0, 0.5, 0.3]
+  only_arrived: false
+  networks:
+    dispatch:
+      policy: MultiInputPolicy
+      policy_kwargs:
+        features_extractor: mads
+        features_extractor_kwargs: {embed_dim: 64, net_arch: [128, 64], activation: tanh}
+        net_arch: [64]
+  bc: {epochs: 40, batch_size: 256, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: balanced}
+  validation: {levels: [1, 2, 3, 4], seeds: 8}
+
+joint:
+  learn: [dispatch, routing]
+  init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
+  expert: pp_decisions
+  decision_set: signals
+  mapf_layout: look_through
+  levels: [0, 1, 2, 3, 4]
+  episodes_per_level: 12
+  iterations: 2
+  beta: [0.3, 0.2]
+  only_arrived: false
+  bc: {epochs: 20, batch_size: 512, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 3, class_weight: balanced}
+  validation: {levels: [1, 2, 3, 4], seeds: 8}
