@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines tables
+.PHONY: run test setup clean bench baselines tables maze
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -65,6 +65,17 @@ tables: $(STAMP)
 	  --run "hierarchical dispatcher (dispatch view)=results/hierarchical_level1" \
 	  --run "monolithic MLP=results/monolithic_level1" --run "TreeLSTM (monolithic view)=results/tree_lstm_level1" \
 	  --out results/training_curves.png
+
+# The Maze-Flatland agent by imitation (results/maze/): DAgger + behavioural cloning of pp_decisions, MAPF first
+# (pp dispatching), then MADS (the frozen MAPF routing), then a joint round with both learned layers driving
+# (zoo_configs/bc.yml; about 40 minutes on 2 cores). Each stage's run lives in logs/maze/bc/{view}_N/ (resume
+# an interrupted one with scripts/train_bc.py --resume RUN_DIR, then rerun the later stages).
+MAZE := results/maze
+maze: $(STAMP)
+	$(PY) scripts/train_bc.py --view routing --log-root logs/maze --export $(MAZE) --no-progress
+	$(PY) scripts/train_bc.py --view dispatch --driver routing=$(MAZE)/routing.zip --log-root logs/maze --export $(MAZE) --no-progress
+	$(PY) scripts/train_bc.py --view joint --init dispatch=$(MAZE)/dispatch.zip --init routing=$(MAZE)/routing.zip \
+	  --log-root logs/maze --export $(MAZE) --no-progress
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         f.write(f"{len(rows)} iterations, {time.perf_counter() - start:.1f} s this session, workers={args.workers}\n")
     print((run_dir / "curve.md").read_text())
     if args.export:
-        export(run_dir, Path(args.export), cfg.learn)
+        export(run_dir, Path(args.export), cfg.learn, view)
         print(f"exported the best models of {run_dir} to {args.export}")
     return 0
 
@@ -147,14 +147,16 @@ def _check_init(path: str, layer: str, decision_set: str) -> None:
     check_checkpoint_decision_set(path, decision_set)
 
 
-def export(run_dir: Path, out: Path, layers) -> None:
-    """Copy the best models and the provenance of ``run_dir`` into ``out`` (``LAYER.zip``, ``LAYER_config.yml``...)."""
+def export(run_dir: Path, out: Path, layers, view: str) -> None:
+    """Copy the best models of ``run_dir`` into ``out`` as ``LAYER.zip``, and its provenance as ``VIEW_config.yml``,
+    ``VIEW_command.txt``, ``VIEW_curve.md`` ... (one set per stage: a later stage does not overwrite an earlier one's)."""
     out.mkdir(parents=True, exist_ok=True)
     for layer in layers:
         shutil.copyfile(run_dir / f"{layer}.zip", out / f"{layer}.zip")
-        for name in ("config.yml", "command.txt", "curve.md", "curve.csv", "curve.png", "best_iteration.txt", "training_time.txt"):
-            if (run_dir / name).exists():
-                shutil.copyfile(run_dir / name, out / f"{layer}_{name}")
+    for name in ("config.yml", "command.txt", "curve.md", "curve.csv", "curve.png", "best_iteration.txt", "training_time.txt"):
+        if (run_dir / name).exists():
+            shutil.copyfile(run_dir / name, out / f"{view}_{name}")
+    (out / f"{view}_run_folder.txt").write_text(f"{run_dir}\n")
 
 
 if __name__ == "__main__":

@@ -73,7 +73,7 @@ def test_the_loop_runs_end_to_end_and_resumes_per_iteration(tmp_path, toy_conf):
     # The shipped model: MaskablePPO loads it; it keeps its decision set and MAPF layout.
     model = MaskablePPO.load(tmp_path / "shipped" / "routing.zip")
     assert PolicyController(model).mapf_layout == "look_through"
-    assert (tmp_path / "shipped" / "routing_curve.md").exists()
+    assert (tmp_path / "shipped" / "routing_curve.md").exists() and (tmp_path / "shipped" / "routing_command.txt").exists()
 
 
 def test_a_dispatch_stage_with_a_partner_router(tmp_path, toy_conf):
@@ -117,3 +117,19 @@ def test_a_corrupt_shard_in_a_run_is_refused_on_resume(tmp_path, toy_conf):
     shard.write_bytes(shard.read_bytes()[:100])
     res = run("--resume", str(run_dir), "--iterations", "2")
     assert res.returncode == 2 and "corrupt or truncated" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_run_from_trained_models_validates_them_first(tmp_path, toy_conf):
+    res = run("--view", "routing", "--conf", str(toy_conf), "--log-root", str(tmp_path), "--iterations", "1")
+    assert res.returncode == 0, res.stderr[-2000:]
+    start = tmp_path / "bc" / "routing_1" / "routing.zip"
+    res = run("--view", "routing", "--conf", str(toy_conf), "--log-root", str(tmp_path), "--iterations", "1",
+              "--init", f"routing={start}")
+    assert res.returncode == 0, res.stderr[-2000:]
+    run_dir = tmp_path / "bc" / "routing_2"
+    rows = curve(run_dir)
+    assert [r["iteration"] for r in rows] == ["-1", "0"]  # the starting models, then one iteration
+    assert (run_dir / "init_validation.csv").exists() and "| start |" in (run_dir / "curve.md").read_text()
+    best = int((run_dir / "best_iteration.txt").read_text().split()[0])
+    chosen = start if best < 0 else run_dir / "iter_0" / "routing.zip"
+    assert (run_dir / "routing.zip").read_bytes() == chosen.read_bytes()

@@ -20,7 +20,16 @@
 #   networks            per layer: policy and policy_kwargs, as in zoo_configs/maskable_ppo.yml
 #   bc                  sb3_flatland.training.bc.BCConfig: epochs, batch_size, learning_rate, val_fraction,
 #                       patience, class_weight (balanced | none), max_class_weight, seed
-#   validation          levels and number of seeds (900, 901, ...) of the per-iteration success curve
+#   dispatch_guard      every dispatch answer during collection runs within the conflict-aware guard
+#                       (sb3_flatland/controllers/guarded.py); default false
+#   validation          levels and number of seeds (900, 901, ...) of the per-iteration success curve, and
+#                       dispatch_guard: whether the validated (and so the shipped) dispatcher runs within the guard
+#                       (default: as in collection)
+#
+# The guard is off during collection: the expert's plans assume its own departures, and a guard that holds
+# back a train the plan dispatches leaves the other trains waiting for it (pp_decisions within the guard:
+# 0.16 success on the validation seeds of levels 1-4, against 0.90 without). The learned dispatcher is
+# validated and shipped within it.
 
 routing:
   learn: [routing]
@@ -47,7 +56,7 @@ dispatch:
   expert: pp_decisions
   decision_set: signals
   levels: [0, 1, 2, 3, 4]
-  episodes_per_level: 12
+  episodes_per_level: 10
   iterations: 3
   beta: [1.0, 0.5, 0.3]
   only_arrived: false
@@ -59,7 +68,7 @@ dispatch:
         features_extractor_kwargs: {embed_dim: 64, net_arch: [128, 64], activation: tanh}
         net_arch: [64]
   bc: {epochs: 40, batch_size: 256, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: balanced}
-  validation: {levels: [1, 2, 3, 4], seeds: 8}
+  validation: {levels: [1, 2, 3, 4], seeds: 8, dispatch_guard: true}
 
 joint:
   learn: [dispatch, routing]
@@ -72,5 +81,6 @@ joint:
   iterations: 2
   beta: [0.3, 0.2]
   only_arrived: false
-  bc: {epochs: 20, batch_size: 512, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 3, class_weight: balanced}
-  validation: {levels: [1, 2, 3, 4], seeds: 8}
+  bc: {epochs: 20, batch_size: 512, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 3, class_weight: balanced,
+       max_class_weight: 3.0}
+  validation: {levels: [1, 2, 3, 4], seeds: 8, dispatch_guard: true}

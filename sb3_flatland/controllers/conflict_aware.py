@@ -40,19 +40,37 @@ class ConflictAwareDispatcher(Controller):
     def __repr__(self) -> str:
         return f"ConflictAwareDispatcher(k={self.k}, margin={self.margin}, require_all={self.require_all})"
 
+    def blocked(self, sim: Simulator, handle: int, reservations: Reservations) -> tuple[bool, list]:
+        """(whether ``handle`` is held back, its candidate paths) against ``reservations``."""
+        paths = candidate_paths(sim, handle, self.k)
+        blocked = [
+            any(c.opposing and c.time_overlap for c in reservations.conflicts(p, offset=1, margin=self.margin))
+            for p in paths
+        ]
+        return (all(blocked) if self.require_all else any(blocked)), paths
+
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
+        return self.gate(sim, {d.handle: int(DispatchAction.DISPATCH) for d in decisions})
+
+    def gate(self, sim: Simulator, wanted: dict[int, int]) -> dict[int, int]:
+        """``wanted`` dispatch answers (handle order) with every Dispatch this rule holds back turned into Wait;
+        trains dispatched earlier in the same timestep count as active."""
         reservations = Reservations(sim)
         actions = {}
-        for d in decisions:
-            paths = candidate_paths(sim, d.handle, self.k)
-            blocked = [
-                any(c.opposing and c.time_overlap for c in reservations.conflicts(p, offset=1, margin=self.margin))
-                for p in paths
-            ]
-            hold = all(blocked) if self.require_all else any(blocked)
+        for h in sorted(wanted):
+            if wanted[h] != int(DispatchAction.DISPATCH):
+                actions[h] = int(wanted[h])
+                continue
+            hold, paths = self.blocked(sim, h, reservations)
             if hold:
-                actions[d.handle] = int(DispatchAction.WAIT)
+                actions[h] = int(DispatchAction.WAIT)
             else:
-                actions[d.handle] = int(DispatchAction.DISPATCH)
-                reservations.add(d.handle, paths[0], offset=1)
+                actions[h] = int(DispatchAction.DISPATCH)
+                reservations.add(h, paths[0], offset=1)
         return actions
+
+    def allowed(self, sim: Simulator, handles: Sequence[int]) -> list[bool]:
+        """Per train, whether this rule lets it depart now given the trains already on the map (the dispatch
+        guard's mask; :meth:`gate` then also counts the trains dispatched earlier in the same timestep)."""
+        reservations = Reservations(sim)
+        return [not self.blocked(sim, h, reservations)[0] for h in handles]

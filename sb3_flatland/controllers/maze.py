@@ -23,6 +23,10 @@ def maze_controller(dispatch: Path | str | None = None, routing: Path | str | No
 
     :raises PartnerModelError: for a missing checkpoint or one of the wrong view.
     """
+    from sb3_flatland.controllers.guarded import DISPATCH_GUARD_ATTR, GuardedDispatcher
+
     d = PolicyController.load(dispatch or MAZE_DIR / "dispatch.zip", view="dispatch", name="maze_dispatch")
     r = PolicyController.load(routing or MAZE_DIR / "routing.zip", view="routing", name="maze_routing")
-    return HierarchicalController(d, r, name=name)
+    # A dispatcher trained within the conflict-aware guard runs within it (its model says so).
+    dispatcher = GuardedDispatcher(d) if getattr(d.model, DISPATCH_GUARD_ATTR, False) else d
+    return HierarchicalController(dispatcher, r, name=name)

@@ -150,15 +150,22 @@ class PolicyController(Controller):
 
 
 def resolve_partner(partner: Any, kind: DecisionKind) -> Controller:
-    """A controller for decisions of ``kind``: a name, a :class:`Controller`, or a saved model path.
+    """A controller for decisions of ``kind``: a name, a :class:`Controller`, or a saved model path; a dispatcher
+    spec prefixed ``guarded:`` runs within the conflict-aware dispatch guard (:mod:`sb3_flatland.controllers.guarded`).
 
     :raises UnknownNameError: for an unknown name that is not a file either.
     :raises PartnerModelError: for a model of the wrong view.
     """
     from sb3_flatland.controllers import PARTNERS
 
+    from sb3_flatland.controllers.guarded import GUARD_PREFIX, GuardedDispatcher
+
     if isinstance(partner, Controller):
         controller = partner
+    elif isinstance(partner, str) and partner.startswith(GUARD_PREFIX):
+        if kind != DecisionKind.DISPATCH:
+            raise UnknownNameError(f"{partner!r}: only a dispatcher can be guarded ({GUARD_PREFIX}DISPATCHER)")
+        controller = GuardedDispatcher(resolve_partner(partner[len(GUARD_PREFIX):], kind))
     elif isinstance(partner, (str, Path)):
         key = str(partner)
         if key in PARTNERS.get(kind, {}):

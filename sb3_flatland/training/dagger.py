@@ -38,7 +38,7 @@ DEFAULT_NETWORKS = {
         "features_extractor": "mads", "features_extractor_kwargs": {"embed_dim": 64, "net_arch": [128, 64], "activation": "tanh"},
         "net_arch": [64]}},
 }
-SECTION_KEYS = {"expert", "decision_set", "mapf_layout", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
+SECTION_KEYS = {"expert", "decision_set", "mapf_layout", "dispatch_guard", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
                 "only_arrived", "seed_start", "networks", "bc", "validation"}
 
 
@@ -54,6 +54,7 @@ class DaggerConfig:
     expert: str = "pp_decisions"
     decision_set: str = DEFAULT_DECISION_SET
     mapf_layout: str = "paper"
+    dispatch_guard: bool = False
     drivers: dict = field(default_factory=dict)
     init: dict = field(default_factory=dict)
     levels: list = field(default_factory=lambda: [0, 1, 2])
@@ -112,11 +113,20 @@ class DaggerConfig:
                 raise DaggerConfigError(f"[{name}]: {key}={getattr(self, key)} must be >= 1")
         if not self.beta or any(not 0.0 <= float(b) <= 1.0 for b in self.beta):
             raise DaggerConfigError(f"[{name}]: beta={self.beta} must be a non-empty list of expert shares in [0, 1]")
+        unknown = sorted(set(self.validation) - {"levels", "seeds", "dispatch_guard"})
+        if unknown:
+            raise DaggerConfigError(f"[{name}]: unknown validation key(s) {unknown}; known: levels, seeds, dispatch_guard")
         if int(self.validation.get("seeds", 0)) < 1 or not self.validation.get("levels"):
             raise DaggerConfigError(f"[{name}]: validation needs levels and seeds >= 1 (got {self.validation})")
         for layer, path in self.init.items():
             if not Path(path).is_file():
                 raise DaggerConfigError(f"[{name}]: init model {path!r} of the {layer} layer does not exist")
+
+    @property
+    def validation_guard(self) -> bool:
+        """Whether the validation (and so the shipped controller) runs the dispatcher within the conflict-aware
+        guard: ``validation.dispatch_guard``, by default the collection's ``dispatch_guard``."""
+        return bool(self.validation.get("dispatch_guard", self.dispatch_guard))
 
     def beta_at(self, iteration: int) -> float:
         """The expert share of iteration ``iteration`` (0-based; the last value repeats)."""
@@ -161,7 +171,19 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
     rows = read_curve(run_dir)
     levels = sorted({lv for lv in cfg.validation["levels"]}, key=str)
     extra_fields = [f"val_success_L{get_level(lv).name}" for lv in levels]
-    for k in range(len(rows), cfg.iterations):
+    start_row = rows[0] if rows and int(rows[0]["iteration"]) < 0 else None
+    if start_row is None and cfg.learn and all(layer in cfg.init for layer in cfg.learn):
+        # Starting from trained models: validate them first (iteration -1), so an iteration that does not beat
+        # the starting point is never kept as the best.
+        log("validating the starting models")
+        t0 = time.perf_counter()
+        val = validate(cfg, {layer: cfg.init[layer] for layer in cfg.learn}, run_dir / "init_validation.csv", workers, progress)
+        start_row = {"iteration": -1, "beta": "", "episodes": 0, "decisions_new": 0, "decisions_total": 0, "bc_epochs": 0,
+                     "collect_s": 0.0, "bc_s": 0.0, "validate_s": round(time.perf_counter() - t0, 1), **val}
+        rows = [start_row] + rows
+        _write_curve(run_dir, rows, extra_fields)
+    offset = 1 if start_row is not None else 0
+    for k in range(len(rows) - offset, cfg.iterations):
         it_dir = run_dir / f"iter_{k}"
         beta = cfg.beta_at(k)
         students = _students(run_dir, cfg, k)
@@ -169,7 +191,7 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
                         for layer in LAYERS)
         tasks = episode_tasks(cfg.levels, range(cfg.seed_start + 1000 * k, cfg.seed_start + 1000 * k + cfg.episodes_per_level),
                               expert=cfg.expert, record=tuple(cfg.learn), drivers=drivers, beta=beta, decision_set=cfg.decision_set,
-                              mapf_layout=cfg.mapf_layout)
+                              mapf_layout=cfg.mapf_layout, dispatch_guard=bool(cfg.dispatch_guard))
         log(f"iteration {k}: collecting {len(tasks)} episodes (expert share {beta:g}, drivers {dict(drivers)})")
         t0 = time.perf_counter()
         summary = collect(tasks, it_dir / "data", workers=workers, progress=progress)
@@ -185,6 +207,10 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
             if target.exists():
                 continue
             model = _model_to_train(cfg, layer, students.get(layer))
+            if layer == "dispatch":
+                from sb3_flatland.controllers.guarded import DISPATCH_GUARD_ATTR
+
+                setattr(model, DISPATCH_GUARD_ATTR, cfg.validation_guard)  # it runs as it is validated
             log(f"iteration {k}: cloning the {layer} layer on {len(data)} decisions")
             result = behaviour_clone(model, data, cfg.bc, progress=progress)
             _write_history(it_dir / f"bc_{layer}.csv", result)
@@ -252,6 +278,10 @@ def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, p
 def controller_spec(cfg: DaggerConfig, models: dict) -> str:
     """``DISPATCHER+ROUTER`` of the students ``models`` (layer -> path) and the configured drivers."""
     parts = [str(models[layer]) if layer in models else cfg.driver_spec(layer) for layer in ("dispatch", "routing")]
+    if cfg.validation_guard:
+        from sb3_flatland.controllers.guarded import GUARD_PREFIX
+
+        parts[0] = GUARD_PREFIX + parts[0]
     return "+".join(parts)
 
 
@@ -277,7 +307,7 @@ def _write_curve(run_dir: Path, rows: list[dict], extra_fields: list[str]) -> No
             "success", "deadlocks"] + [f.replace("val_success_", "success ") for f in extra_fields]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["iteration"], r["beta"], f"{r['decisions_new']} / {r['decisions_total']}", r["bc_epochs"], r["collect_s"],
+        cells = ["start" if int(r["iteration"]) < 0 else r["iteration"], r["beta"], f"{r['decisions_new']} / {r['decisions_total']}", r["bc_epochs"], r["collect_s"],
                  r["bc_s"], r["validate_s"], f"{float(r['val_success']):.3f}", f"{float(r['val_deadlock']):.3f}"]
         cells += [f"{float(r[f]):.3f}" for f in extra_fields]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
@@ -302,7 +332,7 @@ def _plot_curve(path: Path, rows: list[dict], extra_fields: list[str]) -> None:
     for f in extra_fields:
         ax.plot(it, [float(r[f]) for r in rows], "--.", label=f.replace("val_success_", "level "))
     ax.plot(it, [float(r["val_deadlock"]) for r in rows], "r:x", label="mean deadlocks")
-    ax.set_xlabel("DAgger iteration")
+    ax.set_xlabel("DAgger iteration (-1: the starting models)" if min(it) < 0 else "DAgger iteration")
     ax.set_ylabel("rate on validation seeds")
     ax.set_ylim(0, 1)
     ax.set_xticks(it)
@@ -313,6 +343,8 @@ def _plot_curve(path: Path, rows: list[dict], extra_fields: list[str]) -> None:
 
 def _keep_best(run_dir: Path, cfg: DaggerConfig, rows: list[dict]) -> None:
     best = max(rows, key=lambda r: (float(r["val_success"]), int(r["iteration"])))
+    k = int(best["iteration"])
     for layer in cfg.learn:
-        shutil.copyfile(run_dir / f"iter_{best['iteration']}" / f"{layer}.zip", run_dir / f"{layer}.zip")
-    (run_dir / "best_iteration.txt").write_text(f"{best['iteration']}\n")
+        src = Path(cfg.init[layer]) if k < 0 else run_dir / f"iter_{k}" / f"{layer}.zip"
+        shutil.copyfile(src, run_dir / f"{layer}.zip")
+    (run_dir / "best_iteration.txt").write_text(f"{k}\n" if k >= 0 else "-1 (the starting models: no iteration beat them)\n")

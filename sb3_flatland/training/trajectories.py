@@ -113,6 +113,9 @@ class EpisodeTask:
     :param rng_seed: seed of the mixture's coin flips.
     :param mapf_layout: layout of the recorded routing observations
         (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`).
+    :param dispatch_guard: every dispatch answer, whoever gives it, runs within the conflict-aware guard
+        (:mod:`sb3_flatland.controllers.guarded`): recorded dispatch masks hold the guard, a masked expert Dispatch
+        is labelled Wait.
     """
 
     level: Level
@@ -124,6 +127,7 @@ class EpisodeTask:
     decision_set: str = DEFAULT_DECISION_SET
     rng_seed: int = 0
     mapf_layout: str = "paper"
+    dispatch_guard: bool = False
 
     @property
     def shard_name(self) -> str:
@@ -203,6 +207,8 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     """
     from flatland.envs.step_utils.states import TrainState
 
+    from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
+    from sb3_flatland.controllers.guarded import guard_decisions
     from sb3_flatland.controllers.policy import PolicyController
 
     check_task(task)
@@ -220,6 +226,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
             if d is not None:
                 d.reset(sim)
         recorders = {LAYERS[layer]: _Recorder(layer, sim, task.mapf_layout) for layer in task.record}
+        guard = ConflictAwareDispatcher() if task.dispatch_guard else None
         while not sim.done:
             pending = sim.pending
             answers: dict[int, int] = {}
@@ -228,16 +235,23 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
                 decisions = [d for d in pending if d.kind == kind]
                 if not decisions:
                     continue
+                guarded = guard is not None and kind == DecisionKind.DISPATCH
+                if guarded:
+                    decisions = guard_decisions(sim, decisions, guard)
                 driver = drivers.get(kind)
                 rec = recorders.get(kind)
                 if rec is None:
-                    answers.update((expert if driver is None else driver).act(sim, decisions))
+                    chosen = (expert if driver is None else driver).act(sim, decisions)
+                    if guarded:
+                        chosen = guard.gate(sim, {d.handle: _allowed(chosen[d.handle], d.mask) for d in decisions})
+                    answers.update(chosen)
                     continue
                 handles = np.array([d.handle for d in decisions], dtype=np.int64)
                 masks = np.stack([d.mask for d in decisions])
                 obs = rec.builder.batch(decisions)
                 labels = expert.act(sim, decisions)
-                expert_a = np.array([labels[h] for h in handles.tolist()], dtype=np.int64)
+                # Under the guard the expert's Dispatch may be masked: its label is then Wait, the answer it can give.
+                expert_a = np.array([_allowed(labels[h], m) for h, m in zip(handles.tolist(), masks)], dtype=np.int64)
                 taken = expert_a
                 if driver is not None:
                     if isinstance(driver, PolicyController) and driver.mapf_layout == task.mapf_layout:
@@ -246,6 +260,9 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
                         chosen = driver.act(sim, decisions)
                         student = np.array([chosen[h] for h in handles.tolist()], dtype=np.int64)
                     taken = np.where(rng.random(len(handles)) < task.beta, expert_a, student)
+                if guarded:  # trains dispatched earlier in this timestep count as active
+                    final = guard.gate(sim, dict(zip(handles.tolist(), taken.tolist())))
+                    taken = np.array([final[h] for h in handles.tolist()], dtype=np.int64)
                 rec.add(obs, masks, expert_a, taken, handles, sim.elapsed_steps)
                 answers.update(zip(handles.tolist(), taken.tolist()))
             sim.step(answers)
@@ -258,11 +275,16 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
         "format_version": FORMAT_VERSION, "level": task.level.name, "level_params": _level_params(task.level),
         "seed": int(task.seed), "decision_set": task.decision_set, "expert": task.expert, "record": list(task.record),
         "drivers": {layer: spec for layer, spec in task.drivers}, "beta": float(task.beta), "rng_seed": int(task.rng_seed),
-        "mapf_layout": task.mapf_layout,
+        "mapf_layout": task.mapf_layout, "dispatch_guard": bool(task.dispatch_guard),
         "metrics": {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.as_dict().items()},
         "wall_time_s": round(time.perf_counter() - start, 4),
     }
     return arrays, meta
+
+
+def _allowed(action: int, mask: np.ndarray) -> int:
+    """``action`` if ``mask`` allows it, else the first allowed action."""
+    return int(action) if mask[int(action)] else int(np.flatnonzero(mask)[0])
 
 
 def _level_params(level: Level) -> dict:
