@@ -54,10 +54,16 @@ tables: $(STAMP)
 	    results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
 	    --decision-set $$set --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress || exit 1; \
 	done
+	# The Maze-Flatland agent (make maze) and its parts measured one by one: without the dispatch guard, and the
+	# learned router behind the expert's own dispatching within the guard; then the paper's ablation matrix.
+	$(PY) scripts/evaluate.py --controller maze $(MAZE)/dispatch.zip+$(MAZE)/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
+	  guarded:pp_decisions+greedy --levels 0-4 --seeds 50 --workers 2 --out results/maze_agent --no-progress
+	$(PY) scripts/ablation.py --workers 2 --out results/ablation --no-progress
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
-	  --controllers greedy conflict_aware dla pp pp_decisions greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	  results/maze_agent.csv \
+	  --controllers greedy conflict_aware dla pp pp_decisions maze greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
-	  --label "pp_decisions=pp through decisions" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
+	  --label "pp_decisions=pp through decisions" --label "maze=Maze-Flatland agent (imitation)" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
 	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
 	  --label "results/tree_lstm_level1/best_model.zip=TreeLSTM" --out results/comparison

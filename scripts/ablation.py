@@ -43,10 +43,17 @@ def _shown(path: Path) -> str:
 def combinations(dispatch_model: str, routing_model: str) -> dict[str, str]:
     """``{DISPATCHER+ROUTER spec: display label}`` of the six combinations, learned ones first.
 
-    :param dispatch_model: path of the learned MADS dispatcher.
+    :param dispatch_model: path of the learned MADS dispatcher (run within the dispatch guard if it was validated so).
     :param routing_model: path of the learned MAPF router.
     """
-    dispatchers = {dispatch_model: "learned MADS", "conflict_aware": "conflict-aware", "greedy": "greedy"}
+    from sb3_flatland.controllers.guarded import DISPATCH_GUARD_ATTR, GUARD_PREFIX
+    from sb3_flatland.controllers.policy import load_model
+
+    # A dispatcher validated within the conflict-aware guard runs within it, as the maze controller runs it.
+    learned = dispatch_model
+    if getattr(load_model(dispatch_model), DISPATCH_GUARD_ATTR, False):
+        learned = GUARD_PREFIX + dispatch_model
+    dispatchers = {learned: "learned MADS", "conflict_aware": "conflict-aware", "greedy": "greedy"}
     routers = {routing_model: "learned MAPF", "greedy": "greedy"}
     return {f"{d}+{r}": f"{d_label} + {r_label}" for d, d_label in dispatchers.items() for r, r_label in routers.items()}
 
@@ -86,12 +93,12 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.controllers import make_controller
     from sb3_flatland.errors import Sb3FlatlandError
 
-    combos = combinations(args.dispatch, args.routing)
-    for spec in combos:
-        try:
+    try:
+        combos = combinations(args.dispatch, args.routing)
+        for spec in combos:
             make_controller(spec)  # a model of the wrong view, or no model at all, fails here
-        except Sb3FlatlandError as exc:
-            fail(parser.prog, str(exc))
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
 
     from sb3_flatland.evaluation import controller_name, evaluate
     from sb3_flatland.reporting import episode_span, labelled_summary, pivot_report, pivot_table, plot_summary

@@ -13,8 +13,8 @@ On one level-4 instance (80 trains):
 5. routing-view decisions per second with a random masked policy (absolute, for orientation).
 6. imitation data collection: expert-labelled decisions per second of the ``pp_decisions`` expert recording
    both layers (planning, simulation and observations included; absolute, for orientation).
-7. behavioural cloning: training samples per second of the routing MLP (256, 256) on two level-1 episodes
-   (absolute, for orientation).
+7. behavioural cloning: training samples per second of the routing MLP (256, 256) on four level-2 episodes,
+   one torch thread (absolute, for orientation).
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -203,7 +203,8 @@ def bench_collection(level: int, seeds: range, decision_set: str) -> tuple[float
 
 def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, int, int]:
     """(training samples per second, training samples per epoch, torch threads) of behavioural cloning of the
-    routing MLP (256, 256) on level-1 ``pp_decisions`` episodes, stored as shards and loaded back as train_bc.py does."""
+    routing MLP (256, 256) on level-2 ``pp_decisions`` episodes, stored as shards and loaded back as train_bc.py
+    does, with one torch thread (train_bc.py's default)."""
     import tempfile
 
     import torch
@@ -214,12 +215,17 @@ def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, i
 
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds:
-            task = EpisodeTask(level=get_level(1), seed=seed, record=("routing",), decision_set=decision_set)
+            task = EpisodeTask(level=get_level(2), seed=seed, record=("routing",), decision_set=decision_set)
             write_shard(Path(tmp) / task.shard_name, *collect_episode(task))
         dataset = load_dataset([tmp], "routing")
     model = new_model("routing", "MlpPolicy", {"net_arch": [256, 256]}, decision_set=decision_set)
-    result = behaviour_clone(model, dataset, BCConfig(epochs=epochs, val_fraction=0.0), progress=False)
-    return result.samples_per_s, result.n_train, torch.get_num_threads()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = behaviour_clone(model, dataset, BCConfig(epochs=epochs, batch_size=512, val_fraction=0.0), progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    return result.samples_per_s, result.n_train, 1
 
 
 def _cpu_model() -> str:
@@ -263,10 +269,10 @@ def main() -> int:
     rate, n = bench_collection(args.level, seeds, ds)
     print(f"collection, pp_decisions expert recording both layers: {rate:.0f} expert-labelled decisions/s at level {args.level} "
           f"({n} decisions, 2 seeds)")
-    rate, n, threads = bench_bc(seeds, ds)
+    rate, n, threads = bench_bc(range(args.seed, args.seed + 4), ds)
     # The thread count matters: torch's pool of 2 threads on 2 busy cores runs many times slower than 1 thread.
-    print(f"behavioural cloning, routing MLP (256, 256): {rate:.0f} samples/s ({n} samples x 3 epochs, 2 level-1 episodes, "
-          f"{threads} torch threads)")
+    print(f"behavioural cloning, routing MLP (256, 256): {rate:.0f} samples/s ({n} samples x 3 epochs, 4 level-2 episodes, "
+          f"{threads} torch thread)")
     return 0
 
 

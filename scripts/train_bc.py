@@ -31,12 +31,12 @@ from sb3_flatland.cli import (  # noqa: E402
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-VIEWS = ("routing", "dispatch", "joint")
 
 
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="train_bc.py", description="DAgger + behavioural cloning of an expert into the MADS/MAPF policies.")
-    p.add_argument("--view", default="routing", help="the config section: routing (default), dispatch or joint")
+    p.add_argument("--view", default="routing",
+                   help="the config section: routing (default), dispatch, joint, or another section of --conf")
     p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "bc.yml"), help="settings YAML (default zoo_configs/bc.yml)")
     p.add_argument("--expert", help="the expert (overrides the config): pp_decisions, conflict_aware, greedy")
     p.add_argument("--driver", action="append", default=[], metavar="LAYER=SPEC",
@@ -72,8 +72,6 @@ def main(argv: list[str] | None = None) -> int:
         saved = yaml.safe_load((run_dir / "config.yml").read_text())
         view, section = saved["view"], saved["section"]
     else:
-        if args.view not in VIEWS:
-            fail(prog, f"unknown view {args.view!r}; known: {', '.join(VIEWS)}")
         view = args.view
         conf = Path(args.conf)
         if not conf.is_file():
@@ -83,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         except yaml.YAMLError as exc:
             fail(prog, f"{conf}: not valid YAML ({str(exc).splitlines()[0]})")
         if view not in data:
-            fail(prog, f"{conf} has no section {view!r} (has: {', '.join(map(str, data))})")
+            fail(prog, f"unknown view {view!r}: {conf} has no such section (has: {', '.join(map(str, data))})")
         section = dict(data[view])
         run_dir = None
     section = dict(section)

@@ -3,6 +3,7 @@
 #   routing   MAPF first: the expert dispatches, the student routes;
 #   dispatch  MADS with the frozen MAPF (--driver routing=PATH) as router;
 #   joint     one more DAgger round with both learned layers driving (--init dispatch=PATH --init routing=PATH).
+# routing_paper_layout is the routing stage with the paper's MAPF layout, to measure the look_through layout.
 #
 # Keys of a section:
 #   learn               layers trained here (dispatch, routing)
@@ -84,3 +85,21 @@ joint:
   bc: {epochs: 20, batch_size: 512, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 3, class_weight: balanced,
        max_class_weight: 3.0}
   validation: {levels: [1, 2, 3, 4], seeds: 8, dispatch_guard: true}
+
+# The routing stage with the paper's MAPF layout: the with/without measurement of look_through.
+routing_paper_layout:
+  learn: [routing]
+  drivers: {dispatch: expert}
+  expert: pp_decisions
+  decision_set: signals
+  mapf_layout: paper
+  levels: [0, 1, 2, 3, 4]
+  episodes_per_level: 12
+  iterations: 6
+  beta: [1.0, 0.5, 0.3, 0.2, 0.1, 0.0]
+  only_arrived: false
+  networks:
+    routing: {policy: MlpPolicy, policy_kwargs: {net_arch: [256, 256]}}
+  bc: {epochs: 30, batch_size: 512, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: balanced,
+       max_class_weight: 3.0}
+  validation: {levels: [1, 2, 3, 4], seeds: 8}
