@@ -78,3 +78,24 @@ def test_pp_decisions_rows_reproduce(controller):
     m = evaluate_episode(spec, 1, row["seed"], decision_set).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
+def test_the_shipped_maze_agent_carries_its_training_settings():
+    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.controllers.guarded import GuardedDispatcher
+    from sb3_flatland.training.sb3 import checkpoint_decision_set
+
+    maze = make_controller("maze")
+    assert isinstance(maze.dispatcher, GuardedDispatcher)  # validated, and so shipped, within the dispatch guard
+    assert maze.router.mapf_layout == "look_through"
+    for layer in ("dispatch", "routing"):
+        assert checkpoint_decision_set(RESULTS / "maze" / f"{layer}.zip") == "signals"
+        assert (RESULTS / "maze" / f"{layer}_command.txt").exists() and (RESULTS / "maze" / f"{layer}_curve.md").exists()
+
+
+@pytest.mark.parametrize("level, seed", [(1, 3), (3, 7)])
+def test_maze_rows_reproduce_from_the_committed_checkpoints(level, seed):
+    row = _row(read_records(RESULTS / "maze_agent.csv"), "maze", level, seed)
+    m = evaluate_episode("maze", level, seed).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
