@@ -29,7 +29,7 @@
 #
 # The guard is off during collection: the expert's plans assume its own departures, and a guard that holds
 # back a train the plan dispatches leaves the other trains waiting for it (pp_decisions within the guard:
-# 0.16 success on the validation seeds of levels 1-4, against 0.90 without: results/guard_expert.md). The learned dispatcher is
+# 0.17 success on the validation seeds of levels 1-4, against 0.90 without: results/guard_expert.md). The learned dispatcher is
 # validated and shipped within it.
 
 routing:
