@@ -59,6 +59,12 @@ tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller maze $(MAZE)/dispatch.zip+$(MAZE)/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
 	  guarded:pp_decisions+greedy --levels 0-4 --seeds 50 --workers 2 --out results/maze_agent --no-progress
 	$(PY) scripts/ablation.py --workers 2 --out results/ablation --no-progress
+	# Why the guard is off while collecting, and the two MAPF layouts compared (validation seeds 900+).
+	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --levels 1-4 --seeds 8 --seed-start 900 \
+	  --workers 2 --out results/guard_expert --no-progress
+	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+$(MAZE)_paper_layout/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
+	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MAZE)/routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
+	  --workers 2 --out results/mapf_layouts --no-progress
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
 	  results/maze_agent.csv \
 	  --controllers greedy conflict_aware dla pp pp_decisions maze greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \

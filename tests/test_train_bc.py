@@ -133,3 +133,25 @@ def test_a_run_from_trained_models_validates_them_first(tmp_path, toy_conf):
     best = int((run_dir / "best_iteration.txt").read_text().split()[0])
     chosen = start if best < 0 else run_dir / "iter_0" / "routing.zip"
     assert (run_dir / "routing.zip").read_bytes() == chosen.read_bytes()
+
+
+def test_dagger_agreement_counts_the_students_own_answers(tmp_path):
+    import numpy as np
+
+    from sb3_flatland.levels import get_level
+    from sb3_flatland.training.trajectories import EpisodeTask, collect_episode, write_shard
+
+    drivers = (("dispatch", "expert"), ("routing", "random"))
+    arrays, meta = collect_episode(EpisodeTask(level=get_level(0), seed=3, expert="greedy", drivers=drivers, beta=0.0))
+    write_shard(tmp_path / "student" / "a.npz", arrays, meta)
+    script = ROOT / "scripts" / "dagger_agreement.py"
+    res = subprocess.run([sys.executable, str(script), "--data", str(tmp_path / "student")], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    choice = arrays["routing__mask"].sum(axis=1) > 1
+    agree = (arrays["routing__action"][choice] == arrays["routing__expert_action"][choice]).mean()
+    assert f"| all | {int(choice.sum())} | {agree:.3f} | 0.000 |" in res.stdout  # greedy always answers Planned
+    mixed, meta = collect_episode(EpisodeTask(level=get_level(0), seed=3, expert="greedy", drivers=drivers, beta=0.5))
+    write_shard(tmp_path / "mixed" / "a.npz", mixed, meta)
+    res = subprocess.run([sys.executable, str(script), "--data", str(tmp_path / "mixed")], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 2 and "only beta = 0" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert np.isfinite(agree)
