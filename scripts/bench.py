@@ -15,6 +15,8 @@ On one level-4 instance (80 trains):
    both layers (planning, simulation and observations included; absolute, for orientation).
 7. behavioural cloning: training samples per second of the routing MLP (256, 256) on four level-2 episodes,
    one torch thread (absolute, for orientation).
+8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
+   inference, snapshot/restore and reward included) against a raw step. Target: <= 1.5x.
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -228,6 +230,31 @@ def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, i
     return result.samples_per_s, result.n_train, 1
 
 
+def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, depth: int = 20) -> tuple[float, float, int]:
+    """(simulations per second, seconds per simulated timestep, timesteps simulated) of MCTS searching the first
+    routing decisions with a choice of a ``maze``-driven episode, the shipped policies as priors and roll-out policy
+    (their inference included)."""
+    from sb3_flatland.sim.decisions import DecisionKind
+    from sb3_flatland.training.mcts import MCTSConfig, MCTSPlanner
+
+    base = make_controller("maze")
+    sim = Simulator(make_env(level, seed), decision_set=decision_set)
+    base.reset(sim)
+    planner = MCTSPlanner(base, MCTSConfig(n_simulations=simulations, depth=depth))
+    searched, total, steps = 0, 0.0, 0
+    while not sim.done and searched < 3:
+        pending = sim.pending
+        choice = [d for d in pending if d.kind == DecisionKind.ROUTING and d.mask.sum() > 1]
+        if choice and sim.elapsed_steps > 10:
+            t0 = time.perf_counter()
+            result = planner.search(sim, choice[0])
+            total += time.perf_counter() - t0
+            steps += result.timesteps
+            searched += 1
+        sim.step(base.act(sim, pending) if pending else {})
+    return searched * simulations / total, total / max(steps, 1), steps
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -269,6 +296,11 @@ def main() -> int:
     rate, n = bench_collection(args.level, seeds, ds)
     print(f"collection, pp_decisions expert recording both layers: {rate:.0f} expert-labelled decisions/s at level {args.level} "
           f"({n} decisions, 2 seeds)")
+    sims_s, per_t, n_t = bench_mcts(2, args.seed, ds)
+    raw_2 = bench_step(2, args.seed, 1, ds)[1]
+    print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
+          f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
+    print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 1.5)")
     rate, n, threads = bench_bc(range(args.seed, args.seed + 4), ds)
     # The thread count matters: torch's pool of 2 threads on 2 busy cores runs many times slower than 1 thread.
     print(f"behavioural cloning, routing MLP (256, 256): {rate:.0f} samples/s ({n} samples x 3 epochs, 4 level-2 episodes, "

@@ -58,7 +58,8 @@ DESCRIPTIONS = {
 def make_controller(name: str) -> Controller:
     """Build a controller from its spec.
 
-    A spec is a name of :data:`CONTROLLERS`; ``DISPATCHER+ROUTER`` where each part is a partner name
+    A spec is a name of :data:`CONTROLLERS`; ``mcts(SIMS,DEPTH):SPEC`` (:mod:`sb3_flatland.controllers.search`,
+    MCTS online over the base controller SPEC); ``DISPATCHER+ROUTER`` where each part is a partner name
     of :data:`PARTNERS` or the path of a trained model of that layer (e.g.
     ``conflict_aware+logs/maskable_ppo/routing_1/best_model.zip``); or the path of a trained model of
     the monolithic view.
@@ -68,6 +69,10 @@ def make_controller(name: str) -> Controller:
     """
     if name in CONTROLLERS:
         return CONTROLLERS[name]()
+    from sb3_flatland.controllers.search import is_mcts_spec, mcts_controller
+
+    if is_mcts_spec(name):
+        return mcts_controller(name)
     if "+" in name:
         dispatcher, router = name.split("+", 1)
         return HierarchicalController(
@@ -76,7 +81,8 @@ def make_controller(name: str) -> Controller:
     if name.endswith(".zip"):
         return PolicyController.load(name, view="monolithic", name=name)
     raise UnknownNameError(
-        f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}, DISPATCHER+ROUTER, or a monolithic model .zip"
+        f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}, DISPATCHER+ROUTER, mcts(SIMS,DEPTH):SPEC, "
+        "or a monolithic model .zip"
     )
 
 

@@ -135,6 +135,23 @@ class PolicyController(Controller):
             actions[bad] = masks[bad].argmax(axis=1)
         return actions
 
+    def probabilities(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
+        """float64 ``[m, A]``: the policy's action probabilities for ``decisions``, zero on masked actions (the
+        priors of a tree search)."""
+        import torch
+
+        if self._builder is None or self._builder.sim is not sim:
+            self.reset(sim)
+        masks = self.masks(sim, decisions)
+        obs_t, _ = self.model.policy.obs_to_tensor(self._builder.batch(decisions))
+        with torch.no_grad():
+            if self._maskable:
+                dist = self.model.policy.get_distribution(obs_t, action_masks=masks)
+            else:
+                dist = self.model.policy.get_distribution(obs_t)
+        p = np.where(masks, dist.distribution.probs.cpu().numpy().astype(np.float64), 0.0)
+        return p / p.sum(axis=1, keepdims=True)
+
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         if not decisions:
             return {}

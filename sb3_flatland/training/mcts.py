@@ -1,0 +1,182 @@
+"""Monte-Carlo tree search over one train's decisions, the other trains following the current policies.
+
+The paper generates its training trajectories with a fixed-budget MCTS (policy logits as priors, Monte-Carlo
+returns as value estimates, depth limits and simulation budgets). :class:`MCTSPlanner` searches the pending
+decision of one train: the tree's nodes are that train's successive decisions, every other decision (of other
+trains, and of this train below the tree) is answered by the current policies, and a simulation ends at the
+depth limit (in timesteps below the root) or at the episode's end. Its value is the global reward (the views'
+reward, :class:`~sb3_flatland.envs.rewards.GlobalReward`) accrued from the root, undiscounted. Selection is
+PUCT (Silver et al. 2017): ``Q + c_puct * P * sqrt(N_parent + 1) / (1 + N)`` over the allowed actions, with
+``P`` the policy's masked action probabilities (uniform over the allowed actions for a policy without them).
+
+The simulator is moved only through :meth:`Simulator.snapshot` / :meth:`Simulator.restore` (never a deep copy
+of the RailEnv) and is left exactly as it was found.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+from sb3_flatland.controllers.base import Controller
+from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
+from sb3_flatland.errors import Sb3FlatlandError
+from sb3_flatland.sim.decisions import Decision
+from sb3_flatland.sim.simulator import Simulator
+
+
+class MCTSConfigError(Sb3FlatlandError, ValueError):
+    """A search budget, depth or exploration constant that cannot be used."""
+
+
+@dataclass(frozen=True)
+class MCTSConfig:
+    """Search settings.
+
+    :param n_simulations: simulations per searched decision (>= 1).
+    :param depth: timesteps simulated below the root at most (>= 1).
+    :param c_puct: exploration constant of PUCT (> 0).
+    """
+
+    n_simulations: int = 32
+    depth: int = 30
+    c_puct: float = 1.5
+
+    def __post_init__(self) -> None:
+        if int(self.n_simulations) < 1:
+            raise MCTSConfigError(f"n_simulations={self.n_simulations} must be >= 1")
+        if int(self.depth) < 1:
+            raise MCTSConfigError(f"depth={self.depth} must be >= 1")
+        if not self.c_puct > 0:
+            raise MCTSConfigError(f"c_puct={self.c_puct} must be > 0")
+
+
+class _Node:
+    """One decision of the searched train: priors, visit counts and summed returns per action."""
+
+    __slots__ = ("mask", "prior", "visits", "value_sum", "children")
+
+    def __init__(self, mask: np.ndarray, prior: np.ndarray) -> None:
+        self.mask = mask.astype(bool)
+        self.prior = prior.astype(np.float64)
+        self.visits = np.zeros(len(mask), dtype=np.int64)
+        self.value_sum = np.zeros(len(mask), dtype=np.float64)
+        self.children: dict[int, _Node] = {}
+
+    def select(self, c_puct: float) -> int:
+        q = np.divide(self.value_sum, self.visits, out=np.zeros_like(self.value_sum), where=self.visits > 0)
+        u = c_puct * self.prior * math.sqrt(self.visits.sum() + 1) / (1 + self.visits)
+        score = np.where(self.mask, q + u, -np.inf)
+        return int(np.argmax(score))
+
+
+@dataclass
+class SearchResult:
+    """The outcome of one search.
+
+    :ivar action: the most visited action at the root.
+    :ivar visits: int64 ``[A]`` root visit counts; ``q``: float64 ``[A]`` mean returns (0 where unvisited).
+    """
+
+    action: int
+    visits: np.ndarray
+    q: np.ndarray
+    simulations: int = 0
+    timesteps: int = field(default=0)
+
+
+def policy_priors(policy: Controller, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
+    """float64 ``[m, A]``: the action probabilities of ``policy`` for ``decisions`` (masked); uniform over the
+    allowed actions when ``policy`` has no probabilities (a heuristic)."""
+    from sb3_flatland.controllers.base import HierarchicalController
+    from sb3_flatland.controllers.policy import PolicyController
+
+    masks = np.stack([d.mask for d in decisions]).astype(bool)
+    part = policy
+    if isinstance(policy, HierarchicalController):
+        kind = decisions[0].kind
+        part = policy.dispatcher if kind in policy.dispatcher.kinds else policy.router
+    if isinstance(part, PolicyController) and part.view != "monolithic":
+        return part.probabilities(sim, decisions)
+    return masks / masks.sum(axis=1, keepdims=True)
+
+
+class MCTSPlanner:
+    """Search one train's pending decision with the current policies answering everything else.
+
+    :param policy: answers every decision that is not searched (a :class:`Controller` of both layers, e.g. a
+        :class:`~sb3_flatland.controllers.base.HierarchicalController` of the learned MADS and MAPF); its masked
+        probabilities are the priors.
+    :param config: budget, depth and exploration constant.
+    :param reward: weights of the global reward that values a simulation.
+    """
+
+    def __init__(self, policy: Controller, config: MCTSConfig = MCTSConfig(), reward: RewardConfig | dict | None = None) -> None:
+        self.policy = policy
+        self.config = config
+        self.reward = RewardConfig.from_dict(reward)
+
+    def search(self, sim: Simulator, decision: Decision, fixed: Optional[dict] = None) -> SearchResult:
+        """Search ``decision`` (pending at ``sim``'s current timestep) and leave ``sim`` as it was.
+
+        :param fixed: answers already chosen for other trains' decisions of this timestep (``{handle: action}``),
+            carried out instead of the policy's: trains searched one after the other see each other's choices.
+        :raises ValueError: if ``decision`` is not pending in ``sim``.
+        """
+        if all(d.handle != decision.handle or d.kind != decision.kind for d in sim.pending):
+            raise ValueError(f"train {decision.handle}'s {decision.kind.name.lower()} decision is not pending")
+        root_snap = sim.snapshot()
+        t0 = sim.elapsed_steps
+        root = _Node(decision.mask, policy_priors(self.policy, sim, [decision])[0])
+        steps = 0
+        try:
+            for _ in range(self.config.n_simulations):
+                sim.restore(root_snap)
+                steps += self._simulate(sim, root, decision.handle, t0, dict(fixed or {}))
+        finally:
+            sim.restore(root_snap)
+        q = np.divide(root.value_sum, root.visits, out=np.zeros_like(root.value_sum), where=root.visits > 0)
+        visits = root.visits.copy()
+        action = int(np.argmax(np.where(root.mask, visits, -1)))
+        return SearchResult(action=action, visits=visits, q=q, simulations=self.config.n_simulations, timesteps=steps)
+
+    def _simulate(self, sim: Simulator, root: _Node, handle: int, t0: int, fixed: dict) -> int:
+        """One simulation from the root state; returns the timesteps it simulated."""
+        reward = GlobalReward(sim, self.reward)
+        horizon = t0 + self.config.depth
+        start = sim.elapsed_steps
+        value = 0.0
+        path: list[tuple[_Node, int]] = []
+        in_tree, expanded = True, False
+        while not sim.done and sim.elapsed_steps < horizon:
+            pending = sim.pending
+            own = next((d for d in pending if d.handle == handle), None)
+            answers: dict[int, int] = {}
+            if own is not None and in_tree:
+                node = root
+                if path:  # the searched train's next decision, below the last tree edge
+                    parent, taken = path[-1]
+                    node = parent.children.get(taken)
+                    if node is None and not expanded:  # one new node per simulation
+                        node = parent.children[taken] = _Node(own.mask, policy_priors(self.policy, sim, [own])[0])
+                        expanded = True
+                if node is None:
+                    in_tree = False  # below the tree: the policies answer this train too
+                else:
+                    a = node.select(self.config.c_puct)
+                    path.append((node, a))
+                    answers[handle] = a
+            if sim.elapsed_steps == t0:  # the root timestep: the choices already made for other trains
+                answers.update({d.handle: fixed[d.handle] for d in pending if d.handle in fixed and d.handle != handle})
+            rest = [d for d in pending if d.handle not in answers]
+            if rest:
+                answers.update(self.policy.act(sim, rest))
+            sim.step(answers)
+            value += reward.collect()
+        for node, a in path:
+            node.visits[a] += 1
+            node.value_sum[a] += value
+        return sim.elapsed_steps - start

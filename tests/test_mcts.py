@@ -1,0 +1,104 @@
+"""MCTS over one train's decisions (sb3_flatland.training.mcts) on the hand-made passing loop."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import rails
+import torch
+from rails import E, W, Train, build_env
+
+from sb3_flatland.controllers import HierarchicalController, GreedyDispatcher, make_controller
+from sb3_flatland.controllers.policy import PolicyController
+from sb3_flatland.evaluation import run_episode
+from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
+from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.training.mcts import MCTSConfig, MCTSConfigError, MCTSPlanner
+
+# Train 0 heads east for (1, 7), train 1 west for (1, 0): both reach the passing loop's switches at step 3.
+TRAINS = [Train((1, 1), E, (1, 7), latest_arrival=30), Train((1, 6), W, (1, 0), earliest_departure=1, latest_arrival=30)]
+
+
+def at_the_switches() -> Simulator:
+    sim = Simulator(build_env(rails.passing_loop(), TRAINS, 40), decision_set="decision_points")
+    sim.step({d.handle: 0 for d in sim.pending})  # dispatch both
+    assert sorted((d.handle, d.kind) for d in sim.pending) == [(0, DecisionKind.ROUTING), (1, DecisionKind.ROUTING)]
+    return sim
+
+
+def test_search_avoids_the_head_on_deadlock_its_prior_policy_walks_into():
+    sim = at_the_switches()
+    greedy = make_controller("greedy")
+    snap = sim.snapshot()
+    assert run_episode(greedy, sim).n_deadlocked == 2  # both on the main line: head-on
+    sim.restore(snap)
+    (decision,) = [d for d in sim.pending if d.handle == 0]
+    result = MCTSPlanner(greedy, MCTSConfig(n_simulations=12, depth=20)).search(sim, decision)
+    assert result.action == RoutingAction.DEVIATE  # the siding lets the other train pass
+    assert result.q[RoutingAction.DEVIATE] > result.q[RoutingAction.PLANNED]
+    assert result.visits.sum() == 12
+
+
+def test_the_simulator_is_left_exactly_as_it_was():
+    sim = at_the_switches()
+    before = pickle.dumps(sim.snapshot())
+    pending = [(d.handle, d.kind, d.mask.tolist()) for d in sim.pending]
+    (decision,) = [d for d in sim.pending if d.handle == 0]
+    MCTSPlanner(make_controller("greedy"), MCTSConfig(n_simulations=8, depth=15)).search(sim, decision)
+    assert pickle.dumps(sim.snapshot()) == before
+    assert [(d.handle, d.kind, d.mask.tolist()) for d in sim.pending] == pending
+
+
+def test_visit_counts_follow_the_priors_when_all_returns_are_equal():
+    from sb3_flatland.training.bc import new_model
+
+    model = new_model("routing", "MlpPolicy", {"net_arch": [4]}, decision_set="decision_points")
+    with torch.no_grad():  # a prior of about [0.6, 0.1, 0.3] whatever the observation
+        for p in model.policy.action_net.parameters():
+            p.zero_()
+        model.policy.action_net.bias.copy_(torch.log(torch.tensor([0.6, 0.1, 0.3])))
+    router = PolicyController(model)
+    policy = HierarchicalController(GreedyDispatcher(), router)
+    sim = at_the_switches()
+    (decision,) = [d for d in sim.pending if d.handle == 0]
+    np.testing.assert_allclose(router.probabilities(sim, [decision])[0], [0.6, 0.1, 0.3], atol=1e-6)
+    zero = {"flatland": 0, "arrival": 0, "deadlock": 0}
+    result = MCTSPlanner(policy, MCTSConfig(n_simulations=200, depth=1), reward=zero).search(sim, decision)
+    np.testing.assert_allclose(result.visits / 200, [0.6, 0.1, 0.3], atol=0.03)
+    assert not result.q.any()
+
+
+def test_bad_settings_and_a_decision_that_is_not_pending():
+    for bad, match in (({"n_simulations": 0}, "n_simulations"), ({"depth": 0}, "depth"), ({"c_puct": 0}, "c_puct")):
+        with pytest.raises(MCTSConfigError, match=match):
+            MCTSConfig(**bad)
+    sim = at_the_switches()
+    (decision,) = [d for d in sim.pending if d.handle == 0]
+    sim.step({d.handle: 0 for d in sim.pending})
+    with pytest.raises(ValueError, match="not pending"):
+        MCTSPlanner(make_controller("greedy")).search(sim, decision)
+
+
+def test_mcts_online_as_a_controller_and_its_spec_errors(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from sb3_flatland.controllers.search import MCTSController
+
+    sim = at_the_switches()
+    controller = make_controller("mcts(12,20):greedy")
+    assert isinstance(controller, MCTSController) and controller.name == "mcts(12,20):greedy"
+    m = run_episode(controller, sim)
+    assert m.n_arrived == 2 and m.n_deadlocked == 0  # greedy alone deadlocks both trains here
+    assert make_controller("mcts:greedy").planner.config.n_simulations == 16
+    with pytest.raises(MCTSConfigError, match="n_simulations"):
+        make_controller("mcts(0,5):greedy")
+    with pytest.raises(TypeError, match="Flatland actions"):
+        make_controller("mcts:pp")
+    root = Path(__file__).resolve().parent.parent
+    res = subprocess.run([sys.executable, str(root / "scripts" / "evaluate.py"), "--controller", "mcts(4,-1):greedy",
+                          "--out", str(tmp_path / "x"), "--no-progress"], capture_output=True, text=True, cwd=root)
+    assert res.returncode == 2 and "depth=-1" in res.stderr and len(res.stderr.strip().splitlines()) == 1
