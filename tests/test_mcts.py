@@ -102,3 +102,12 @@ def test_mcts_online_as_a_controller_and_its_spec_errors(tmp_path):
     res = subprocess.run([sys.executable, str(root / "scripts" / "evaluate.py"), "--controller", "mcts(4,-1):greedy",
                           "--out", str(tmp_path / "x"), "--no-progress"], capture_output=True, text=True, cwd=root)
     assert res.returncode == 2 and "depth=-1" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_mcts_as_the_expert_of_a_collection():
+    from sb3_flatland.levels import get_level
+    from sb3_flatland.training.trajectories import EpisodeTask, collect_episode
+
+    arrays, meta = collect_episode(EpisodeTask(level=get_level(0), seed=1, expert="mcts(2,3):greedy", record=("routing",)))
+    assert meta["expert"] == "mcts(2,3):greedy" and len(arrays["routing__expert_action"]) > 0
+    np.testing.assert_array_equal(arrays["routing__action"], arrays["routing__expert_action"])  # the expert drove

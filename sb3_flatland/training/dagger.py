@@ -100,8 +100,11 @@ class DaggerConfig:
 
         if self.mapf_layout not in MAPF_LAYOUTS:
             raise DaggerConfigError(f"[{name}]: unknown mapf_layout {self.mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
-        if self.expert not in EXPERTS:
-            raise DaggerConfigError(f"[{name}]: unknown expert {self.expert!r}; known: {', '.join(EXPERTS)}")
+        from sb3_flatland.controllers.search import is_mcts_spec
+
+        if self.expert not in EXPERTS and not is_mcts_spec(self.expert):
+            raise DaggerConfigError(f"[{name}]: unknown expert {self.expert!r}; known: {', '.join(EXPERTS)}, "
+                                    "or mcts(SIMS,DEPTH):CONTROLLER")
         try:
             check_decision_set(self.decision_set)
             for lv in list(self.levels) + list(self.validation.get("levels", [])):

@@ -91,9 +91,17 @@ def register_expert(name: str, factory: Callable[[], Controller]) -> None:
 
 
 def make_expert(name: str) -> Controller:
-    """:raises UnknownNameError: for an unknown expert name."""
+    """An expert by name of :data:`EXPERTS`, or the MCTS planner as expert: ``mcts(SIMS,DEPTH):SPEC`` searches every
+    decision with the controller SPEC as prior and roll-out policy (:mod:`sb3_flatland.controllers.search`).
+
+    :raises UnknownNameError: for an unknown expert name.
+    """
+    from sb3_flatland.controllers.search import is_mcts_spec, mcts_controller
+
+    if is_mcts_spec(name):
+        return mcts_controller(name)
     if name not in EXPERTS:
-        raise UnknownNameError(f"unknown expert {name!r}; known: {', '.join(EXPERTS)}")
+        raise UnknownNameError(f"unknown expert {name!r}; known: {', '.join(EXPERTS)}, or mcts(SIMS,DEPTH):CONTROLLER")
     return EXPERTS[name]()
 
 
@@ -103,7 +111,7 @@ class EpisodeTask:
 
     :param level: the level.
     :param seed: the level seed.
-    :param expert: a name of :data:`EXPERTS`; it labels every recorded decision.
+    :param expert: a name of :data:`EXPERTS` or an ``mcts(SIMS,DEPTH):SPEC``; it labels every recorded decision.
     :param record: the layers whose decisions are recorded (``"dispatch"``, ``"routing"``).
     :param drivers: per layer, who carries out its decisions: :data:`EXPERT`, a partner name (``greedy``...) or
         a trained model path. At a recorded layer driven by a model (the student), the expert's action is taken
