@@ -80,6 +80,20 @@ def parse_levels(values: Sequence[str]) -> list[int]:
     return list(dict.fromkeys(out))
 
 
+def level_option(prog: str, values: Sequence[str]) -> list[int]:
+    """The ``--levels`` of a script: :func:`parse_levels`, each a known level; else one error line and exit 2."""
+    from sb3_flatland.levels import LEVELS
+
+    try:
+        levels = parse_levels(values)
+    except ValueError as exc:
+        fail(prog, str(exc))
+    bad = [lv for lv in levels if lv not in LEVELS]
+    if bad:
+        fail(prog, f"unknown level {bad[0]}; known levels: {', '.join(map(str, LEVELS))}")
+    return levels
+
+
 def _int_at_least(text: str, minimum: int) -> int:
     try:
         value = int(text)
@@ -123,6 +137,6 @@ def command_line(script: str, argv: Sequence[str] | None) -> str:
 
 
 __all__ = [
-    "ArgumentParser", "Sb3FlatlandError", "command_line", "fail", "interrupt_on_termination", "key_value_pairs", "non_negative_int", "parse_levels",
-    "positive_int",
+    "ArgumentParser", "Sb3FlatlandError", "command_line", "fail", "interrupt_on_termination", "key_value_pairs", "level_option",
+    "non_negative_int", "parse_levels", "positive_int",
 ]

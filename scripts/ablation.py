@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sb3_flatland.cli import (  # noqa: E402
     ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, interrupt_on_termination,
-    parse_levels, positive_int,
+    level_option, positive_int,
 )
 
 #: The paper's four metrics, in its order.
@@ -77,15 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     check_decision_set_option(parser.prog, args.decision_set)
-    try:
-        levels = parse_levels(args.levels)
-    except ValueError as exc:
-        fail(parser.prog, str(exc))
-    from sb3_flatland.levels import LEVELS
-
-    bad = [lv for lv in levels if lv not in LEVELS]
-    if bad:
-        fail(parser.prog, f"unknown level {bad[0]}; known levels: {', '.join(map(str, LEVELS))}")
+    levels = level_option(parser.prog, args.levels)
     for option, path in (("--dispatch", args.dispatch), ("--routing", args.routing)):
         if not (Path(path).is_file() or Path(path).with_suffix(".zip").is_file()):
             fail(parser.prog, f"{option} model {path!r} does not exist (train it with scripts/train_bc.py, or pass {option} MODEL)")

@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sb3_flatland.cli import (  # noqa: E402
     ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, interrupt_on_termination,
-    non_negative_int, parse_levels, positive_int,
+    level_option, non_negative_int, positive_int,
 )
 
 
@@ -52,15 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         except Sb3FlatlandError as exc:
             fail(parser.prog, str(exc))
     check_decision_set_option(parser.prog, args.decision_set)
-    try:
-        levels = parse_levels(args.levels)
-    except ValueError as exc:
-        fail(parser.prog, str(exc))
-    from sb3_flatland.levels import LEVELS
-
-    bad = [lv for lv in levels if lv not in LEVELS]
-    if bad:
-        fail(parser.prog, f"unknown level {bad[0]}; known levels: {', '.join(map(str, LEVELS))}")
+    levels = level_option(parser.prog, args.levels)
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
 
