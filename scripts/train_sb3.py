@@ -121,7 +121,7 @@ def read_init_policy(path: str, view: str, decision_set: str) -> dict:
     from stable_baselines3.common.save_util import load_from_zip_file
 
     from sb3_flatland.controllers.policy import view_of_space
-    from sb3_flatland.training.sb3 import ConfigError, checkpoint_decision_set
+    from sb3_flatland.training.sb3 import DECISION_SET_ATTR, LEGACY_DECISION_SET, ConfigError
 
     file = Path(path)
     if not file.exists() and file.with_suffix(".zip").is_file():
@@ -138,7 +138,7 @@ def read_init_policy(path: str, view: str, decision_set: str) -> dict:
     if found != view:
         what = f"a model of the {found} view" if found else f"a model observing {data['observation_space']}, no view of this version"
         raise ConfigError(f"--init {path!r} is {what}, not of the {view} view")
-    trained = checkpoint_decision_set(file)
+    trained = str(data.get(DECISION_SET_ATTR, LEGACY_DECISION_SET))  # the zip is read already
     if trained != decision_set:
         raise ConfigError(f"--init {path!r} was trained under decision set {trained!r}, not {decision_set!r}; "
                           f"pass --decision-set {trained} to start from it")
@@ -184,8 +184,8 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.reporting import write_report
     from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
     from sb3_flatland.training.sb3 import (
-        VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, check_checkpoint_decision_set, dump_config,
-        load_hyperparams, next_run_dir, restore_eval_history, tag_decision_set,
+        VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, check_checkpoint_decision_set, checkpoint_attribute,
+        dump_config, load_hyperparams, next_run_dir, restore_eval_history, tag_decision_set,
     )
 
     warnings.filterwarnings("ignore", category=UserWarning)
@@ -212,10 +212,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         if init_policy is not None:
             env_kwargs["mapf_layout"] = init_policy["mapf_layout"]
         elif resume_ckpt is not None:
-            from stable_baselines3.common.save_util import load_from_zip_file
-
-            data, _, _ = load_from_zip_file(resume_ckpt, device="cpu", load_data=True)
-            env_kwargs["mapf_layout"] = str((data or {}).get(MAPF_LAYOUT_ATTR, env_kwargs.get("mapf_layout", "paper")))
+            env_kwargs["mapf_layout"] = str(checkpoint_attribute(resume_ckpt, MAPF_LAYOUT_ATTR, env_kwargs.get("mapf_layout", "paper")))
     if args.algo == "ppo":
         env_kwargs["masked_action"] = "default"
     # Fail fast (a bad partner path or view) before any folder is made.

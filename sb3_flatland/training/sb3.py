@@ -151,12 +151,17 @@ def tag_decision_set(model, decision_set: str) -> None:
     setattr(model, DECISION_SET_ATTR, decision_set)
 
 
-def checkpoint_decision_set(path: Path | str) -> str:
-    """The decision set a saved model was trained under (:data:`LEGACY_DECISION_SET` for older files)."""
+def checkpoint_attribute(path: Path | str, name: str, default: Any = None) -> Any:
+    """An attribute saved in a model's zip (the ``sb3_flatland_*`` tags among them), ``default`` if absent."""
     from stable_baselines3.common.save_util import load_from_zip_file
 
     data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
-    return str((data or {}).get(DECISION_SET_ATTR, LEGACY_DECISION_SET))
+    return (data or {}).get(name, default)
+
+
+def checkpoint_decision_set(path: Path | str) -> str:
+    """The decision set a saved model was trained under (:data:`LEGACY_DECISION_SET` for older files)."""
+    return str(checkpoint_attribute(path, DECISION_SET_ATTR, LEGACY_DECISION_SET))
 
 
 def check_checkpoint_decision_set(path: Path | str, decision_set: str) -> None:
