@@ -142,14 +142,14 @@ class EpisodeTask:
         return f"L{self.level.name}_s{self.seed}.npz"
 
 
-def check_task(task: EpisodeTask) -> None:
+def check_task(task: EpisodeTask, build: bool = True) -> None:
     """Fail early, in the parent process, on what a worker would trip over.
 
+    :param build: also build the expert and the driver models (False where they are about to be built anyway).
     :raises UnknownNameError: for an unknown expert, layer or decision set.
     :raises ValueError: for a beta outside [0, 1].
     :raises PartnerModelError: for a driver model of the wrong view.
     """
-    make_expert(task.expert)
     check_decision_set(task.decision_set)
     from sb3_flatland.observations.mapf import MAPF_LAYOUTS
 
@@ -160,9 +160,11 @@ def check_task(task: EpisodeTask) -> None:
             raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(LAYERS)}")
     if not 0.0 <= task.beta <= 1.0:
         raise ValueError(f"beta={task.beta} must lie in [0, 1]")
-    for layer, spec in task.drivers:
-        if spec != EXPERT:
-            _driver(spec, LAYERS[layer])
+    if build:
+        make_expert(task.expert)
+        for layer, spec in task.drivers:
+            if spec != EXPERT:
+                _driver(spec, LAYERS[layer])
 
 
 def _driver(spec: str, kind: DecisionKind) -> Controller:
@@ -219,7 +221,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     from sb3_flatland.controllers.guarded import guard_decisions
     from sb3_flatland.controllers.policy import PolicyController
 
-    check_task(task)
+    check_task(task, build=False)  # the expert and the drivers are built below
     rng = np.random.default_rng(task.rng_seed)
     start = time.perf_counter()
     with warnings.catch_warnings():
@@ -426,8 +428,11 @@ def collect(
     :raises UnknownNameError, ValueError, PartnerModelError: for a bad task, before any episode runs.
     """
     out_dir = Path(out_dir)
+    built = set()
     for t in tasks:
-        check_task(t)
+        # Episodes of one run share their expert and drivers: build (and load) each combination once.
+        check_task(t, build=(t.expert, t.drivers) not in built)
+        built.add((t.expert, t.drivers))
     todo = [t for t in tasks if not (out_dir / t.shard_name).exists()]
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
