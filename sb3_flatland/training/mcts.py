@@ -16,7 +16,7 @@ of the RailEnv) and is left exactly as it was found.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
@@ -85,7 +85,7 @@ class SearchResult:
     visits: np.ndarray
     q: np.ndarray
     simulations: int = 0
-    timesteps: int = field(default=0)
+    timesteps: int = 0
 
 
 def policy_priors(policy: Controller, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
