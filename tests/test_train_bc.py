@@ -59,6 +59,9 @@ def test_the_loop_runs_end_to_end_and_resumes_per_iteration(tmp_path, toy_conf):
     rows = curve(run_dir)
     assert [r["iteration"] for r in rows] == ["0", "1"] and shard.stat().st_mtime_ns == mtime
     assert float(rows[0]["beta"]) == 1.0 and float(rows[1]["beta"]) == 0.5
+    from sb3_flatland.reporting import git_revision
+
+    assert rows[1]["git_rev"] == git_revision() and f"`{git_revision()}`" in (run_dir / "curve.md").read_text()
     assert int(rows[1]["decisions_total"]) == int(rows[0]["decisions_total"]) + int(rows[1]["decisions_new"])
     for name in ("config.yml", "command.txt", "curve.md", "curve.png", "routing.zip", "best_iteration.txt",
                  "iter_1/routing.zip", "iter_1/bc_routing.csv", "iter_1/validation.csv"):

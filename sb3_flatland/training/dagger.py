@@ -27,6 +27,7 @@ import numpy as np
 
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.levels import get_level
+from sb3_flatland.reporting import git_revision
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
 from sb3_flatland.training.trajectories import EXPERT, EXPERTS, LAYERS, collect, episode_tasks, load_dataset
@@ -151,7 +152,7 @@ class DaggerConfig:
 
 
 CURVE_FIELDS = ["iteration", "beta", "episodes", "decisions_new", "decisions_total", "bc_epochs", "collect_s", "bc_s",
-                "validate_s", "val_success", "val_deadlock"]
+                "validate_s", "val_success", "val_deadlock", "git_rev"]
 
 
 def validation_seeds(n: int) -> list[int]:
@@ -182,7 +183,8 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         t0 = time.perf_counter()
         val = validate(cfg, {layer: cfg.init[layer] for layer in cfg.learn}, run_dir / "init_validation.csv", workers, progress)
         start_row = {"iteration": -1, "beta": "", "episodes": 0, "decisions_new": 0, "decisions_total": 0, "bc_epochs": 0,
-                     "collect_s": 0.0, "bc_s": 0.0, "validate_s": round(time.perf_counter() - t0, 1), **val}
+                     "collect_s": 0.0, "bc_s": 0.0, "validate_s": round(time.perf_counter() - t0, 1),
+                     "git_rev": git_revision(), **val}
         rows = [start_row] + rows
         _write_curve(run_dir, rows, extra_fields)
     offset = 1 if start_row is not None else 0
@@ -224,7 +226,7 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         val = validate(cfg, {layer: it_dir / f"{layer}.zip" for layer in cfg.learn}, it_dir / "validation.csv", workers, progress)
         row = {"iteration": k, "beta": beta, "episodes": len(tasks), "decisions_new": decisions_new,
                "decisions_total": decisions_total, "bc_epochs": epochs, "collect_s": round(collect_s, 1), "bc_s": round(bc_s, 1),
-               "validate_s": round(time.perf_counter() - t0, 1), **val}
+               "validate_s": round(time.perf_counter() - t0, 1), "git_rev": git_revision(), **val}
         rows.append(row)
         _write_curve(run_dir, rows, extra_fields)
         log(f"iteration {k}: validation success {row['val_success']:.3f}, deadlocks {row['val_deadlock']:.3f} "
@@ -315,9 +317,11 @@ def _write_curve(run_dir: Path, rows: list[dict], extra_fields: list[str]) -> No
         cells += [f"{float(r[f]):.3f}" for f in extra_fields]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     wall = sum(float(r["collect_s"]) + float(r["bc_s"]) + float(r["validate_s"]) for r in rows)
+    revs = sorted({r.get("git_rev") or "" for r in rows} - {""}) or ["not recorded"]
     (run_dir / "curve.md").write_text(
         f"# Imitation loop: validation success per iteration\n\n{len(rows)} iterations, {wall:.0f} s wall time in all "
-        f"(collection + cloning + validation). Validation seeds 900+, never the test seeds 0-49.\n\n" + "\n".join(lines) + "\n")
+        f"(collection + cloning + validation). Validation seeds 900+, never the test seeds 0-49.\n\n" + "\n".join(lines)
+        + f"\n\n- git revision(s) of the code that produced the rows: {', '.join(f'`{r}`' for r in revs)}\n")
     _plot_curve(run_dir / "curve.png", rows, extra_fields)
 
 
