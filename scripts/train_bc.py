@@ -9,10 +9,14 @@ Examples::
         --init routing=logs/bc/routing_1/routing.zip
     python scripts/train_bc.py --resume logs/bc/routing_1                        # continue an interrupted run
     python scripts/train_bc.py --resume logs/bc/routing_1 --iterations 6         # or extend a finished one
+    python scripts/train_bc.py --recipe paper --export results/paper_recipe      # the paper's MCTS/BC recipe
 
 Settings come from ``--conf`` (``zoo_configs/bc.yml``, one section per view). Runs live in
 ``logs/bc/{view}_{N}/`` (see :mod:`sb3_flatland.training.dagger`); ``--export DIR`` copies the best models,
 the config, the command and the curve there (how ``results/maze/`` is made).
+
+``--recipe NAME`` runs the stages of a recipe of ``--conf`` in order (:mod:`sb3_flatland.training.recipe`),
+in ``logs/bc/{NAME}_{N}/``; ``--resume`` continues it too.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="train_bc.py", description="DAgger + behavioural cloning of an expert into the MADS/MAPF policies.")
     p.add_argument("--view", default="routing",
                    help="the config section: routing (default), dispatch, joint, or another section of --conf")
+    p.add_argument("--recipe", help="run the stages of a recipe of --conf in order (e.g. paper) instead of one --view section")
     p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "bc.yml"), help="settings YAML (default zoo_configs/bc.yml)")
     p.add_argument("--expert", help="the expert (overrides the config): pp_decisions, conflict_aware, greedy")
     p.add_argument("--driver", action="append", default=[], metavar="LAYER=SPEC",
@@ -65,21 +70,19 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.training.sb3 import next_run_dir
 
     prog = parser.prog
+    saved = None
     if args.resume:
         run_dir = Path(args.resume)
         if not (run_dir / "config.yml").is_file():
             fail(prog, f"--resume {args.resume!r} is not a run folder of train_bc.py (no config.yml)")
         saved = yaml.safe_load((run_dir / "config.yml").read_text())
+    if args.recipe or (saved and "recipe" in saved):
+        return run_recipe_command(args, prog, argv_used, saved)
+    if saved:
         view, section = saved["view"], saved["section"]
     else:
         view = args.view
-        conf = Path(args.conf)
-        if not conf.is_file():
-            fail(prog, f"config file {str(conf)!r} does not exist")
-        try:
-            data = yaml.safe_load(conf.read_text()) or {}
-        except yaml.YAMLError as exc:
-            fail(prog, f"{conf}: not valid YAML ({str(exc).splitlines()[0]})")
+        data = read_conf(prog, args.conf)
         if view not in data:
             fail(prog, f"unknown view {view!r}: {conf} has no such section (has: {', '.join(map(str, data))})")
         section = dict(data[view])
@@ -134,6 +137,75 @@ def main(argv: list[str] | None = None) -> int:
     if args.export:
         export(run_dir, Path(args.export), cfg.learn, view)
         print(f"exported the best models of {run_dir} to {args.export}")
+    return 0
+
+
+def read_conf(prog: str, conf: str) -> dict:
+    """The parsed settings YAML (one line and exit 2 if missing or not YAML)."""
+    path = Path(conf)
+    if not path.is_file():
+        fail(prog, f"config file {str(path)!r} does not exist")
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        fail(prog, f"{path}: not valid YAML ({str(exc).splitlines()[0]})")
+
+
+def run_recipe_command(args, prog: str, argv_used: list[str], saved: dict | None) -> int:
+    """``--recipe NAME`` (or ``--resume`` of a recipe's run folder): every stage in order."""
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.training.recipe import last_stage_of, recipe_stages, run_recipe
+    from sb3_flatland.training.sb3 import next_run_dir
+
+    overrides = [flag for flag, value in (("--expert", args.expert), ("--driver", args.driver), ("--init", args.init),
+                                           ("--iterations", args.iterations), ("--episodes-per-level", args.episodes_per_level))
+                 if value]
+    if overrides:
+        fail(prog, f"{', '.join(overrides)} cannot be used with a recipe: its stages are set in the config")
+    if saved is None:
+        data = read_conf(prog, args.conf)
+        name = args.recipe
+    else:
+        if args.recipe and args.recipe != saved.get("recipe"):
+            fail(prog, f"--resume {args.resume!r} is a run of {saved.get('view') or saved.get('recipe')!r}, not of recipe {args.recipe!r}")
+        data, name = {"recipes": {saved["recipe"]: [s for s, _ in saved["stages"]]}, **dict(saved["stages"])}, saved["recipe"]
+    try:
+        stages = recipe_stages(data, name)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+    run_dir = Path(args.resume) if saved is not None else next_run_dir(Path(args.log_root), "bc", name)
+    (run_dir / "config.yml").write_text(yaml.safe_dump({"recipe": name, "stages": [list(s) for s in stages]}, sort_keys=False))
+    with (run_dir / "command.txt").open("a") as f:
+        f.write(command_line(__file__, argv_used) + "\n")
+    print(f"run folder {run_dir}")
+    import torch
+
+    torch.set_num_threads(args.torch_threads)
+    start = time.perf_counter()
+    try:
+        run_recipe(run_dir, stages, workers=args.workers, progress=not args.no_progress)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished episodes, iterations and stages are kept; continue with --resume {run_dir}",
+              file=sys.stderr)
+        return 130
+    with (run_dir / "training_time.txt").open("a") as f:
+        f.write(f"{len(stages)} stages, {time.perf_counter() - start:.1f} s this session, workers={args.workers}\n")
+    print((run_dir / "curve.md").read_text())
+    if args.export:
+        out = Path(args.export)
+        out.mkdir(parents=True, exist_ok=True)
+        for layer in ("dispatch", "routing"):
+            stage = last_stage_of(stages, layer)
+            if stage is not None:
+                shutil.copyfile(run_dir / stage / f"{layer}.zip", out / f"{layer}.zip")
+        for file in ("config.yml", "command.txt", "curve.md", "curve.csv", "curve.png", "training_time.txt"):
+            shutil.copyfile(run_dir / file, out / f"{name}_{file}")
+        for stage, _ in stages:
+            shutil.copyfile(run_dir / stage / "curve.md", out / f"{stage}_curve.md")
+        (out / f"{name}_run_folder.txt").write_text(f"{run_dir}\n")
+        print(f"exported the final models of {run_dir} to {out}")
     return 0
 
 

@@ -221,28 +221,34 @@ def test_policy_controller_batches_one_forward_pass_per_timestep(tmp_path):
 
     env = RoutingView(level=0)
     model = MaskablePPO("MlpPolicy", env, n_steps=64, batch_size=32, seed=0, policy_kwargs={"net_arch": [8]})
+    router = PolicyController(model)
     calls = []
-    original = model.predict
+    original = router.logits
 
-    def counting_predict(obs, **kw):
+    def counting_logits(obs):
         calls.append(np.asarray(obs).shape[0])
-        return original(obs, **kw)
+        return original(obs)
 
-    model.predict = counting_predict
-    ctrl = make_controller("greedy")  # dispatcher side stays heuristic
+    router.logits = counting_logits
     from sb3_flatland.controllers import HierarchicalController
-    from sb3_flatland.evaluation import make_simulator, run_episode
+    from sb3_flatland.evaluation import make_simulator
 
-    hc = HierarchicalController(GreedyDispatcher(), PolicyController(model))
+    hc = HierarchicalController(GreedyDispatcher(), router)
     sim = make_simulator(hc, 1, 0)
     n_routing_steps = 0
     hc.reset(sim)
     while not sim.done:
         pending = sim.pending
-        n_routing_steps += any(d.kind == DecisionKind.ROUTING for d in pending)
+        routing = [d for d in pending if d.kind == DecisionKind.ROUTING]
+        n_routing_steps += bool(routing)
+        if routing:  # the one batched pass answers as SB3's own deterministic predict would
+            obs = router._builder.batch(routing)
+            masks = np.stack([d.mask for d in routing])
+            expected, _ = model.predict(obs, deterministic=True, action_masks=masks)
+            np.testing.assert_array_equal(router.predict(obs, masks), expected)
+            calls.pop()
         sim.step(hc.act(sim, pending))
     assert len(calls) == n_routing_steps and max(calls) >= 1
-    assert ctrl is not None
 
 
 def test_finished_episodes_are_freed():

@@ -111,3 +111,73 @@ def test_mcts_as_the_expert_of_a_collection():
     arrays, meta = collect_episode(EpisodeTask(level=get_level(0), seed=1, expert="mcts(2,3):greedy", record=("routing",)))
     assert meta["expert"] == "mcts(2,3):greedy" and len(arrays["routing__expert_action"]) > 0
     np.testing.assert_array_equal(arrays["routing__action"], arrays["routing__expert_action"])  # the expert drove
+
+
+def constant_router(probs, decision_set="decision_points") -> PolicyController:
+    """A routing policy whose probabilities are ``probs`` whatever it observes."""
+    from sb3_flatland.training.bc import new_model
+
+    model = new_model("routing", "MlpPolicy", {"net_arch": [4]}, decision_set=decision_set)
+    with torch.no_grad():
+        for p in model.policy.action_net.parameters():
+            p.zero_()
+        model.policy.action_net.bias.copy_(torch.log(torch.tensor(probs)))
+    return PolicyController(model)
+
+
+def test_a_confident_prior_is_not_searched():
+    from sb3_flatland.controllers.search import MCTSController
+
+    policy = HierarchicalController(GreedyDispatcher(), constant_router([0.6, 0.1, 0.3]))
+    for confident, searched in ((0.5, 0), (0.7, 1)):
+        sim = at_the_switches()
+        (decision,) = [d for d in sim.pending if d.handle == 0]
+        controller = MCTSController(policy, n_simulations=4, depth=5, confident=confident)
+        controller.reset(sim)
+        answer = controller.act(sim, [decision])
+        assert (controller.searches, controller.skipped) == (searched, 1 - searched)
+        if not searched:
+            assert answer == {0: int(RoutingAction.PLANNED)}  # the prior's top action
+    with pytest.raises(MCTSConfigError, match="CONFIDENT"):
+        make_controller("mcts(4,5,1.5):greedy")
+    with pytest.raises(MCTSConfigError, match="confident"):
+        MCTSController(policy, confident=0.0)
+
+
+def test_a_search_over_a_guarded_dispatcher_never_dispatches_a_train_the_guard_holds():
+    from rails import single_track
+
+    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.sim.decisions import DispatchAction
+    from test_guarded import HEAD_ON
+
+    sim = Simulator(build_env(single_track(10), HEAD_ON, 40))
+    controller = MCTSController(make_controller("guarded:greedy+greedy"), n_simulations=4, depth=10)
+    searched, search = [], controller.planner.search
+
+    def recording_search(sim, decision, fixed=None):
+        searched.append((sim.elapsed_steps, decision.handle, decision.mask.tolist()))
+        return search(sim, decision, fixed)
+
+    controller.planner.search = recording_search
+    m = run_episode(controller, sim)
+    guarded_sim = Simulator(build_env(single_track(10), HEAD_ON, 40))
+    run_episode(make_controller("guarded:greedy+greedy"), guarded_sim)
+    assert m.n_deadlocked == 0 and m.n_arrived == 2
+    # B leaves no earlier than the guard lets it, and while the guard holds it only Wait is allowed: nothing to
+    # search (unguarded, Dispatch would be searched from B's first decision on).
+    assert sim.departure_step[1] >= guarded_sim.departure_step[1] > HEAD_ON[1].earliest_departure
+    b = [(t, mask) for t, h, mask in searched if h == 1]
+    assert all(mask == [True, True] and t >= guarded_sim.departure_step[1] - 1 for t, mask in b)
+
+
+def test_a_prior_trained_under_another_decision_set_is_refused():
+    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.errors import PartnerModelError
+
+    policy = HierarchicalController(GreedyDispatcher(), constant_router([0.6, 0.1, 0.3], decision_set="signals"))
+    sim = at_the_switches()  # decision_points
+    with pytest.raises(PartnerModelError, match="decision set 'signals'"):
+        MCTSController(policy).reset(sim)
+    with pytest.raises(PartnerModelError, match="dispatch view"):
+        make_controller("mcts:results/maze/dispatch.zip")  # a dispatch model is no monolithic controller

@@ -103,3 +103,108 @@ routing_paper_layout:
   bc: {epochs: 30, batch_size: 512, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: balanced,
        max_class_weight: 3.0}
   validation: {levels: [1, 2, 3, 4], seeds: 8}
+
+# ---------------------------------------------------------------------------------------------------------------
+# MCTS/BC (the MCTS issue). Expert mcts(SIMS,DEPTH[,CONFIDENT]):student searches with the current students as
+# priors and roll-out policy (before a layer's first clone: uniform priors, greedy routing / conflict-aware
+# dispatching roll-outs); beta 1: the search drives what it labels, as in the paper. CONFIDENT skips the search
+# where the student's top prior reaches it (budgets sized for a 2-core CPU machine).
+
+# Refinement of the shipped imitation agent: MCTS over the maze policies (within the dispatch guard) labels
+# both layers, warm-started cloning; kept only if it beats the shipped models on the validation seeds.
+maze_mcts:
+  learn: [dispatch, routing]
+  init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
+  expert: mcts(4,10,0.9):student
+  decision_set: signals
+  mapf_layout: look_through
+  dispatch_guard: true
+  levels: [1, 2, 3]
+  episodes_per_level: 4
+  iterations: 2
+  beta: [1.0]
+  only_arrived: false
+  bc: {epochs: 10, batch_size: 512, learning_rate: 2.0e-4, val_fraction: 0.1, patience: 3, class_weight: none}
+  validation: {levels: [1, 2, 3, 4], seeds: 8, dispatch_guard: true}
+
+# The paper's recipe (--recipe paper): MAPF by MCTS/BC over a curriculum of growing maps and train counts until
+# success > 50% at 15 trains on 30x30 with 3 cities (or its iterations are spent), then frozen; MADS initialised by
+# BC on conflict-aware dispatching at 10, 20 and 50 trains (levels 1-3), then MCTS/BC refinement with the frozen
+# MAPF. As in the paper there is no dispatch guard.
+recipes:
+  paper: [paper_mapf_small, paper_mapf_medium, paper_mapf_target, paper_mads_bc, paper_mads_mcts]
+
+paper_mapf_small:
+  learn: [routing]
+  drivers: {dispatch: conflict_aware}
+  expert: mcts(8,16,0.95):student
+  mapf_layout: paper
+  levels: [{n_trains: 4, width: 25, height: 25, n_cities: 2, malfunction_interval: 0}]
+  episodes_per_level: 10
+  iterations: 2
+  beta: [1.0]
+  networks:
+    routing: {policy: MlpPolicy, policy_kwargs: {net_arch: [512, 512], activation_fn: relu}}
+  bc: {epochs: 30, batch_size: 256, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: none}
+  validation: {levels: [{n_trains: 4, width: 25, height: 25, n_cities: 2, malfunction_interval: 0}], seeds: 10}
+  until: 0.8
+
+paper_mapf_medium:
+  learn: [routing]
+  init: {routing: "@paper_mapf_small"}
+  drivers: {dispatch: conflict_aware}
+  expert: mcts(8,16,0.95):student
+  mapf_layout: paper
+  levels: [0]
+  episodes_per_level: 8
+  iterations: 2
+  beta: [1.0]
+  bc: {epochs: 20, batch_size: 256, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 4, class_weight: none}
+  validation: {levels: [0], seeds: 10}
+  until: 0.7
+
+paper_mapf_target:
+  learn: [routing]
+  init: {routing: "@paper_mapf_medium"}
+  drivers: {dispatch: conflict_aware}
+  expert: mcts(8,16,0.95):student
+  mapf_layout: paper
+  levels: [{n_trains: 15, width: 30, height: 30, n_cities: 3, malfunction_interval: 1800}]
+  episodes_per_level: 6
+  iterations: 3
+  beta: [1.0]
+  bc: {epochs: 20, batch_size: 256, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 4, class_weight: none}
+  validation: {levels: [{n_trains: 15, width: 30, height: 30, n_cities: 3, malfunction_interval: 1800}], seeds: 10}
+  until: 0.5
+
+paper_mads_bc:
+  learn: [dispatch]
+  drivers: {routing: "@paper_mapf_target"}
+  expert: conflict_aware
+  mapf_layout: paper
+  levels: [1, 2, 3]
+  episodes_per_level: 6
+  iterations: 1
+  beta: [1.0]
+  networks:
+    dispatch:
+      policy: MultiInputPolicy
+      policy_kwargs:
+        features_extractor: mads
+        features_extractor_kwargs: {embed_dim: 64, net_arch: [128, 64], activation: tanh}
+        net_arch: [64]
+  bc: {epochs: 30, batch_size: 256, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: balanced}
+  validation: {levels: [1, 2, 3, 4], seeds: 6}
+
+paper_mads_mcts:
+  learn: [dispatch]
+  init: {dispatch: "@paper_mads_bc"}
+  drivers: {routing: "@paper_mapf_target"}
+  expert: mcts(8,16,0.95):student
+  mapf_layout: paper
+  levels: [1, 2]
+  episodes_per_level: 4
+  iterations: 2
+  beta: [1.0]
+  bc: {epochs: 15, batch_size: 256, learning_rate: 5.0e-4, val_fraction: 0.1, patience: 3, class_weight: none}
+  validation: {levels: [1, 2, 3, 4], seeds: 6}

@@ -74,6 +74,7 @@ class PolicyController(Controller):
         if view is None:
             raise PartnerModelError(f"the model's observation space {model.observation_space} belongs to no view of sb3_flatland")
         self.model = model
+        model.policy.set_training_mode(False)  # inference only (logits() runs the modules directly)
         self.view = view
         self.deterministic = deterministic
         self.kinds = {
@@ -125,10 +126,13 @@ class PolicyController(Controller):
         A masked action (only an unmasked algorithm, PPO, can pick one) falls back to the first allowed action,
         as the view does.
         """
-        if self._maskable:
-            actions, _ = self.model.predict(obs, deterministic=self.deterministic, action_masks=masks)
+        if self.deterministic:  # the masked argmax of the logits, as SB3's deterministic predict, without its overhead
+            logits = self.logits(obs)
+            actions = np.argmax(np.where(masks, logits, -np.inf) if self._maskable else logits, axis=1)
+        elif self._maskable:
+            actions, _ = self.model.predict(obs, deterministic=False, action_masks=masks)
         else:
-            actions, _ = self.model.predict(obs, deterministic=self.deterministic)
+            actions, _ = self.model.predict(obs, deterministic=False)
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         bad = ~masks[np.arange(len(actions)), actions]
         if bad.any():
@@ -138,19 +142,25 @@ class PolicyController(Controller):
     def probabilities(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
         """float64 ``[m, A]``: the policy's action probabilities for ``decisions``, zero on masked actions (the
         priors of a tree search)."""
-        import torch
-
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
         masks = self.masks(sim, decisions)
-        obs_t, _ = self.model.policy.obs_to_tensor(self._builder.batch(decisions))
-        with torch.no_grad():
-            if self._maskable:
-                dist = self.model.policy.get_distribution(obs_t, action_masks=masks)
-            else:
-                dist = self.model.policy.get_distribution(obs_t)
-        p = np.where(masks, dist.distribution.probs.cpu().numpy().astype(np.float64), 0.0)
+        logits = np.where(masks, self.logits(self._builder.batch(decisions)).astype(np.float64), -np.inf)
+        p = np.exp(logits - logits.max(axis=1, keepdims=True))
         return p / p.sum(axis=1, keepdims=True)
+
+    def logits(self, obs) -> np.ndarray:
+        """float32 ``[m, A]``: the policy head's unmasked action logits for a batch of observations of its view
+        (one forward pass, no gradient)."""
+        import torch
+        from stable_baselines3.common.policies import BasePolicy
+
+        policy = self.model.policy
+        obs_t, _ = policy.obs_to_tensor(obs)
+        with torch.no_grad():  # as the policies' get_distribution: the actor's features, latent and head
+            features = BasePolicy.extract_features(policy, obs_t, policy.pi_features_extractor)
+            logits = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        return logits.cpu().numpy()
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         if not decisions:

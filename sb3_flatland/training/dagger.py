@@ -25,8 +25,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from sb3_flatland.errors import Sb3FlatlandError
-from sb3_flatland.levels import get_level
+from sb3_flatland.errors import InvalidLevelError, Sb3FlatlandError
+from sb3_flatland.levels import Level, get_level
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
@@ -40,7 +40,32 @@ DEFAULT_NETWORKS = {
         "net_arch": [64]}},
 }
 SECTION_KEYS = {"expert", "decision_set", "mapf_layout", "dispatch_guard", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
-                "only_arrived", "seed_start", "networks", "bc", "validation"}
+                "only_arrived", "seed_start", "networks", "bc", "validation", "until"}
+#: In an MCTS expert spec, ``mcts(SIMS,DEPTH[,CONFIDENT]):student`` stands for the current students (with the
+#: configured drivers): the paper's loop, where the policy being trained is the search's prior and roll-out policy.
+STUDENT = "student"
+#: The stand-in student of a layer before its first clone (no trained policy yet): uniform priors, and the
+#: layer's heuristic in the roll-outs.
+BOOTSTRAP_STUDENT = {"dispatch": "conflict_aware", "routing": "greedy"}
+
+
+def level_from_config(entry) -> Level:
+    """A level of a config: a paper level id (0-4) or a mapping of :class:`~sb3_flatland.levels.Level` fields
+    (``{n_trains: 15, width: 30, height: 30, n_cities: 3, malfunction_interval: 0}``; ``name`` defaults to
+    ``{n_trains}t_{width}x{height}_{n_cities}c``).
+
+    :raises InvalidLevelError: for a bad field value; :class:`UnknownNameError` for an unknown id.
+    """
+    if isinstance(entry, dict):
+        fields = dict(entry)
+        if "malfunction_duration" in fields:
+            fields["malfunction_duration"] = tuple(fields["malfunction_duration"])
+        fields.setdefault("name", f"{fields.get('n_trains')}t_{fields.get('width')}x{fields.get('height')}_{fields.get('n_cities')}c")
+        try:
+            return Level(**fields)
+        except TypeError as exc:
+            raise InvalidLevelError(f"level {entry}: {exc}") from None
+    return get_level(entry)
 
 
 class DaggerConfigError(Sb3FlatlandError, ValueError):
@@ -67,6 +92,7 @@ class DaggerConfig:
     networks: dict = field(default_factory=dict)
     bc: BCConfig = field(default_factory=BCConfig)
     validation: dict = field(default_factory=lambda: {"levels": [0, 1, 2], "seeds": 10})
+    until: Optional[float] = None
 
     @classmethod
     def from_section(cls, section: dict, name: str = "section") -> "DaggerConfig":
@@ -81,6 +107,12 @@ class DaggerConfig:
             raise DaggerConfigError(f"[{name}]: {exc}") from None
         if "learn" not in s:
             raise DaggerConfigError(f"[{name}]: 'learn' (the layers to train: dispatch, routing) is missing")
+        try:
+            s["levels"] = [level_from_config(lv) for lv in s.get("levels", [0, 1, 2])]
+            if isinstance(s.get("validation"), dict) and "levels" in s["validation"]:
+                s["validation"] = {**s["validation"], "levels": [level_from_config(lv) for lv in s["validation"]["levels"]]}
+        except Sb3FlatlandError as exc:
+            raise DaggerConfigError(f"[{name}]: {exc}") from None
         cfg = cls(**s)
         cfg._check(name)
         return cfg
@@ -105,7 +137,12 @@ class DaggerConfig:
 
         if self.expert not in EXPERTS and not is_mcts_spec(self.expert):
             raise DaggerConfigError(f"[{name}]: unknown expert {self.expert!r}; known: {', '.join(EXPERTS)}, "
-                                    "or mcts(SIMS,DEPTH):CONTROLLER")
+                                    f"or mcts(SIMS,DEPTH[,CONFIDENT]):CONTROLLER (CONTROLLER {STUDENT}: the current students)")
+        if self.searches_student and any(spec == EXPERT for spec in self.drivers.values()):
+            raise DaggerConfigError(f"[{name}]: with the expert {self.expert!r} every non-learned layer needs a driver of "
+                                    "its own (the search's roll-outs cannot use the search)")
+        if self.until is not None and not 0.0 <= float(self.until) < 1.0:
+            raise DaggerConfigError(f"[{name}]: until={self.until} must be a success rate in [0, 1)")
         try:
             check_decision_set(self.decision_set)
             for lv in list(self.levels) + list(self.validation.get("levels", [])):
@@ -131,6 +168,20 @@ class DaggerConfig:
         """Whether the validation (and so the shipped controller) runs the dispatcher within the conflict-aware
         guard: ``validation.dispatch_guard``, by default the collection's ``dispatch_guard``."""
         return bool(self.validation.get("dispatch_guard", self.dispatch_guard))
+
+    @property
+    def searches_student(self) -> bool:
+        """Whether the expert is MCTS over the current students (``mcts(...):student``)."""
+        return self.expert.startswith("mcts") and self.expert.rsplit(":", 1)[-1] == STUDENT
+
+    def expert_at(self, students: dict) -> str:
+        """The expert spec of an iteration whose students are ``students`` (layer -> model path): the config's
+        expert, with ``student`` replaced by the students and drivers (:data:`BOOTSTRAP_STUDENT` before a
+        layer's first clone)."""
+        if not self.searches_student:
+            return self.expert
+        models = {layer: students.get(layer, BOOTSTRAP_STUDENT[layer]) for layer in self.learn}
+        return self.expert[: -len(STUDENT)] + controller_spec(self, models)
 
     def beta_at(self, iteration: int) -> float:
         """The expert share of iteration ``iteration`` (0-based; the last value repeats)."""
@@ -189,13 +240,15 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         _write_curve(run_dir, rows, extra_fields)
     offset = 1 if start_row is not None else 0
     for k in range(len(rows) - offset, cfg.iterations):
+        if reached(cfg, rows):
+            break
         it_dir = run_dir / f"iter_{k}"
         beta = cfg.beta_at(k)
         students = _students(run_dir, cfg, k)
         drivers = tuple((layer, students.get(layer, EXPERT) if layer in cfg.learn else str(cfg.drivers[layer]))
                         for layer in LAYERS)
         tasks = episode_tasks(cfg.levels, range(cfg.seed_start + 1000 * k, cfg.seed_start + 1000 * k + cfg.episodes_per_level),
-                              expert=cfg.expert, record=tuple(cfg.learn), drivers=drivers, beta=beta, decision_set=cfg.decision_set,
+                              expert=cfg.expert_at(students), record=tuple(cfg.learn), drivers=drivers, beta=beta, decision_set=cfg.decision_set,
                               mapf_layout=cfg.mapf_layout, dispatch_guard=bool(cfg.dispatch_guard))
         log(f"iteration {k}: collecting {len(tasks)} episodes (expert share {beta:g}, drivers {dict(drivers)})")
         t0 = time.perf_counter()
@@ -234,6 +287,11 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         _keep_best(run_dir, cfg, rows)
     _write_curve(run_dir, rows, extra_fields)
     return rows
+
+
+def reached(cfg: DaggerConfig, rows: list[dict]) -> bool:
+    """Whether an iteration (not the starting models) validated above ``cfg.until``: the stage is finished."""
+    return cfg.until is not None and any(int(r["iteration"]) >= 0 and float(r["val_success"]) > float(cfg.until) for r in rows)
 
 
 def _students(run_dir: Path, cfg: DaggerConfig, k: int) -> dict:

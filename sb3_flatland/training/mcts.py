@@ -7,7 +7,10 @@ trains, and of this train below the tree) is answered by the current policies, a
 depth limit (in timesteps below the root) or at the episode's end. Its value is the global reward (the views'
 reward, :class:`~sb3_flatland.envs.rewards.GlobalReward`) accrued from the root, undiscounted. Selection is
 PUCT (Silver et al. 2017): ``Q + c_puct * P * sqrt(N_parent + 1) / (1 + N)`` over the allowed actions, with
-``P`` the policy's masked action probabilities (uniform over the allowed actions for a policy without them).
+``P`` the policy's masked action probabilities (uniform over the allowed actions for a policy without them)
+and ``Q`` the mean return min-max normalised over the tree (as MuZero). There is no value bootstrap at the
+depth limit: the imitation-trained policies have no trained critic (behavioural cloning fits the actor only),
+so a simulation's value is the reward it accrued.
 
 The simulator is moved only through :meth:`Simulator.snapshot` / :meth:`Simulator.restore` (never a deep copy
 of the RailEnv) and is left exactly as it was found.
@@ -66,9 +69,16 @@ class _Node:
         self.value_sum = np.zeros(len(mask), dtype=np.float64)
         self.children: dict[int, _Node] = {}
 
-    def select(self, c_puct: float) -> int:
-        q = np.divide(self.value_sum, self.visits, out=np.zeros_like(self.value_sum), where=self.visits > 0)
-        u = c_puct * self.prior * math.sqrt(self.visits.sum() + 1) / (1 + self.visits)
+    def select(self, c_puct: float, lo: float, hi: float) -> int:
+        """PUCT over the allowed actions, with returns min-max normalised to [0, 1] by the bounds ``lo``/``hi``
+        of every return seen in the tree (MuZero's normalisation: the global reward's differences between
+        actions are small against the priors, ~1/n_trains per train); an unvisited action is valued at the
+        node's mean return (first-play urgency), not at 0."""
+        n = self.visits.sum()
+        mean = self.value_sum.sum() / n if n else 0.0
+        q = np.divide(self.value_sum, self.visits, out=np.full_like(self.value_sum, mean), where=self.visits > 0)
+        q = (q - lo) / (hi - lo) if hi > lo else np.zeros_like(q)
+        u = c_puct * self.prior * math.sqrt(n + 1) / (1 + self.visits)
         score = np.where(self.mask, q + u, -np.inf)
         return int(np.argmax(score))
 
@@ -88,19 +98,41 @@ class SearchResult:
     timesteps: int = 0
 
 
-def policy_priors(policy: Controller, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
-    """float64 ``[m, A]``: the action probabilities of ``policy`` for ``decisions`` (masked); uniform over the
-    allowed actions when ``policy`` has no probabilities (a heuristic)."""
+def part_for(policy: Controller, kind) -> Controller:
+    """The part of ``policy`` that answers decisions of ``kind``."""
     from sb3_flatland.controllers.base import HierarchicalController
+
+    if isinstance(policy, HierarchicalController):
+        return policy.dispatcher if kind in policy.dispatcher.kinds else policy.router
+    return policy
+
+
+def admissible(policy: Controller, sim: Simulator, decisions: Sequence[Decision]) -> list[Decision]:
+    """``decisions`` (of one kind) with the masks ``policy`` itself answers under: a dispatcher within the
+    conflict-aware guard (:class:`~sb3_flatland.controllers.guarded.GuardedDispatcher`) never dispatches a train
+    the guard holds back, so neither does a search over its decisions."""
+    from sb3_flatland.controllers.guarded import GuardedDispatcher, guard_decisions
+
+    part = part_for(policy, decisions[0].kind) if decisions else policy
+    if isinstance(part, GuardedDispatcher):
+        return guard_decisions(sim, decisions, part.rule)
+    return list(decisions)
+
+
+def policy_priors(policy: Controller, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
+    """float64 ``[m, A]``: the action probabilities of ``policy`` for ``decisions`` (of one kind; masked by their
+    masks); uniform over the allowed actions when ``policy`` has no probabilities (a heuristic)."""
+    from sb3_flatland.controllers.guarded import GuardedDispatcher
     from sb3_flatland.controllers.policy import PolicyController
 
     masks = np.stack([d.mask for d in decisions]).astype(bool)
-    part = policy
-    if isinstance(policy, HierarchicalController):
-        kind = decisions[0].kind
-        part = policy.dispatcher if kind in policy.dispatcher.kinds else policy.router
+    part = part_for(policy, decisions[0].kind)
+    if isinstance(part, GuardedDispatcher):
+        part = part.inner  # the guard only narrows the masks (see admissible)
     if isinstance(part, PolicyController) and part.view != "monolithic":
-        return part.probabilities(sim, decisions)
+        p = part.probabilities(sim, decisions) * masks
+        total = p.sum(axis=1, keepdims=True)
+        return np.where(total > 0, p / np.where(total > 0, total, 1.0), masks / masks.sum(axis=1, keepdims=True))
     return masks / masks.sum(axis=1, keepdims=True)
 
 
@@ -130,7 +162,9 @@ class MCTSPlanner:
             raise ValueError(f"train {decision.handle}'s {decision.kind.name.lower()} decision is not pending")
         root_snap = sim.snapshot()
         t0 = sim.elapsed_steps
+        (decision,) = admissible(self.policy, sim, [decision])
         root = _Node(decision.mask, policy_priors(self.policy, sim, [decision])[0])
+        self._bounds = [math.inf, -math.inf]
         steps = 0
         try:
             for _ in range(self.config.n_simulations):
@@ -140,7 +174,9 @@ class MCTSPlanner:
             sim.restore(root_snap)
         q = np.divide(root.value_sum, root.visits, out=np.zeros_like(root.value_sum), where=root.visits > 0)
         visits = root.visits.copy()
-        action = int(np.argmax(np.where(root.mask, visits, -1)))
+        # The most visited action; among equally visited ones the better mean return, then the higher prior.
+        order = np.lexsort((-root.prior, -q, -np.where(root.mask, visits, -1)))
+        action = int(order[0])
         return SearchResult(action=action, visits=visits, q=q, simulations=self.config.n_simulations, timesteps=steps)
 
     def _simulate(self, sim: Simulator, root: _Node, handle: int, t0: int, fixed: dict) -> int:
@@ -161,12 +197,13 @@ class MCTSPlanner:
                     parent, taken = path[-1]
                     node = parent.children.get(taken)
                     if node is None and not expanded:  # one new node per simulation
+                        (own,) = admissible(self.policy, sim, [own])
                         node = parent.children[taken] = _Node(own.mask, policy_priors(self.policy, sim, [own])[0])
                         expanded = True
                 if node is None:
                     in_tree = False  # below the tree: the policies answer this train too
                 else:
-                    a = node.select(self.config.c_puct)
+                    a = node.select(self.config.c_puct, *self._bounds)
                     path.append((node, a))
                     answers[handle] = a
             if sim.elapsed_steps == t0:  # the root timestep: the choices already made for other trains
@@ -179,4 +216,5 @@ class MCTSPlanner:
         for node, a in path:
             node.visits[a] += 1
             node.value_sum[a] += value
+        self._bounds = [min(self._bounds[0], value), max(self._bounds[1], value)]
         return sim.elapsed_steps - start
