@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines tables maze
+.PHONY: run test setup clean bench baselines tables maze mcts
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,9 @@ baselines: $(STAMP)
 # results/comparison.md and results/comparison.png, and the validation curves of the trained agents
 # in results/training_curves.{png,md}.
 LEARNED := results/routing_level1/best_model.zip
+REFINED := guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip
+RECIPE := results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip
+MCTS_ONLINE := "mcts(2,10,0.9):maze" "mcts(4,10,0.9):maze"
 DISPATCHER := results/hierarchical_level1/best_model.zip
 tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines --no-progress
@@ -65,11 +68,23 @@ tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+$(MAZE)_paper_layout/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
 	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MAZE)/routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
 	  --workers 2 --out results/mapf_layouts --no-progress
+	# The MCTS issue (make mcts): the refined agent and the paper's recipe on 5 levels x 50 seeds; MCTS online at two
+	# budgets, 50 seeds at levels 0-2 and, for its cost, 3 at levels 3-4.
+	$(PY) scripts/evaluate.py --controller $(REFINED) $(RECIPE) --levels 0-4 --seeds 50 --workers 2 --out results/mcts_agents --no-progress
+	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 0-2 --seeds 50 --workers 2 --out results/mcts_online --no-progress
+	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 3 --workers 2 --out results/mcts_online_L34 --no-progress
+	$(PY) scripts/compare.py --records results/maze_agent.csv results/pp_decisions.csv results/baselines.csv results/mcts_agents.csv \
+	  results/mcts_online.csv results/mcts_online_L34.csv --controllers pp_decisions conflict_aware maze $(REFINED) $(RECIPE) $(MCTS_ONLINE) \
+	  --label "pp_decisions=pp through decisions (the expert)" --label "conflict_aware=conflict-aware + greedy" \
+	  --label "maze=imitation only (maze)" --label "$(REFINED)=imitation + MCTS/BC refinement" \
+	  --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "mcts(2,10,0.9):maze=MCTS online, 2 simulations x depth 10" \
+	  --label "mcts(4,10,0.9):maze=MCTS online, 4 simulations x depth 10" --out results/mcts
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
-	  results/maze_agent.csv \
-	  --controllers greedy conflict_aware dla pp pp_decisions maze greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	  results/maze_agent.csv results/mcts_agents.csv \
+	  --controllers greedy conflict_aware dla pp pp_decisions maze $(REFINED) $(RECIPE) greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
-	  --label "pp_decisions=pp through decisions" --label "maze=Maze-Flatland agent (imitation)" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
+	  --label "pp_decisions=pp through decisions" --label "maze=Maze-Flatland agent (imitation)" \
+	  --label "$(REFINED)=maze + MCTS/BC refinement" --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
 	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
 	  --label "results/tree_lstm_level1/best_model.zip=TreeLSTM" --out results/comparison
@@ -88,6 +103,12 @@ maze: $(STAMP)
 	$(PY) scripts/train_bc.py --view dispatch --driver routing=$(MAZE)/routing.zip --log-root logs/maze --export $(MAZE) --no-progress
 	$(PY) scripts/train_bc.py --view joint --init dispatch=$(MAZE)/dispatch.zip --init routing=$(MAZE)/routing.zip \
 	  --log-root logs/maze --export $(MAZE) --no-progress
+
+# The MCTS issue's agents (sized for 2 cores): MCTS/BC refinement of the maze agent (the best iteration it trained,
+# exported even where the shipped models validate better, to measure it), and the paper's recipe, stage by stage.
+mcts: $(STAMP)
+	$(PY) scripts/train_bc.py --view maze_mcts --log-root logs/mcts --export results/maze_mcts --export-trained --no-progress
+	$(PY) scripts/train_bc.py --recipe paper --log-root logs/mcts --export results/paper_recipe --no-progress
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -16,7 +16,8 @@ On one level-4 instance (80 trains):
 7. behavioural cloning: training samples per second of the routing MLP (256, 256) on four level-2 episodes,
    one torch thread (absolute, for orientation).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
-   inference, snapshot/restore and reward included) against a raw step. Target: <= 1.5x.
+   inference, snapshot/restore and reward included) against a raw step. Target: <= 1.5x. And one level-2
+   episode of MCTS online (``mcts(4,10,0.9):maze``): decisions searched and skipped as confident, wall time.
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -255,6 +256,18 @@ def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, 
     return searched * simulations / total, total / max(steps, 1), steps
 
 
+def bench_mcts_online(level: int, seed: int, decision_set: str, spec: str = "mcts(4,10,0.9):maze") -> tuple[int, int, float, float]:
+    """(decisions searched, decisions with a choice skipped as confident, seconds, success rate) of one episode of
+    the MCTS controller ``spec`` (validation seed ``seed``)."""
+    from sb3_flatland.evaluation import make_simulator, run_episode
+
+    controller = make_controller(spec)
+    sim = make_simulator(controller, level, seed, decision_set=decision_set)
+    t0 = time.perf_counter()
+    m = run_episode(controller, sim)
+    return controller.searches, controller.skipped, time.perf_counter() - t0, m.n_arrived / m.n_trains
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -301,6 +314,9 @@ def main() -> int:
     print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
           f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
     print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 1.5)")
+    searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
+    print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
+          f"skipped as confident, {wall:.1f} s, success {success:.2f}")
     rate, n, threads = bench_bc(range(args.seed, args.seed + 4), ds)
     # The thread count matters: torch's pool of 2 threads on 2 busy cores runs many times slower than 1 thread.
     print(f"behavioural cloning, routing MLP (256, 256): {rate:.0f} samples/s ({n} samples x 3 epochs, 4 level-2 episodes, "

@@ -56,6 +56,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--log-root", default=str(ROOT / "logs"), help="root of the run folders (default logs/): runs go to ROOT/bc/VIEW_N")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run folder with its own config")
     p.add_argument("--export", metavar="DIR", help="at the end, copy the best models, config, command and curve to DIR")
+    p.add_argument("--export-trained", action="store_true",
+                   help="with --export: the best iteration trained in this run, even where the starting models (--init) "
+                   "validated better (to measure what the run made of them)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -70,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.training.sb3 import next_run_dir
 
     prog = parser.prog
+    if args.export_trained and not args.export:
+        fail(prog, "--export-trained needs --export DIR")
     saved = None
     if args.resume:
         run_dir = Path(args.resume)
@@ -135,8 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         f.write(f"{len(rows)} iterations, {time.perf_counter() - start:.1f} s this session, workers={args.workers}\n")
     print((run_dir / "curve.md").read_text())
     if args.export:
-        export(run_dir, Path(args.export), cfg.learn, view)
-        print(f"exported the best models of {run_dir} to {args.export}")
+        k = export(run_dir, Path(args.export), cfg.learn, view, trained=args.export_trained)
+        print(f"exported the models of iteration {k} of {run_dir} to {args.export}")
     return 0
 
 
@@ -217,16 +222,29 @@ def _check_init(path: str, layer: str, decision_set: str) -> None:
     check_checkpoint_decision_set(path, decision_set)
 
 
-def export(run_dir: Path, out: Path, layers, view: str) -> None:
+def export(run_dir: Path, out: Path, layers, view: str, trained: bool = False) -> int:
     """Copy the best models of ``run_dir`` into ``out`` as ``LAYER.zip``, and its provenance as ``VIEW_config.yml``,
-    ``VIEW_command.txt``, ``VIEW_curve.md`` ... (one set per stage: a later stage does not overwrite an earlier one's)."""
+    ``VIEW_command.txt``, ``VIEW_curve.md`` ... (one set per stage: a later stage does not overwrite an earlier one's).
+
+    :param trained: copy the best iteration trained in the run (by validation success), not the starting models
+        even where they validated better.
+    :return: the iteration copied (-1: the starting models).
+    """
+    from sb3_flatland.training.dagger import read_curve
+
     out.mkdir(parents=True, exist_ok=True)
+    rows = [r for r in read_curve(run_dir) if not trained or int(r["iteration"]) >= 0]
+    k = int(max(rows, key=lambda r: (float(r["val_success"]), int(r["iteration"])))["iteration"])
     for layer in layers:
-        shutil.copyfile(run_dir / f"{layer}.zip", out / f"{layer}.zip")
+        src = run_dir / f"iter_{k}" / f"{layer}.zip" if trained else run_dir / f"{layer}.zip"
+        shutil.copyfile(src, out / f"{layer}.zip")
+    (out / f"{view}_exported_iteration.txt").write_text(
+        f"{k}\n" + ("(--export-trained: the best iteration trained in the run)\n" if trained else ""))
     for name in ("config.yml", "command.txt", "curve.md", "curve.csv", "curve.png", "best_iteration.txt", "training_time.txt"):
         if (run_dir / name).exists():
             shutil.copyfile(run_dir / name, out / f"{view}_{name}")
     (out / f"{view}_run_folder.txt").write_text(f"{run_dir}\n")
+    return k
 
 
 if __name__ == "__main__":

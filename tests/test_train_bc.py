@@ -136,6 +136,13 @@ def test_a_run_from_trained_models_validates_them_first(tmp_path, toy_conf):
     best = int((run_dir / "best_iteration.txt").read_text().split()[0])
     chosen = start if best < 0 else run_dir / "iter_0" / "routing.zip"
     assert (run_dir / "routing.zip").read_bytes() == chosen.read_bytes()
+    # --export-trained ships what the run trained, whatever the starting models validated.
+    res = run("--resume", str(run_dir), "--export", str(tmp_path / "trained"), "--export-trained")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert (tmp_path / "trained" / "routing.zip").read_bytes() == (run_dir / "iter_0" / "routing.zip").read_bytes()
+    assert (tmp_path / "trained" / "routing_exported_iteration.txt").read_text().startswith("0\n")
+    res = run("--resume", str(run_dir), "--export-trained")
+    assert res.returncode == 2 and "needs --export" in res.stderr
 
 
 def test_dagger_agreement_counts_the_students_own_answers(tmp_path):
