@@ -9,17 +9,17 @@ learned, is scored by the same :meth:`Simulator.metrics`.
 from __future__ import annotations
 
 import csv
-import multiprocessing as mp
 import os
 import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Sequence, Union
+from typing import Callable, Iterable, Iterator, Optional, Sequence, Union
 
 from sb3_flatland.controllers import Controller, FlatlandController, make_controller
 from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
+from sb3_flatland.parallel import check_backend, init_worker, run_tasks
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.sim.metrics import EpisodeMetrics
@@ -165,19 +165,26 @@ def evaluate(
     workers: int = 1,
     progress: bool = True,
     decision_set: str = DEFAULT_DECISION_SET,
+    backend: str = "local",
+    address: Optional[str] = None,
 ) -> list[dict]:
     """Evaluate every controller on every (level, seed) and append records to ``out_csv``.
 
-    Triples already in ``out_csv`` are skipped (resume). With ``workers > 1`` episodes run in
-    separate processes; controllers must then be given by name or by a picklable factory.
+    Triples already in ``out_csv`` are skipped (resume). With ``workers > 1`` or the ``ray`` backend episodes
+    run in separate processes; controllers must then be given by name or by a picklable factory.
 
     :param decision_set: the simulator's decision set (a name of
         :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS`); records of another than the default carry it in
         their controller name (``NAME@SET``).
+    :param backend: where the episodes run (:data:`~sb3_flatland.parallel.BACKENDS`): ``local`` processes or
+        ``ray``; the records are the same, only the order of the rows differs.
+    :param address: ``ray``: the cluster's ``HOST:PORT`` (None: a local Ray instance of ``workers`` CPUs).
     :return: all rows of ``out_csv`` after the run.
     :raises UnknownNameError: for an unknown controller or decision set.
+    :raises BackendError: for an unknown backend, Ray not installed or a cluster that cannot be reached.
     """
     check_decision_set(decision_set)
+    check_backend(backend, address)
     out_csv = Path(out_csv)
     seeds = [check_seed(s) for s in seeds]
     lvls = [get_level(lv) for lv in levels]
@@ -199,40 +206,21 @@ def evaluate(
             header = next(csv.reader(f), [])
         if header != RECORD_FIELDS:
             raise ResultsFileError(f"{out_csv} has other columns than this version writes; choose another output path")
+    # Longest episodes (big levels) first keeps the workers busy until the end. Started before the file is
+    # touched: a missing Ray or an unreachable cluster fails here.
+    results = run_tasks(_evaluate_task, tasks, workers, backend=backend, address=address, initializer=init_worker,
+                        order=lambda t: -t[1].n_trains)
     rev = git_revision()
     with out_csv.open("a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=RECORD_FIELDS)
         if new_file:
             writer.writeheader()
             f.flush()
-        for record in _progress(_run_tasks(tasks, workers), total=len(tasks), enabled=progress, skipped=len(done)):
+        for record in _progress(results, total=len(tasks), enabled=progress, skipped=len(done)):
             writer.writerow(record.row(rev))
             f.flush()
             os.fsync(f.fileno())
     return read_records(out_csv)
-
-
-def _run_tasks(tasks: list[tuple], workers: int) -> Iterator[EpisodeRecord]:
-    if workers <= 1 or len(tasks) <= 1:
-        for t in tasks:
-            yield _evaluate_task(t)
-        return
-    # Longest episodes (big levels) first keeps the workers busy until the end.
-    tasks = sorted(tasks, key=lambda t: -t[1].n_trains)
-    # Spawned, not forked: a fork of a process whose torch thread pool is running can hang.
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(processes=workers, initializer=_init_worker) as pool:
-        yield from pool.imap_unordered(_evaluate_task, tasks)
-
-
-def _init_worker() -> None:
-    warnings.simplefilter("ignore")
-    try:
-        import torch
-
-        torch.set_num_threads(1)  # one process per core already
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
 
 
 def _progress(it: Iterator[EpisodeRecord], total: int, enabled: bool, skipped: int) -> Iterator[EpisodeRecord]:

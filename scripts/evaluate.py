@@ -7,6 +7,7 @@ Example::
 
 Writes ``OUT.csv`` (one row per episode, appended as each finishes; a rerun skips finished
 episodes), ``OUT.md`` (summary table with the command and git revision) and ``OUT.png``.
+``--backend ray [--address HEAD:6379]`` runs the episodes on a Ray cluster instead of local processes.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from sb3_flatland.cli import (  # noqa: E402
     ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, interrupt_on_termination,
     level_option, non_negative_int, positive_int,
 )
+from sb3_flatland.parallel import BACKENDS  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,12 +38,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="number of seeds per level (default 50)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
-    parser.add_argument("--workers", type=positive_int, default=1, help="parallel worker processes (default 1)")
+    parser.add_argument("--workers", type=positive_int, default=1,
+                        help="parallel worker processes (default 1); with --backend ray and no --address, the CPUs of "
+                        "the local Ray instance")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="where the episodes run: local processes (default) or ray (needs pip install -e '.[ray]')")
+    parser.add_argument("--address", metavar="HOST:PORT",
+                        help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
     add_decision_set_option(parser, "; records of another set are named CONTROLLER@SET")
     parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    if args.address is not None and args.backend != "ray":
+        fail(parser.prog, "--address needs --backend ray")
 
     from sb3_flatland.controllers import make_controller
     from sb3_flatland.errors import Sb3FlatlandError
@@ -63,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
         rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
-                        decision_set=args.decision_set)
+                        decision_set=args.decision_set, backend=args.backend, address=args.address)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:

@@ -33,6 +33,7 @@ import yaml  # noqa: E402
 from sb3_flatland.cli import (  # noqa: E402
     ArgumentParser, command_line, fail, interrupt_on_termination, key_value_pairs, positive_int,
 )
+from sb3_flatland.parallel import BACKENDS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -49,7 +50,14 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--init", action="append", default=[], metavar="LAYER=MODEL", help="starting model of a learned layer (repeatable)")
     p.add_argument("--iterations", type=positive_int, help="DAgger iterations (overrides the config; extends a resumed run)")
     p.add_argument("--episodes-per-level", type=positive_int, help="episodes per training level and iteration (overrides the config)")
-    p.add_argument("--workers", type=positive_int, default=2, help="processes for collection and validation (default 2)")
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="processes for collection and validation (default 2); with --backend ray and no --address, the "
+                   "CPUs of the local Ray instance")
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="where collection and validation episodes run: local processes (default) or ray (needs "
+                   "pip install -e '.[ray]'); cloning runs in this process either way")
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
     p.add_argument("--torch-threads", type=positive_int, default=1,
                    help="torch threads of the cloning (default 1: small networks gain little from more, and they "
                    "slow down badly when the cores are busy)")
@@ -75,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     prog = parser.prog
     if args.export_trained and not args.export:
         fail(prog, "--export-trained needs --export DIR")
+    if args.address is not None and args.backend != "ray":
+        fail(prog, "--address needs --backend ray")
     saved = None
     if args.resume:
         run_dir = Path(args.resume)
@@ -115,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                 _check_init(cfg.init[layer], layer, cfg.decision_set)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
+    connect_backend(prog, args)
 
     if run_dir is None:
         run_dir = next_run_dir(Path(args.log_root), "bc", view)
@@ -130,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
 
     start = time.perf_counter()
     try:
-        rows = run_dagger(run_dir, cfg, workers=args.workers, progress=not args.no_progress)
+        rows = run_dagger(run_dir, cfg, workers=args.workers, progress=not args.no_progress, backend=args.backend,
+                          address=args.address)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     except KeyboardInterrupt:
@@ -143,6 +155,20 @@ def main(argv: list[str] | None = None) -> int:
         k = export(run_dir, Path(args.export), cfg.learn, view, trained=args.export_trained)
         print(f"exported the models of iteration {k} of {run_dir} to {args.export}")
     return 0
+
+
+def connect_backend(prog: str, args) -> None:
+    """With ``--backend ray``: connect to the cluster (or start the local instance) now, so that a missing Ray or an
+    unreachable ``--address`` is one line and exit 2 before any run folder is made."""
+    if args.backend != "ray":
+        return
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.parallel import connect_ray
+
+    try:
+        connect_ray(args.address, args.workers)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
 
 
 def read_conf(prog: str, conf: str) -> dict:
@@ -178,6 +204,7 @@ def run_recipe_command(args, prog: str, argv_used: list[str], saved: dict | None
         stages = recipe_stages(data, name)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
+    connect_backend(prog, args)
     run_dir = Path(args.resume) if saved is not None else next_run_dir(Path(args.log_root), "bc", name)
     (run_dir / "config.yml").write_text(yaml.safe_dump({"recipe": name, "stages": [list(s) for s in stages]}, sort_keys=False))
     with (run_dir / "command.txt").open("a") as f:
@@ -188,7 +215,8 @@ def run_recipe_command(args, prog: str, argv_used: list[str], saved: dict | None
     torch.set_num_threads(args.torch_threads)
     start = time.perf_counter()
     try:
-        run_recipe(run_dir, stages, workers=args.workers, progress=not args.no_progress)
+        run_recipe(run_dir, stages, workers=args.workers, progress=not args.no_progress, backend=args.backend,
+                   address=args.address)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     except KeyboardInterrupt:

@@ -239,8 +239,8 @@ def test_policy_controller_batches_one_forward_pass_per_timestep(tmp_path):
     hc.reset(sim)
     while not sim.done:
         pending = sim.pending
-        routing = [d for d in pending if d.kind == DecisionKind.ROUTING]
-        n_routing_steps += bool(routing)
+        routing = [d for d in pending if d.kind == DecisionKind.ROUTING and d.mask.sum() > 1]
+        n_routing_steps += bool(routing)  # a decision without a choice needs no forward pass
         if routing:  # the one batched pass answers as SB3's own deterministic predict would
             obs = router._builder.batch(routing)
             masks = np.stack([d.mask for d in routing])

@@ -73,14 +73,19 @@ def test_the_paper_loop_runs_end_to_end_at_toy_size_and_resumes(tmp_path):
     assert (tmp_path / "out" / "dispatch.zip").read_bytes() == (run_dir / "mads_mcts" / "dispatch.zip").read_bytes()
     for name in ("toy_curve.md", "toy_curve.png", "toy_command.txt", "mapf_a_curve.md", "mads_mcts_curve.md"):
         assert (tmp_path / "out" / name).exists(), name
-    # Resume of a finished recipe: nothing is redone.
+    # Resume after the last stage was lost mid-way (its iteration's clone and curve row gone): the finished stages
+    # are kept as they are, the lost work is redone from the shards already collected.
     shard = next((run_dir / "mapf_a" / "iter_0" / "data").glob("*.npz"))
-    mtime = shard.stat().st_mtime_ns
+    last = next((run_dir / "mads_mcts" / "iter_0" / "data").glob("*.npz"))
+    mtimes = shard.stat().st_mtime_ns, last.stat().st_mtime_ns
+    (run_dir / "mads_mcts" / "curve.csv").unlink()
+    (run_dir / "mads_mcts" / "iter_0" / "dispatch.zip").unlink()
     res = run("--resume", str(run_dir))
     assert res.returncode == 0, res.stderr[-3000:]
     with (run_dir / "curve.csv").open() as f:
         assert [r["stage"] for r in csv.DictReader(f)] == stages
-    assert shard.stat().st_mtime_ns == mtime
+    assert (shard.stat().st_mtime_ns, last.stat().st_mtime_ns) == mtimes
+    assert (run_dir / "mads_mcts" / "iter_0" / "dispatch.zip").exists()
 
 
 def test_recipe_errors_are_one_line_and_exit_2(tmp_path):

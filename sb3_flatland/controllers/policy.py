@@ -168,7 +168,13 @@ class PolicyController(Controller):
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
         masks = self.masks(sim, decisions)
-        actions = self.predict(self._builder.batch(decisions), masks).tolist()
+        # A decision with one allowed action needs no observation and no forward pass (e.g. a waiting train the
+        # dispatch guard holds back): the answer is the same, and building observations is most of the cost.
+        free = np.flatnonzero(masks.sum(axis=1) > 1)
+        actions = masks.argmax(axis=1)
+        if free.size:
+            actions[free] = self.predict(self._builder.batch([decisions[i] for i in free]), masks[free])
+        actions = actions.tolist()
         if self.view != "monolithic":
             return {d.handle: int(a) for d, a in zip(decisions, actions)}
         from sb3_flatland.sim.monolithic_actions import to_decision_action

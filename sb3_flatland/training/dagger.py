@@ -220,8 +220,13 @@ def read_curve(run_dir: Path) -> list[dict]:
 
 
 def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progress: bool = True,
-               log: Callable[[str], None] = print) -> list[dict]:
-    """Run (or resume) every iteration of ``cfg`` in ``run_dir``; return the curve rows."""
+               log: Callable[[str], None] = print, backend: str = "local", address: Optional[str] = None) -> list[dict]:
+    """Run (or resume) every iteration of ``cfg`` in ``run_dir``; return the curve rows.
+
+    :param backend: where collection and validation episodes run (:data:`~sb3_flatland.parallel.BACKENDS`);
+        cloning runs in this process either way.
+    :param address: ``ray``: the cluster's ``HOST:PORT`` (None: a local Ray instance of ``workers`` CPUs).
+    """
     run_dir = Path(run_dir)
     rows = read_curve(run_dir)
     levels = sorted({lv for lv in cfg.validation["levels"]}, key=str)
@@ -232,7 +237,8 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         # the starting point is never kept as the best.
         log("validating the starting models")
         t0 = time.perf_counter()
-        val = validate(cfg, {layer: cfg.init[layer] for layer in cfg.learn}, run_dir / "init_validation.csv", workers, progress)
+        val = validate(cfg, {layer: cfg.init[layer] for layer in cfg.learn}, run_dir / "init_validation.csv", workers, progress,
+                       backend=backend, address=address)
         start_row = {"iteration": -1, "beta": "", "episodes": 0, "decisions_new": 0, "decisions_total": 0, "bc_epochs": 0,
                      "collect_s": 0.0, "bc_s": 0.0, "validate_s": round(time.perf_counter() - t0, 1),
                      "git_rev": git_revision(), **val}
@@ -252,7 +258,7 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
                               mapf_layout=cfg.mapf_layout, dispatch_guard=bool(cfg.dispatch_guard))
         log(f"iteration {k}: collecting {len(tasks)} episodes (expert share {beta:g}, drivers {dict(drivers)})")
         t0 = time.perf_counter()
-        summary = collect(tasks, it_dir / "data", workers=workers, progress=progress)
+        summary = collect(tasks, it_dir / "data", workers=workers, progress=progress, backend=backend, address=address)
         collect_s = time.perf_counter() - t0
         decisions_new, decisions_total, epochs, bc_s = 0, 0, 0, 0.0
         for layer in cfg.learn:
@@ -276,7 +282,8 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
             epochs += len(result.history)
             bc_s += result.wall_time_s
         t0 = time.perf_counter()
-        val = validate(cfg, {layer: it_dir / f"{layer}.zip" for layer in cfg.learn}, it_dir / "validation.csv", workers, progress)
+        val = validate(cfg, {layer: it_dir / f"{layer}.zip" for layer in cfg.learn}, it_dir / "validation.csv", workers, progress,
+                       backend=backend, address=address)
         row = {"iteration": k, "beta": beta, "episodes": len(tasks), "decisions_new": decisions_new,
                "decisions_total": decisions_total, "bc_epochs": epochs, "collect_s": round(collect_s, 1), "bc_s": round(bc_s, 1),
                "validate_s": round(time.perf_counter() - t0, 1), "git_rev": git_revision(), **val}
@@ -321,15 +328,19 @@ def _model_to_train(cfg: DaggerConfig, layer: str, start: Optional[str]):
     return model
 
 
-def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, progress: bool = True) -> dict:
+def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, progress: bool = True,
+             backend: str = "local", address: Optional[str] = None) -> dict:
     """Mean success and deadlock rates of the students (with the configured drivers) on the validation seeds,
-    overall and per level (``val_success_L{level}``)."""
+    overall and per level (``val_success_L{level}``).
+
+    :param backend, address: where the episodes run (see :func:`~sb3_flatland.evaluation.evaluate`).
+    """
     from sb3_flatland.evaluation import evaluate
 
     spec = controller_spec(cfg, models)
     seeds = validation_seeds(cfg.validation["seeds"])
     rows = evaluate([spec], cfg.validation["levels"], seeds, out_csv, workers=workers, progress=progress,
-                    decision_set=cfg.decision_set)
+                    decision_set=cfg.decision_set, backend=backend, address=address)
     out = {"val_success": float(np.mean([r["success_rate"] for r in rows])),
            "val_deadlock": float(np.mean([r["deadlock_rate"] for r in rows]))}
     for lv in cfg.validation["levels"]:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Optional
 
 from sb3_flatland.training.dagger import DaggerConfig, DaggerConfigError, run_dagger
 
@@ -75,8 +75,12 @@ def resolve_stage_refs(section: dict, run_dir: Path) -> dict:
 
 
 def run_recipe(run_dir: Path | str, stages: list[tuple[str, dict]], workers: int = 1, progress: bool = True,
-               log: Callable[[str], None] = print) -> list[dict]:
-    """Run (or resume) every stage in order in ``run_dir``; return all curve rows, each with its ``stage``."""
+               log: Callable[[str], None] = print, backend: str = "local", address: Optional[str] = None) -> list[dict]:
+    """Run (or resume) every stage in order in ``run_dir``; return all curve rows, each with its ``stage``.
+
+    :param backend, address: where the stages' collection and validation episodes run (see
+        :func:`~sb3_flatland.training.dagger.run_dagger`).
+    """
     run_dir = Path(run_dir)
     rows: list[dict] = []
     for name, section in stages:
@@ -84,7 +88,8 @@ def run_recipe(run_dir: Path | str, stages: list[tuple[str, dict]], workers: int
         stage_dir.mkdir(parents=True, exist_ok=True)
         cfg = DaggerConfig.from_section(resolve_stage_refs(section, run_dir), name)
         log(f"stage {name}: {', '.join(cfg.learn)} by {cfg.expert}")
-        stage_rows = run_dagger(stage_dir, cfg, workers=workers, progress=progress, log=lambda m, n=name: log(f"[{n}] {m}"))
+        stage_rows = run_dagger(stage_dir, cfg, workers=workers, progress=progress, log=lambda m, n=name: log(f"[{n}] {m}"),
+                                backend=backend, address=address)
         rows += [{"stage": name, **r} for r in stage_rows]
         _write_curve(run_dir, rows)
     return rows

@@ -31,7 +31,6 @@ trains leave its plan).
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
 import warnings
@@ -46,6 +45,7 @@ import numpy as np
 from sb3_flatland.controllers.base import Controller
 from sb3_flatland.errors import Sb3FlatlandError, UnknownNameError
 from sb3_flatland.levels import Level, LevelLike, get_level, make_env
+from sb3_flatland.parallel import check_backend, init_worker, run_tasks
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
@@ -421,12 +421,19 @@ def load_dataset(
 
 def collect(
     tasks: Sequence[EpisodeTask], out_dir: Path | str, workers: int = 1, progress: bool = True,
+    backend: str = "local", address: Optional[str] = None,
 ) -> dict:
     """Collect ``tasks`` into ``out_dir`` (one shard per episode); shards already there are kept and skipped.
 
+    :param workers: parallel episodes (``local``: processes; ``ray``: the CPUs of a local Ray instance).
+    :param backend: where the episodes run (:data:`~sb3_flatland.parallel.BACKENDS`): ``local`` processes or
+        ``ray``; the shards are the same either way (but for their wall time).
+    :param address: ``ray``: the cluster's ``HOST:PORT`` (None: a local Ray instance of ``workers`` CPUs).
     :return: ``{"episodes", "skipped", "decisions": {layer: n}, "wall_time_s"}`` of this call.
     :raises UnknownNameError, ValueError, PartnerModelError: for a bad task, before any episode runs.
+    :raises BackendError: for an unknown backend, Ray not installed or a cluster that cannot be reached.
     """
+    check_backend(backend, address)
     out_dir = Path(out_dir)
     built = set()
     for t in tasks:
@@ -437,7 +444,10 @@ def collect(
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     counts: dict[str, int] = {}
-    for task, arrays, meta in _progress(_run(todo, workers), len(todo), progress, len(tasks) - len(todo)):
+    # Long episodes first keep the workers busy until the end.
+    results = run_tasks(_collect_task, todo, workers, backend=backend, address=address, initializer=init_worker,
+                        order=lambda t: -t.level.n_trains)
+    for task, arrays, meta in _progress(results, len(todo), progress, len(tasks) - len(todo)):
         write_shard(out_dir / task.shard_name, arrays, meta)
         for layer in task.record:
             counts[layer] = counts.get(layer, 0) + int(arrays[f"{layer}__mask"].shape[0])
@@ -448,18 +458,6 @@ def collect(
 def _collect_task(task: EpisodeTask):
     arrays, meta = collect_episode(task)
     return task, arrays, meta
-
-
-def _run(tasks: list[EpisodeTask], workers: int) -> Iterator:
-    if workers <= 1 or len(tasks) <= 1:
-        for t in tasks:
-            yield _collect_task(t)
-        return
-    from sb3_flatland.evaluation import _init_worker
-
-    tasks = sorted(tasks, key=lambda t: -t.level.n_trains)  # long episodes first keep the workers busy
-    with mp.get_context("spawn").Pool(processes=workers, initializer=_init_worker) as pool:
-        yield from pool.imap_unordered(_collect_task, tasks)
 
 
 def _progress(it: Iterator, total: int, enabled: bool, skipped: int) -> Iterator:

@@ -1,0 +1,187 @@
+"""What a trial does and how it is scored.
+
+- :class:`BCObjective` (``mads``, ``mapf``): clone a fresh network of the trial's activation and width on a fixed
+  dataset of ``pp_decisions`` trajectories (collected once, reused by every trial), then score it by its success
+  rate on validation seeds (900+, never the test seeds 0-49). The BC validation loss and accuracy are kept as
+  trial attributes (``val_loss``, ``val_accuracy``).
+- :class:`PPOObjective` (``*-ppo``): train MaskablePPO with the trial's hyper-parameters on one view, evaluating
+  the policy on validation seeds every ``eval_every`` decisions; each evaluation is reported to Optuna, so a
+  median pruner stops trials that trail the others.
+
+A trial whose loss or parameters become NaN or infinite is pruned (``optuna.TrialPruned``), not crashed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from sb3_flatland.tuning.spaces import TARGET_VIEW, bc_network, ppo_kwargs, suggest
+
+#: Who drives the layer a target does not train, while collecting its dataset and while scoring a trial.
+PARTNER = {"dispatch": "results/maze/routing.zip", "routing": "pp_decisions"}
+
+
+def finite_parameters(model: Any) -> bool:
+    """Whether every parameter of ``model.policy`` is finite."""
+    import torch
+
+    return all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())
+
+
+def _diverged(trial: Any, message: str):
+    """The exception that prunes a diverged trial, its reason kept as the trial attribute ``pruned``."""
+    import optuna
+
+    trial.set_user_attr("pruned", f"diverged: {message}")
+    return optuna.TrialPruned(f"diverged: {message}")
+
+
+def validation_success(spec: str, level, seeds, decision_set: str) -> float:
+    """Mean success rate of the controller ``spec`` over ``seeds`` of ``level`` (in this process)."""
+    from sb3_flatland.evaluation import evaluate_episode
+
+    return float(np.mean([evaluate_episode(spec, level, s, decision_set).metrics.success_rate for s in seeds]))
+
+
+@dataclass
+class BCObjective:
+    """Score an activation x width trial of ``target`` (``mads`` or ``mapf``) by cloning (see the module docstring).
+
+    :param dataset_dir: folder of the fixed dataset's shards (collected by :meth:`prepare` if empty).
+    :param level: level of the dataset and of the validation episodes.
+    :param episodes: episodes of the dataset; ``val_seeds``: number of validation seeds (900, 901, ...).
+    :param bc: settings of the cloning (:class:`~sb3_flatland.training.bc.BCConfig` fields).
+    :param trial_dir: where each trial's model is saved (``trial_N/LAYER.zip``).
+    """
+
+    target: str
+    dataset_dir: Path
+    trial_dir: Path
+    level: Any = 1
+    episodes: int = 6
+    val_seeds: int = 6
+    decision_set: str = "signals"
+    bc: dict = field(default_factory=lambda: {"epochs": 15, "batch_size": 256, "learning_rate": 1e-3, "patience": 3})
+    workers: int = 1
+
+    @property
+    def layer(self) -> str:
+        return TARGET_VIEW[self.target]
+
+    def prepare(self, progress: bool = True) -> None:
+        """Collect the fixed dataset once (resumable; shards already there are kept)."""
+        from sb3_flatland.training.trajectories import EXPERT, collect, episode_tasks
+
+        other = "routing" if self.layer == "dispatch" else "dispatch"
+        drivers = ((other, PARTNER[self.layer] if self.layer == "dispatch" else EXPERT), (self.layer, EXPERT))
+        tasks = episode_tasks([self.level], range(20_000, 20_000 + self.episodes), expert="pp_decisions",
+                              record=(self.layer,), drivers=tuple(sorted(drivers)), beta=1.0, decision_set=self.decision_set)
+        collect(tasks, self.dataset_dir, workers=self.workers, progress=progress)
+
+    def __call__(self, trial: Any) -> float:
+        from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
+        from sb3_flatland.training.dagger import validation_seeds
+        from sb3_flatland.training.trajectories import load_dataset
+
+        params = suggest(trial, self.target)
+        net = bc_network(self.target, params["activation"], int(params["width"]))
+        model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.decision_set, seed=trial.number)
+        data = load_dataset([self.dataset_dir], self.layer, decision_set=self.decision_set)
+        try:
+            result = behaviour_clone(model, data, BCConfig.from_dict({**self.bc, "seed": 0}), progress=False)
+        except ValueError as exc:  # torch's distributions refuse NaN logits
+            raise _diverged(trial, str(exc).splitlines()[0]) from None
+        losses = [h["train_loss"] for h in result.history] + ([h["val_loss"] for h in result.history] if result.n_val else [])
+        if not all(math.isfinite(x) for x in losses) or not finite_parameters(model):
+            raise _diverged(trial, "a NaN or infinite loss or parameter")
+        best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
+        trial.set_user_attr("val_loss", float(best["val_loss"]) if result.n_val else float("nan"))
+        trial.set_user_attr("val_accuracy", float(best["val_accuracy"]))
+        trial.set_user_attr("bc_epochs", len(result.history))
+        path = save_model(model, Path(self.trial_dir) / f"trial_{trial.number}" / f"{self.layer}.zip")
+        spec = f"{PARTNER['routing']}+{path}" if self.layer == "routing" else f"{path}+{PARTNER['dispatch']}"
+        return validation_success(spec, self.level, validation_seeds(self.val_seeds), self.decision_set)
+
+
+@dataclass
+class PPOObjective:
+    """Train MaskablePPO on ``view`` with a trial's hyper-parameters; report validation success every
+    ``eval_every`` decisions (pruned by the study's pruner), return the last evaluation.
+
+    :param n_timesteps: decisions of training per trial.
+    :param partner: the other layer's controller (routing / dispatch views), e.g. ``greedy``.
+    """
+
+    view: str
+    trial_dir: Path
+    level: Any = 1
+    n_timesteps: int = 20_000
+    eval_every: int = 5_000
+    val_seeds: int = 6
+    partner: Optional[str] = "greedy"
+    decision_set: str = "signals"
+    seed: int = 0
+
+    def __call__(self, trial: Any) -> float:
+        import optuna
+        from sb3_contrib import MaskablePPO
+
+        from sb3_flatland.controllers.base import HierarchicalController
+        from sb3_flatland.controllers.policy import PolicyController, resolve_partner
+        from sb3_flatland.envs import VIEW_CLASSES
+        from sb3_flatland.sim.decisions import DecisionKind
+        from sb3_flatland.training.dagger import validation_seeds
+        from sb3_flatland.training.sb3 import tag_decision_set
+
+        params = suggest(trial, f"{self.view}-ppo")
+        env_kwargs = {"level": self.level, "decision_set": self.decision_set}
+        if self.view != "monolithic":
+            env_kwargs["partner"] = self.partner
+        env = VIEW_CLASSES[self.view](**env_kwargs)
+        policy = "MultiInputPolicy" if self.view == "dispatch" else "MlpPolicy"
+        model = MaskablePPO(policy, env, seed=self.seed, verbose=0, device="cpu", **ppo_kwargs(params))
+        tag_decision_set(model, self.decision_set)
+        seeds = validation_seeds(self.val_seeds)
+        success = 0.0
+        trained = 0
+        while trained < self.n_timesteps:
+            chunk = min(self.eval_every, self.n_timesteps - trained)
+            try:
+                model.learn(total_timesteps=chunk, reset_num_timesteps=trained == 0)
+            except ValueError as exc:  # NaN logits refused by torch's distributions
+                raise _diverged(trial, str(exc).splitlines()[0]) from None
+            trained += chunk
+            if not finite_parameters(model):
+                raise _diverged(trial, f"NaN or infinite parameters after {trained} decisions")
+            learned = PolicyController(model, name=f"trial_{trial.number}")
+            if self.view == "routing":
+                controller = HierarchicalController(resolve_partner(self.partner, DecisionKind.DISPATCH), learned)
+            elif self.view == "dispatch":
+                controller = HierarchicalController(learned, resolve_partner(self.partner, DecisionKind.ROUTING))
+            else:
+                controller = learned
+            success = validation_success(controller, self.level, seeds, self.decision_set)
+            trial.report(success, trained)
+            if trial.should_prune():
+                trial.set_user_attr("pruned", f"median pruner after {trained} decisions")
+                raise optuna.TrialPruned(f"validation success {success:.3f} after {trained} decisions trails the median")
+        model.save(Path(self.trial_dir) / f"trial_{trial.number}" / "model.zip")
+        return success
+
+
+def objective_for(target: str, trial_dir: str, level: Any = 1, val_seeds: int = 6, decision_set: str = "signals",
+                  dataset_dir: Optional[str] = None, episodes: int = 6, bc: Optional[dict] = None,
+                  n_timesteps: int = 20_000, eval_every: int = 5_000, partner: Optional[str] = "greedy"):
+    """The objective of ``target`` (picklable by name with its options: each worker process builds its own)."""
+    if target in ("mads", "mapf"):
+        kw = {"bc": bc} if bc else {}
+        return BCObjective(target, Path(dataset_dir), Path(trial_dir), level=level, episodes=episodes, val_seeds=val_seeds,
+                           decision_set=decision_set, **kw)
+    view = TARGET_VIEW[target]
+    return PPOObjective(view, Path(trial_dir), level=level, n_timesteps=n_timesteps, eval_every=eval_every,
+                        val_seeds=val_seeds, partner=partner if view != "monolithic" else None, decision_set=decision_set)

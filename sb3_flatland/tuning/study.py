@@ -1,0 +1,238 @@
+"""Optuna studies: storage, samplers, pruners, worker processes, and the study's outputs.
+
+The embedded default storage is Optuna's journal file ``results/optuna/{study}.journal`` (no server; several
+processes on one machine share it through its file lock). Any Optuna RDB URL (``sqlite:///...``,
+``postgresql://user:pass@host/db``) works unchanged, so many machines can work on one study. A study records
+its target and search space (:func:`~sb3_flatland.tuning.spaces.signature`); the same storage and study name
+resume it, with more trials, only under the same signature.
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing as mp
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from sb3_flatland.tuning.spaces import TuneError, check, grid_space, is_bc, signature
+
+SIGNATURE_ATTR = "sb3_flatland_signature"
+
+
+def storage_for(url: Optional[str], study_name: str, root: Path | str = "results/optuna") -> Any:
+    """The Optuna storage of ``url`` (None: the journal file ``root/{study_name}.journal``).
+
+    :raises TuneError: for a storage that cannot be opened or reached (one line).
+    """
+    import optuna
+    from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+    try:
+        if url is None:
+            path = Path(root) / f"{study_name}.journal"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            return JournalStorage(JournalFileBackend(str(path)))
+        return optuna.storages.RDBStorage(url)
+    except Exception as exc:  # SQLAlchemy and the drivers raise many kinds
+        raise TuneError(f"cannot open the storage {url!r}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+
+
+def sampler_for(name: str, target: str, seed: int = 0) -> Any:
+    import optuna
+
+    if name == "grid":
+        return optuna.samplers.GridSampler(grid_space(target), seed=seed)
+    if name == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=4)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def pruner_for(target: str) -> Any:
+    """A median pruner for PPO targets (fed by the intermediate evaluations); none for BC trials (one score each)."""
+    import optuna
+
+    if is_bc(target):
+        return optuna.pruners.NopPruner()
+    return optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0)
+
+
+def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: int = 0) -> Any:
+    """Create the study, or load it if it exists with the same target and search space.
+
+    :raises TuneError: if a study of that name exists with another target, sampler or search space.
+    """
+    import optuna
+
+    check(target, sampler)
+    sig = signature(target, sampler)
+    existing = {s.study_name: s for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
+    if study_name in existing:
+        found = existing[study_name].user_attrs.get(SIGNATURE_ATTR)
+        if found != sig:
+            raise TuneError(f"study {study_name!r} exists with another target or search space ({found}); use another "
+                            f"--study-name or the same --target/--sampler")
+    study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize", load_if_exists=True,
+                                sampler=sampler_for(sampler, target, seed), pruner=pruner_for(target))
+    if study_name not in existing:
+        study.set_user_attr(SIGNATURE_ATTR, sig)
+        study.set_user_attr("target", target)
+    return study
+
+
+def finished(study: Any) -> int:
+    """Trials that ended (complete, pruned or failed)."""
+    import optuna
+
+    return sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
+               for t in study.get_trials(deepcopy=False))
+
+
+def optimize(study: Any, objective: Callable, n_trials: int) -> None:
+    """Run ``n_trials`` trials of ``objective`` in this process (a NaN trial is pruned by the objective itself)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study.optimize(objective, n_trials=n_trials, catch=())
+
+
+def _worker(args: tuple) -> None:
+    study_name, target, sampler, storage_url, root, seed, make_objective, n_trials = args
+    import torch
+
+    torch.set_num_threads(1)  # one process per core
+    study = open_study(study_name, target, sampler, storage_for(storage_url, study_name, root), seed)
+    optimize(study, make_objective(), n_trials)
+
+
+def run_study(study_name: str, target: str, sampler: str, make_objective: Callable[[], Callable], n_trials: int,
+              storage_url: Optional[str] = None, root: Path | str = "results/optuna", n_jobs: int = 1, seed: int = 0,
+              progress: bool = True) -> Any:
+    """Add ``n_trials`` trials to the study, over ``n_jobs`` worker processes sharing its storage; return the study.
+
+    :param make_objective: a picklable (top-level) callable returning the objective; each worker builds its own.
+    """
+    storage = storage_for(storage_url, study_name, root)
+    study = open_study(study_name, target, sampler, storage, seed)
+    start = finished(study)
+    shares = [n_trials // n_jobs + (1 if j < n_trials % n_jobs else 0) for j in range(n_jobs)]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_trials, desc=f"study {study_name}", unit="trial")
+    if n_jobs == 1:
+        if bar is not None:
+            study.optimize(make_objective(), n_trials=n_trials, catch=(), callbacks=[lambda s, t: bar.update(1)])
+        else:
+            optimize(study, make_objective(), n_trials)
+    else:
+        ctx = mp.get_context("spawn")
+        procs = [ctx.Process(target=_worker, args=((study_name, target, sampler, storage_url, str(root), seed + j + 1,
+                                                     make_objective, share),)) for j, share in enumerate(shares) if share]
+        for p in procs:
+            p.start()
+        try:
+            while any(p.is_alive() for p in procs):
+                time.sleep(1.0)
+                if bar is not None:
+                    bar.n = min(finished(study) - start, n_trials)
+                    bar.refresh()
+        except KeyboardInterrupt:
+            for p in procs:
+                p.terminate()
+            raise
+        for p in procs:
+            p.join()
+        failed = [p.exitcode for p in procs if p.exitcode != 0]
+        if failed:
+            raise TuneError(f"{len(failed)} worker process(es) failed (exit codes {failed}); finished trials are kept")
+    if bar is not None:
+        bar.n = min(finished(study) - start, n_trials)
+        bar.close()
+    return study
+
+
+def write_outputs(study: Any, out: Path | str, target: str) -> dict[str, Path]:
+    """Write the study's results next to ``out`` (a path prefix): ``OUT_trials.csv`` (every trial),
+    ``OUT_history.png`` and ``OUT_importance.png`` (where Optuna can compute them), ``OUT_best.yml`` (the best
+    parameters as a ``zoo_configs`` block, :func:`~sb3_flatland.tuning.spaces.config_block`) and, for an
+    activation x width study, ``OUT_grid.md``. Returns the paths written."""
+    from sb3_flatland.tuning.spaces import TARGET_VIEW, config_block
+
+    import optuna
+    import yaml
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    trials = study.get_trials(deepcopy=False)
+    keys = sorted({k for t in trials for k in t.params})
+    attrs = sorted({k for t in trials for k in t.user_attrs})
+    path = out.parent / f"{out.name}_trials.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["number", "state", "value", "duration_s"] + keys + attrs + ["intermediate"])
+        for t in trials:
+            dur = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else ""
+            w.writerow([t.number, t.state.name, "" if t.value is None else t.value, dur] + [t.params.get(k, "") for k in keys]
+                       + [t.user_attrs.get(k, "") for k in attrs]
+                       + [";".join(f"{s}:{v:.3f}" for s, v in sorted(t.intermediate_values.items()))])
+    written["trials"] = path
+    complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if not complete:
+        return written
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.visualization.matplotlib import plot_optimization_history, plot_param_importances
+
+    from sb3_flatland.reporting import save_figure
+
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the matplotlib backend of optuna.visualization is "experimental"
+        ax = plot_optimization_history(study)
+        path = out.parent / f"{out.name}_history.png"
+        save_figure(ax.figure, path)
+        written["history"] = path
+        varied = [k for k in keys if len({t.params.get(k) for t in complete}) > 1]
+        if len(complete) >= 2 and varied:
+            try:
+                ax = plot_param_importances(study)
+                path = out.parent / f"{out.name}_importance.png"
+                save_figure(ax.figure, path)
+                written["importance"] = path
+            except (RuntimeError, ValueError):  # too few distinct trials for the importance model
+                pass
+    plt.close("all")
+    best = study.best_trial
+    path = out.parent / f"{out.name}_best.yml"
+    where = "zoo_configs/bc.yml stage" if is_bc(target) else "zoo_configs/maskable_ppo.yml section"
+    path.write_text(f"# Best trial {best.number} of study {study.study_name!r}: validation success {best.value:.3f}.\n"
+                    f"# Paste into a {where} ({TARGET_VIEW[target]}).\n"
+                    + yaml.safe_dump({TARGET_VIEW[target]: config_block(target, dict(best.params))}, sort_keys=False))
+    written["best"] = path
+    if {"activation", "width"} <= set(keys):
+        written["grid"] = _grid_table(complete, out)
+    return written
+
+
+def _grid_table(complete: list, out: Path) -> Path:
+    widths = sorted({int(t.params["width"]) for t in complete})
+    acts = sorted({str(t.params["activation"]) for t in complete})
+    cell = {}
+    for t in complete:
+        cell.setdefault((str(t.params["activation"]), int(t.params["width"])), []).append(t)
+    lines = ["| activation | " + " | ".join(f"width {w}" for w in widths) + " |", "|---|" + "---|" * len(widths)]
+    for a in acts:
+        row = []
+        for w in widths:
+            ts = cell.get((a, w), [])
+            row.append(" / ".join(f"{t.value:.3f} (loss {t.user_attrs.get('val_loss', float('nan')):.3f})" for t in ts) or "-")
+        lines.append(f"| {a} | " + " | ".join(row) + " |")
+    path = out.parent / f"{out.name}_grid.md"
+    path.write_text("Validation success (BC validation loss) per activation and hidden width\n\n" + "\n".join(lines) + "\n")
+    return path

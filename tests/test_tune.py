@@ -1,0 +1,109 @@
+"""scripts/tune.py and sb3_flatland.tuning: Optuna studies at toy size on the embedded journal storage."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+
+from sb3_flatland.tuning.objectives import objective_for
+from sb3_flatland.tuning.spaces import TuneError
+from sb3_flatland.tuning.study import open_study, storage_for
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "scripts" / "tune.py"
+BC_TOY = ("--level", "0", "--val-seeds", "1", "--episodes", "2", "--epochs", "2")
+PPO_TOY = ("--level", "0", "--val-seeds", "1", "--timesteps", "256", "--eval-every", "128")
+
+
+def run(root: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *args, "--root", str(root), "--no-progress"], capture_output=True,
+                          text=True, cwd=ROOT, timeout=900)
+
+
+def trials(root: Path, name: str) -> list[dict]:
+    with (root / f"{name}_trials.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def bc_data(tmp_path_factory) -> Path:
+    """The fixed BC dataset of the toy studies, collected once (later studies reuse its shards)."""
+    root = tmp_path_factory.mktemp("optuna")
+    res = run(root, "--target", "mapf", "--sampler", "grid", "--n-trials", "2", "--study-name", "grid", *BC_TOY)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return root
+
+
+def test_a_grid_study_and_its_resume(bc_data):
+    root = bc_data
+    rows = trials(root, "grid")
+    assert [r["state"] for r in rows] == ["COMPLETE", "COMPLETE"]
+    assert {(r["activation"], r["width"]) for r in rows} <= {(a, str(w)) for a in ("tanh", "relu") for w in (128, 256, 512)}
+    assert len({(r["activation"], r["width"]) for r in rows}) == 2  # the grid never repeats a point
+    assert all(0.0 <= float(r["value"]) <= 1.0 and float(r["val_loss"]) > 0 for r in rows)
+    for suffix in ("history.png", "best.yml", "grid.md", "command.txt", "wall_time.txt"):
+        assert (root / f"grid_{suffix}").exists(), suffix
+    assert "policy_kwargs" in (root / "grid_best.yml").read_text()
+    # The same name and storage resume the study: one more trial, the earlier two kept.
+    res = run(root, "--target", "mapf", "--sampler", "grid", "--n-trials", "1", "--study-name", "grid", *BC_TOY)
+    assert res.returncode == 0, res.stderr[-3000:]
+    again = trials(root, "grid")
+    assert [r["number"] for r in again] == ["0", "1", "2"] and again[:2] == rows
+    assert len((root / "grid_command.txt").read_text().splitlines()) == 2
+
+
+def test_a_random_study_of_mads_and_two_workers_on_one_storage(bc_data, tmp_path):
+    res = run(tmp_path, "--target", "mads", "--sampler", "random", "--n-trials", "2", "--study-name", "mads_random", *BC_TOY)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert [r["state"] for r in trials(tmp_path, "mads_random")] == ["COMPLETE", "COMPLETE"]
+    # Two processes share one journal file: four trials, none lost, none duplicated.
+    res = run(bc_data, "--target", "mapf", "--sampler", "random", "--n-trials", "4", "--study-name", "shared", "--n-jobs", "2",
+              *BC_TOY)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = trials(bc_data, "shared")
+    assert sorted(int(r["number"]) for r in rows) == [0, 1, 2, 3] and {r["state"] for r in rows} == {"COMPLETE"}
+
+
+def test_a_tpe_study_of_routing_ppo_reports_intermediate_evaluations(tmp_path):
+    res = run(tmp_path, "--target", "routing-ppo", "--sampler", "tpe", "--n-trials", "2", "--study-name", "ppo", *PPO_TOY)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = trials(tmp_path, "ppo")
+    assert len(rows) == 2 and {r["state"] for r in rows} <= {"COMPLETE", "PRUNED"}
+    done = [r for r in rows if r["state"] == "COMPLETE"]
+    assert done and all(len(r["intermediate"].split(";")) == 2 for r in done)  # evaluated at 128 and 256 decisions
+    best = (tmp_path / "ppo_best.yml").read_text()
+    assert "learning_rate" in best and "net_arch" in best
+
+
+def test_a_diverging_trial_is_pruned_not_crashed(bc_data):
+    objective = objective_for("mapf", str(bc_data / "nan_trials"), level=0, val_seeds=1,
+                              dataset_dir=str(bc_data / "data" / "routing_L0_2"), episodes=2,
+                              bc={"epochs": 2, "batch_size": 64, "learning_rate": 1e30, "patience": 3})
+    study = optuna.create_study(direction="maximize", sampler=optuna.samplers.RandomSampler(seed=0))
+    study.optimize(objective, n_trials=1, catch=())
+    (trial,) = study.trials
+    assert trial.state == optuna.trial.TrialState.PRUNED and trial.user_attrs["pruned"].startswith("diverged")
+
+
+def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path):
+    for args, match in (
+        (("--target", "nope"), "unknown target 'nope'"),
+        (("--target", "mapf", "--sampler", "cmaes"), "unknown sampler 'cmaes'"),
+        (("--target", "routing-ppo", "--sampler", "grid"), "needs tpe or random"),
+        (("--target", "mapf", "--storage", f"sqlite:///{tmp_path}/no/such/dir/x.db"), "cannot open the storage"),
+    ):
+        res = run(tmp_path, *args)
+        assert res.returncode == 2 and match in res.stderr and len(res.stderr.strip().splitlines()) == 1, (args, res.stderr)
+    assert not list(tmp_path.glob("*_trials.csv")) and not list(tmp_path.glob("*.journal"))  # nothing half-written
+    # A study name taken by another target: refused, the study untouched.
+    before = (bc_data / "grid.journal").read_bytes()
+    res = run(bc_data, "--target", "mads", "--sampler", "grid", "--study-name", "grid", *BC_TOY)
+    assert res.returncode == 2 and "exists with another target" in res.stderr, res.stderr
+    assert (bc_data / "grid.journal").read_bytes() == before
+    with pytest.raises(TuneError, match="another target"):
+        open_study("grid", "mapf", "tpe", storage_for(None, "grid", bc_data))
