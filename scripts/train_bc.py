@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         view = args.view
         data = read_conf(prog, args.conf)
         if view not in data:
-            fail(prog, f"unknown view {view!r}: {conf} has no such section (has: {', '.join(map(str, data))})")
+            fail(prog, f"unknown view {view!r}: {args.conf} has no such section (has: {', '.join(map(str, data))})")
         section = dict(data[view])
         run_dir = None
     section = dict(section)

@@ -111,7 +111,8 @@ routing_paper_layout:
 # where the student's top prior reaches it (budgets sized for a 2-core CPU machine).
 
 # Refinement of the shipped imitation agent: MCTS over the maze policies (within the dispatch guard) labels
-# both layers, warm-started cloning; kept only if it beats the shipped models on the validation seeds.
+# both layers at levels 1-2 (level-3 episodes of the search did not fit our 2-core budget), warm-started cloning; kept only if
+# it beats the shipped models on the validation seeds.
 maze_mcts:
   learn: [dispatch, routing]
   init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
@@ -119,7 +120,7 @@ maze_mcts:
   decision_set: signals
   mapf_layout: look_through
   dispatch_guard: true
-  levels: [1, 2, 3]
+  levels: [1, 2]
   episodes_per_level: 4
   iterations: 2
   beta: [1.0]
