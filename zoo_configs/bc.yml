@@ -10,9 +10,11 @@
 #   drivers             who carries out each other layer: expert, a partner name (greedy, conflict_aware, ...)
 #                       or a trained model path
 #   init                starting models of learned layers (default: fresh networks, first iteration pure expert)
-#   expert              labels every recorded decision: pp_decisions, conflict_aware, greedy
+#   expert              labels every recorded decision: pp_decisions, conflict_aware, greedy, or MCTS:
+#                       mcts(SIMS,DEPTH[,CONFIDENT]):SPEC, SPEC 'student' for the current students (see below)
 #   decision_set        the simulator's decision set (signals, the default; decision_points is the paper's)
-#   levels              training levels, mixed: every iteration collects episodes_per_level episodes of each
+#   levels              training levels, mixed: every iteration collects episodes_per_level episodes of each;
+#                       a level is an id (0-4) or a mapping of Level fields ({n_trains: 15, width: 30, ...})
 #   iterations, beta    DAgger iterations and the expert share of each (the last value repeats); with no init,
 #                       iteration 0 has no student yet and the expert drives (plain behavioural cloning)
 #   only_arrived        keep only decisions of trains that reached their target (the paper's filter)
@@ -23,6 +25,7 @@
 #                       patience, class_weight (balanced | none), max_class_weight, seed
 #   dispatch_guard      every dispatch answer during collection runs within the conflict-aware guard
 #                       (sb3_flatland/controllers/guarded.py); default false
+#   until               end the stage at its first iteration whose validation success exceeds this
 #   validation          levels and number of seeds (900, 901, ...) of the per-iteration success curve, and
 #                       dispatch_guard: whether the validated (and so the shipped) dispatcher runs within the guard
 #                       (default: as in collection)
