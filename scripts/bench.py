@@ -268,6 +268,19 @@ def bench_mcts_online(level: int, seed: int, decision_set: str, spec: str = "mct
     return controller.searches, controller.skipped, time.perf_counter() - t0, m.n_arrived / m.n_trains
 
 
+def print_mcts(seed: int, ds: str) -> None:
+    """Item 8: MCTS simulations per second and the cost of a simulated timestep at level 2, and one episode of
+    MCTS online."""
+    sims_s, per_t, n_t = bench_mcts(2, seed, ds)
+    raw_2 = bench_step(2, seed, 1, ds)[1]
+    print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
+          f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
+    print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 1.5)")
+    searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
+    print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
+          f"skipped as confident, {wall:.1f} s, success {success:.2f}")
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -284,10 +297,14 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="episodes per side; the best is kept")
     parser.add_argument("--decision-set", default="signals", help="decision set of the simulator and observation timings")
+    parser.add_argument("--only-mcts", action="store_true", help="only the MCTS lines (item 8)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     print(f"machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
     ds = args.decision_set
+    if args.only_mcts:
+        print_mcts(args.seed, ds)
+        return 0
     sim_t, raw_t = bench_step(args.level, args.seed, args.repeats, ds)
     print(f"level {args.level} seed {args.seed}, decision set {ds}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
     print(f"  ratio simulator / raw step      = {sim_t / raw_t:.2f}  (target <= 1.5)")
@@ -309,14 +326,7 @@ def main() -> int:
     rate, n = bench_collection(args.level, seeds, ds)
     print(f"collection, pp_decisions expert recording both layers: {rate:.0f} expert-labelled decisions/s at level {args.level} "
           f"({n} decisions, 2 seeds)")
-    sims_s, per_t, n_t = bench_mcts(2, args.seed, ds)
-    raw_2 = bench_step(2, args.seed, 1, ds)[1]
-    print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
-          f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
-    print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 1.5)")
-    searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
-    print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
-          f"skipped as confident, {wall:.1f} s, success {success:.2f}")
+    print_mcts(args.seed, ds)
     rate, n, threads = bench_bc(range(args.seed, args.seed + 4), ds)
     # The thread count matters: torch's pool of 2 threads on 2 busy cores runs many times slower than 1 thread.
     print(f"behavioural cloning, routing MLP (256, 256): {rate:.0f} samples/s ({n} samples x 3 epochs, 4 level-2 episodes, "

@@ -102,10 +102,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted: finished trials are kept in the study; rerun the same command to add more", file=sys.stderr)
         return 130
     wall = time.perf_counter() - start
+    from sb3_flatland.reporting import git_revision
+
     with (root / f"{name}_wall_time.txt").open("a") as f:
-        f.write(f"{args.n_trials} trials added in {wall:.1f} s, n_jobs={args.n_jobs}\n")
+        f.write(f"{args.n_trials} trials added in {wall:.1f} s, n_jobs={args.n_jobs}, git revision {git_revision()}\n")
     out = Path(args.out) if args.out else root / name
-    written = write_outputs(study, out, args.target)
+    provenance = "".join(f"- {label}:\n\n```\n{(root / f'{name}_{file}').read_text()}```\n"
+                         for label, file in (("commands", "command.txt"), ("wall time per session", "wall_time.txt")))
+    written = write_outputs(study, out, args.target, provenance)
     import optuna
 
     states = [t.state for t in study.trials]

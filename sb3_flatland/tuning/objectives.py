@@ -20,6 +20,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sb3_flatland.reporting import git_revision
 from sb3_flatland.tuning.spaces import TARGET_VIEW, bc_network, ppo_kwargs, suggest
 
 #: Who drives the layer a target does not train, while collecting its dataset and while scoring a trial.
@@ -88,6 +89,7 @@ class BCObjective:
         from sb3_flatland.training.dagger import validation_seeds
         from sb3_flatland.training.trajectories import load_dataset
 
+        trial.set_user_attr("git_rev", git_revision())
         params = suggest(trial, self.target)
         net = bc_network(self.target, params["activation"], int(params["width"]))
         model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.decision_set, seed=trial.number)
@@ -138,6 +140,7 @@ class PPOObjective:
         from sb3_flatland.training.dagger import validation_seeds
         from sb3_flatland.training.sb3 import tag_decision_set
 
+        trial.set_user_attr("git_rev", git_revision())
         params = suggest(trial, f"{self.view}-ppo")
         env_kwargs = {"level": self.level, "decision_set": self.decision_set}
         if self.view != "monolithic":

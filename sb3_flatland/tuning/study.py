@@ -153,11 +153,12 @@ def run_study(study_name: str, target: str, sampler: str, make_objective: Callab
     return study
 
 
-def write_outputs(study: Any, out: Path | str, target: str) -> dict[str, Path]:
+def write_outputs(study: Any, out: Path | str, target: str, provenance: str = "") -> dict[str, Path]:
     """Write the study's results next to ``out`` (a path prefix): ``OUT_trials.csv`` (every trial),
     ``OUT_history.png`` and ``OUT_importance.png`` (where Optuna can compute them), ``OUT_best.yml`` (the best
     parameters as a ``zoo_configs`` block, :func:`~sb3_flatland.tuning.spaces.config_block`) and, for an
-    activation x width study, ``OUT_grid.md``. Returns the paths written."""
+    activation x width study, ``OUT_grid.md`` (with ``provenance``: the commands and wall times). Returns the
+    paths written."""
     from sb3_flatland.tuning.spaces import TARGET_VIEW, config_block
 
     import optuna
@@ -216,11 +217,11 @@ def write_outputs(study: Any, out: Path | str, target: str) -> dict[str, Path]:
                     + yaml.safe_dump({TARGET_VIEW[target]: config_block(target, dict(best.params))}, sort_keys=False))
     written["best"] = path
     if {"activation", "width"} <= set(keys):
-        written["grid"] = _grid_table(complete, out)
+        written["grid"] = _grid_table(complete, out, provenance)
     return written
 
 
-def _grid_table(complete: list, out: Path) -> Path:
+def _grid_table(complete: list, out: Path, provenance: str = "") -> Path:
     widths = sorted({int(t.params["width"]) for t in complete})
     acts = sorted({str(t.params["activation"]) for t in complete})
     cell = {}
@@ -234,5 +235,7 @@ def _grid_table(complete: list, out: Path) -> Path:
             row.append(" / ".join(f"{t.value:.3f} (loss {t.user_attrs.get('val_loss', float('nan')):.3f})" for t in ts) or "-")
         lines.append(f"| {a} | " + " | ".join(row) + " |")
     path = out.parent / f"{out.name}_grid.md"
-    path.write_text("Validation success (BC validation loss) per activation and hidden width\n\n" + "\n".join(lines) + "\n")
+    revs = sorted({str(t.user_attrs.get("git_rev", "")) for t in complete} - {""}) or ["not recorded"]
+    path.write_text(f"# {out.name}: validation success (BC validation loss) per activation and hidden width\n\n"
+                    + "\n".join(lines) + f"\n\n- git revision(s) of the trials: {', '.join(revs)}\n" + provenance)
     return path
