@@ -42,7 +42,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--val-seeds", type=positive_int, default=6, help="validation seeds 900, 901, ... per evaluation (default 6)")
     p.add_argument("--episodes", type=positive_int, default=6, help="BC targets: episodes of the fixed dataset (default 6)")
     p.add_argument("--epochs", type=positive_int, default=15, help="BC targets: maximum epochs per trial (default 15)")
-    p.add_argument("--learning-rate", type=float, default=1e-3, help="BC targets: Adam step size (default 1e-3)")
+    p.add_argument("--bc-conf", default=str(ROOT / "zoo_configs" / "bc.yml"),
+                   help="BC targets clone with the bc settings of this file's routing (mapf) or dispatch (mads) stage")
     p.add_argument("--timesteps", type=positive_int, default=20_000, help="PPO targets: decisions per trial (default 20000)")
     p.add_argument("--eval-every", type=positive_int, default=5_000,
                    help="PPO targets: decisions between validation evaluations, each fed to the median pruner (default 5000)")
@@ -52,6 +53,18 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--out", help="output prefix (default ROOT/STUDY)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+def stage_bc(prog: str, conf: str, target: str) -> dict:
+    """The ``bc`` block of the imitation stage that trains ``target``'s layer (one line and exit 2 if unreadable)."""
+    import yaml
+
+    from sb3_flatland.tuning.spaces import TARGET_VIEW
+
+    try:
+        return dict((yaml.safe_load(Path(conf).read_text()) or {})[TARGET_VIEW[target]].get("bc") or {})
+    except (OSError, yaml.YAMLError, KeyError, AttributeError) as exc:
+        fail(prog, f"--bc-conf {conf!r}: no readable {TARGET_VIEW[target]} stage ({type(exc).__name__})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,8 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     options = {"target": args.target, "trial_dir": str(root / f"{name}_trials"), "level": level, "val_seeds": args.val_seeds}
     if is_bc(args.target):
         data = root / "data" / f"{TARGET_VIEW[args.target]}_L{level}_{args.episodes}"
-        options.update(dataset_dir=str(data), episodes=args.episodes,
-                       bc={"epochs": args.epochs, "batch_size": 256, "learning_rate": args.learning_rate, "patience": 3})
+        options.update(dataset_dir=str(data), episodes=args.episodes, bc={**stage_bc(prog, args.bc_conf, args.target), "epochs": args.epochs})
     else:
         options.update(n_timesteps=args.timesteps, eval_every=args.eval_every, partner=args.partner)
     root.mkdir(parents=True, exist_ok=True)
