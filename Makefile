@@ -69,10 +69,10 @@ tables: $(STAMP)
 	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MAZE)/routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
 	  --workers 2 --out results/mapf_layouts --no-progress
 	# The MCTS issue (make mcts): the refined agent and the paper's recipe on 5 levels x 50 seeds; MCTS online at two
-	# budgets, 50 seeds at levels 0-2 and, for its cost, 2 at levels 3-4.
+	# budgets, 50 seeds at levels 0-2 and, for its cost, 1 at levels 3-4.
 	$(PY) scripts/evaluate.py --controller $(REFINED) $(RECIPE) --levels 0-4 --seeds 50 --workers 2 --out results/mcts_agents --no-progress
 	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 0-2 --seeds 50 --workers 2 --out results/mcts_online --no-progress
-	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 2 --workers 2 --out results/mcts_online_L34 --no-progress
+	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 1 --workers 2 --out results/mcts_online_L34 --no-progress
 	$(PY) scripts/compare.py --records results/maze_agent.csv results/pp_decisions.csv results/baselines.csv results/mcts_agents.csv \
 	  results/mcts_online.csv results/mcts_online_L34.csv --controllers pp_decisions conflict_aware maze $(REFINED) $(RECIPE) $(MCTS_ONLINE) \
 	  --label "pp_decisions=pp through decisions (the expert)" --label "conflict_aware=conflict-aware + greedy" \

@@ -99,3 +99,18 @@ def test_maze_rows_reproduce_from_the_committed_checkpoints(level, seed):
     m = evaluate_episode("maze", level, seed).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
+REFINED = "guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip"
+RECIPE = "results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip"
+
+
+@pytest.mark.parametrize("file, controller, level, seed", [
+    ("mcts_agents.csv", REFINED, 1, 4), ("mcts_agents.csv", RECIPE, 2, 9), ("mcts_online.csv", "mcts(2,10,0.9):maze", 0, 3),
+])
+def test_mcts_issue_rows_reproduce_from_the_committed_checkpoints(file, controller, level, seed, monkeypatch):
+    monkeypatch.chdir(RESULTS.parent)  # the specs name the checkpoints relative to the repository
+    row = _row(read_records(RESULTS / file), controller, level, seed)
+    m = evaluate_episode(controller, level, seed).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
