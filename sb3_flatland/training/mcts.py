@@ -130,9 +130,7 @@ def policy_priors(policy: Controller, sim: Simulator, decisions: Sequence[Decisi
     if isinstance(part, GuardedDispatcher):
         part = part.inner  # the guard only narrows the masks (see admissible)
     if isinstance(part, PolicyController) and part.view != "monolithic":
-        p = part.probabilities(sim, decisions) * masks
-        total = p.sum(axis=1, keepdims=True)
-        return np.where(total > 0, p / np.where(total > 0, total, 1.0), masks / masks.sum(axis=1, keepdims=True))
+        return part.probabilities(sim, decisions)  # masked by the decisions' own (possibly guarded) masks
     return masks / masks.sum(axis=1, keepdims=True)
 
 
