@@ -84,10 +84,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check(args.target, args.sampler)
         level = get_level(args.level).name
-        if args.storage is not None:
-            open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed)
-        elif (root / f"{name}.journal").exists():
-            open_study(name, args.target, args.sampler, storage_for(None, name, root), args.seed)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     level = int(level) if str(level).isdigit() else level
@@ -97,6 +93,15 @@ def main(argv: list[str] | None = None) -> int:
         options.update(dataset_dir=str(data), episodes=args.episodes, bc={**stage_bc(prog, args.bc_conf, args.target), "epochs": args.epochs})
     else:
         options.update(n_timesteps=args.timesteps, eval_every=args.eval_every, partner=args.partner)
+    # What a trial's score depends on besides its parameters: a study resumes only under the same settings.
+    settings = {k: v for k, v in options.items() if k not in ("target", "trial_dir", "dataset_dir")}
+    try:
+        if args.storage is not None:
+            open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed, settings)
+        elif (root / f"{name}.journal").exists():
+            open_study(name, args.target, args.sampler, storage_for(None, name, root), args.seed, settings)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
     root.mkdir(parents=True, exist_ok=True)
     with (root / f"{name}_command.txt").open("a") as f:
         f.write(command_line(__file__, argv_used) + "\n")
@@ -107,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"the fixed dataset: {options['dataset_dir']}")
             objective.prepare(progress=not args.no_progress)
         study = run_study(name, args.target, args.sampler, functools.partial(objective_for, **options), args.n_trials,
-                          storage_url=args.storage, root=root, n_jobs=args.n_jobs, seed=args.seed, progress=not args.no_progress)
+                          storage_url=args.storage, root=root, n_jobs=args.n_jobs, seed=args.seed, progress=not args.no_progress,
+                          settings=settings)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     except KeyboardInterrupt:

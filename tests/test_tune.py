@@ -105,5 +105,12 @@ def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path):
     res = run(bc_data, "--target", "mads", "--sampler", "grid", "--study-name", "grid", *BC_TOY)
     assert res.returncode == 2 and "exists with another target" in res.stderr, res.stderr
     assert (bc_data / "grid.journal").read_bytes() == before
+    # The same target and sampler with other trial settings (here the validation seeds): the trials would not be
+    # comparable, so the study refuses them too.
+    toy = list(BC_TOY)
+    toy[toy.index("--val-seeds") + 1] = "2"
+    res = run(bc_data, "--target", "mapf", "--sampler", "grid", "--study-name", "grid", *toy)
+    assert res.returncode == 2 and 'settings' in res.stderr and '"val_seeds": 1' in res.stderr, res.stderr  # names the study's own
+    assert (bc_data / "grid.journal").read_bytes() == before
     with pytest.raises(TuneError, match="another target"):
         open_study("grid", "mapf", "tpe", storage_for(None, "grid", bc_data))

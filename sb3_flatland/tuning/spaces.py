@@ -11,7 +11,7 @@ Targets:
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import Any, Optional
 
 from sb3_flatland.errors import Sb3FlatlandError
 
@@ -66,14 +66,18 @@ def suggest(trial: Any, target: str) -> dict:
     }
 
 
-def signature(target: str, sampler: str) -> str:
-    """A JSON description of the search (target, sampler, space), stored with the study: a study of the same
-    name resumes only with the same signature."""
+def signature(target: str, sampler: str, settings: Optional[dict] = None) -> str:
+    """A JSON description of the search (target, sampler, space and the trials' ``settings``: level, dataset,
+    budget, validation seeds), stored with the study: a study of the same name resumes only with the same
+    signature, so its trials stay comparable."""
     space = grid_space(target) if is_bc(target) else {
         "learning_rate": [1e-5, 3e-3, "log"], "n_steps": [128, 256, 512, 1024], "batch_size": [32, 64, 128, 256],
         "gamma": [0.95, 0.98, 0.99, 0.995, 1.0], "gae_lambda": [0.8, 1.0], "clip_range": [0.1, 0.4],
         "ent_coef": [1e-5, 0.05, "log"], "n_epochs": [3, 15], "width": [64, 128, 256]}
-    return json.dumps({"target": target, "sampler": sampler, "space": space}, sort_keys=True)
+    described = {"target": target, "sampler": sampler, "space": space}
+    if settings:
+        described["settings"] = settings
+    return json.dumps(described, sort_keys=True)
 
 
 def bc_network(target: str, activation: str, width: int) -> dict:

@@ -57,21 +57,24 @@ def pruner_for(target: str) -> Any:
     return optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0)
 
 
-def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: int = 0) -> Any:
-    """Create the study, or load it if it exists with the same target and search space.
+def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: int = 0,
+               settings: Optional[dict] = None) -> Any:
+    """Create the study, or load it if it exists with the same target, search space and trial ``settings``.
 
-    :raises TuneError: if a study of that name exists with another target, sampler or search space.
+    :param settings: what every trial shares and its score depends on (level, dataset, budget, validation seeds);
+        part of the study's :func:`~sb3_flatland.tuning.spaces.signature`.
+    :raises TuneError: if a study of that name exists with another target, sampler, search space or settings.
     """
     import optuna
 
     check(target, sampler)
-    sig = signature(target, sampler)
+    sig = signature(target, sampler, settings)
     existing = {s.study_name: s for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
     if study_name in existing:
         found = existing[study_name].user_attrs.get(SIGNATURE_ATTR)
         if found != sig:
-            raise TuneError(f"study {study_name!r} exists with another target or search space ({found}); use another "
-                            f"--study-name or the same --target/--sampler")
+            raise TuneError(f"study {study_name!r} exists with another target, search space or settings ({found}); use "
+                            f"another --study-name or the study's own --target/--sampler and options")
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize", load_if_exists=True,
                                 sampler=sampler_for(sampler, target, seed), pruner=pruner_for(target))
     if study_name not in existing:
@@ -97,23 +100,24 @@ def optimize(study: Any, objective: Callable, n_trials: int) -> None:
 
 
 def _worker(args: tuple) -> None:
-    study_name, target, sampler, storage_url, root, seed, make_objective, n_trials = args
+    study_name, target, sampler, storage_url, root, seed, make_objective, n_trials, settings = args
     import torch
 
     torch.set_num_threads(1)  # one process per core
-    study = open_study(study_name, target, sampler, storage_for(storage_url, study_name, root), seed)
+    study = open_study(study_name, target, sampler, storage_for(storage_url, study_name, root), seed, settings)
     optimize(study, make_objective(), n_trials)
 
 
 def run_study(study_name: str, target: str, sampler: str, make_objective: Callable[[], Callable], n_trials: int,
               storage_url: Optional[str] = None, root: Path | str = "results/optuna", n_jobs: int = 1, seed: int = 0,
-              progress: bool = True) -> Any:
+              progress: bool = True, settings: Optional[dict] = None) -> Any:
     """Add ``n_trials`` trials to the study, over ``n_jobs`` worker processes sharing its storage; return the study.
 
     :param make_objective: a picklable (top-level) callable returning the objective; each worker builds its own.
+    :param settings: the trials' shared settings (see :func:`open_study`).
     """
     storage = storage_for(storage_url, study_name, root)
-    study = open_study(study_name, target, sampler, storage, seed)
+    study = open_study(study_name, target, sampler, storage, seed, settings)
     start = finished(study)
     shares = [n_trials // n_jobs + (1 if j < n_trials % n_jobs else 0) for j in range(n_jobs)]
     bar = None
@@ -129,7 +133,7 @@ def run_study(study_name: str, target: str, sampler: str, make_objective: Callab
     else:
         ctx = mp.get_context("spawn")
         procs = [ctx.Process(target=_worker, args=((study_name, target, sampler, storage_url, str(root), seed + j + 1,
-                                                     make_objective, share),)) for j, share in enumerate(shares) if share]
+                                                     make_objective, share, settings),)) for j, share in enumerate(shares) if share]
         for p in procs:
             p.start()
         try:
