@@ -42,12 +42,17 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--val-seeds", type=positive_int, default=6, help="validation seeds 900, 901, ... per evaluation (default 6)")
     p.add_argument("--episodes", type=positive_int, default=6, help="BC targets: episodes of the fixed dataset (default 6)")
     p.add_argument("--epochs", type=positive_int, default=15, help="BC targets: maximum epochs per trial (default 15)")
+    p.add_argument("--repeats", type=positive_int, default=1,
+                   help="BC targets: network seeds per activation x width cell (default 1)")
     p.add_argument("--bc-conf", default=str(ROOT / "zoo_configs" / "bc.yml"),
                    help="BC targets clone with the bc settings of this file's routing (mapf) or dispatch (mads) stage")
     p.add_argument("--timesteps", type=positive_int, default=20_000, help="PPO targets: decisions per trial (default 20000)")
     p.add_argument("--eval-every", type=positive_int, default=5_000,
                    help="PPO targets: decisions between validation evaluations, each fed to the median pruner (default 5000)")
     p.add_argument("--partner", default="greedy", help="PPO targets: the other layer's controller (default greedy)")
+    p.add_argument("--ppo-conf", default=str(ROOT / "zoo_configs" / "maskable_ppo.yml"),
+                   help="PPO targets: trials take what they do not search (policy, n_envs, reward, action_prior) from "
+                   "this file's section of their view, and a new study's first trial is the section's own values")
     p.add_argument("--root", default=str(ROOT / "results" / "optuna"), help="folder of the journal storage and outputs")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     p.add_argument("--out", help="output prefix (default ROOT/STUDY)")
@@ -76,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.levels import get_level
     from sb3_flatland.tuning.objectives import BCObjective, objective_for
-    from sb3_flatland.tuning.spaces import TARGET_VIEW, check, is_bc
+    from sb3_flatland.training.sb3 import load_hyperparams
+    from sb3_flatland.tuning.spaces import TARGET_VIEW, TuneError, check, config_params, is_bc
     from sb3_flatland.tuning.study import open_study, run_study, storage_for, write_outputs
 
     name = args.study_name or f"{args.target}_{args.sampler}"
@@ -84,22 +90,32 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check(args.target, args.sampler)
         level = get_level(args.level).name
+        if args.repeats > 1 and not is_bc(args.target):
+            raise TuneError(f"--repeats repeats the cells of a BC target (mads, mapf); {args.target!r} has none")
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     level = int(level) if str(level).isdigit() else level
     options = {"target": args.target, "trial_dir": str(root / f"{name}_trials"), "level": level, "val_seeds": args.val_seeds}
     if is_bc(args.target):
         data = root / "data" / f"{TARGET_VIEW[args.target]}_L{level}_{args.episodes}"
-        options.update(dataset_dir=str(data), episodes=args.episodes, bc={**stage_bc(prog, args.bc_conf, args.target), "epochs": args.epochs})
+        options.update(dataset_dir=str(data), episodes=args.episodes, repeats=args.repeats, bc={**stage_bc(prog, args.bc_conf, args.target), "epochs": args.epochs})
+        first = None
     else:
-        options.update(n_timesteps=args.timesteps, eval_every=args.eval_every, partner=args.partner)
+        options.update(n_timesteps=args.timesteps, eval_every=args.eval_every, partner=args.partner, ppo_conf=args.ppo_conf)
+        try:
+            section = load_hyperparams(args.ppo_conf, TARGET_VIEW[args.target], "maskable_ppo").raw
+        except Sb3FlatlandError as exc:
+            fail(prog, str(exc))
+        first = config_params(args.target, section)
     # What a trial's score depends on besides its parameters: a study resumes only under the same settings.
-    settings = {k: v for k, v in options.items() if k not in ("target", "trial_dir", "dataset_dir")}
+    settings = {k: v for k, v in options.items() if k not in ("target", "trial_dir", "dataset_dir", "ppo_conf")}
+    if not is_bc(args.target):
+        settings["config"] = section
     try:
         if args.storage is not None:
-            open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed, settings)
+            open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed, settings, args.repeats)
         elif (root / f"{name}.journal").exists():
-            open_study(name, args.target, args.sampler, storage_for(None, name, root), args.seed, settings)
+            open_study(name, args.target, args.sampler, storage_for(None, name, root), args.seed, settings, args.repeats)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     root.mkdir(parents=True, exist_ok=True)
@@ -113,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
             objective.prepare(progress=not args.no_progress)
         study = run_study(name, args.target, args.sampler, functools.partial(objective_for, **options), args.n_trials,
                           storage_url=args.storage, root=root, n_jobs=args.n_jobs, seed=args.seed, progress=not args.no_progress,
-                          settings=settings)
+                          settings=settings, first_params=first, repeats=args.repeats)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     except KeyboardInterrupt:

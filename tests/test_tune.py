@@ -69,15 +69,67 @@ def test_a_random_study_of_mads_and_two_workers_on_one_storage(bc_data, tmp_path
     assert sorted(int(r["number"]) for r in rows) == [0, 1, 2, 3] and {r["state"] for r in rows} == {"COMPLETE"}
 
 
+TOY_PPO_CONF = """
+routing:
+  n_envs: 1
+  action_prior: [1.0, 0.0, 0.0]
+  env_kwargs: {reward: {arrival: 2.0}}
+  n_steps: 128
+  batch_size: 64
+  n_epochs: 3
+  learning_rate: 1.0e-3
+  policy_kwargs: {net_arch: [64, 64]}
+"""
+
+
 def test_a_tpe_study_of_routing_ppo_reports_intermediate_evaluations(tmp_path):
-    res = run(tmp_path, "--target", "routing-ppo", "--sampler", "tpe", "--n-trials", "2", "--study-name", "ppo", *PPO_TOY)
+    conf = tmp_path / "ppo.yml"
+    conf.write_text(TOY_PPO_CONF)
+    res = run(tmp_path, "--target", "routing-ppo", "--sampler", "tpe", "--n-trials", "2", "--study-name", "ppo", *PPO_TOY,
+              "--ppo-conf", str(conf))
     assert res.returncode == 0, res.stderr[-3000:]
     rows = trials(tmp_path, "ppo")
     assert len(rows) == 2 and {r["state"] for r in rows} <= {"COMPLETE", "PRUNED"}
-    done = [r for r in rows if r["state"] == "COMPLETE"]
-    assert done and all(len(r["intermediate"].split(";")) == 2 for r in done)  # evaluated at 128 and 256 decisions
+    # The first trial is the configuration's own values; the sampler draws what the file leaves out.
+    first = rows[0]
+    assert (first["n_steps"], first["batch_size"], first["n_epochs"], first["width"]) == ("128", "64", "3", "64")
+    assert float(first["learning_rate"]) == 1e-3 and first["enqueued"]
+    assert first["state"] == "COMPLETE" and len(first["intermediate"].split(";")) == 2  # evaluated at 128 and 256
     best = (tmp_path / "ppo_best.yml").read_text()
     assert "learning_rate" in best and "net_arch" in best
+    # The trials started from the file's action prior: the policy's first answers lean to Planned.
+    from sb3_contrib import MaskablePPO
+
+    model = MaskablePPO.load(tmp_path / "ppo_trials" / "trial_0" / "model.zip", device="cpu")
+    bias = model.policy.action_net.bias.detach().numpy()
+    assert bias[0] > bias[1] + 0.5 and bias[0] > bias[2] + 0.5
+
+
+def test_the_grid_table_averages_a_cells_seeds_and_the_best_cell_is_the_best_mean(tmp_path):
+    from optuna.distributions import CategoricalDistribution
+
+    from sb3_flatland.tuning.spaces import grid_space
+    from sb3_flatland.tuning.study import write_outputs
+
+    space = grid_space("mapf", repeats=2)
+    dists = {k: CategoricalDistribution(v) for k, v in space.items()}
+    study = optuna.create_study(direction="maximize", study_name="toy")
+    # (activation, width, seed) -> success; relu 128 has the best single trial, tanh 256 the best mean.
+    for (act, width, seed), value in {("relu", 128, 0): 0.9, ("relu", 128, 1): 0.1, ("tanh", 256, 0): 0.6,
+                                      ("tanh", 256, 1): 0.7}.items():
+        study.add_trial(optuna.trial.create_trial(params={"activation": act, "width": width, "seed": seed}, distributions=dists,
+                                                  value=value, user_attrs={"val_loss": 0.5, "git_rev": "abc1234"}))
+    write_outputs(study, tmp_path / "toy", "mapf")
+    table = (tmp_path / "toy_grid.md").read_text()
+    assert "| relu | 0.500 ± 0.566 (loss 0.500, 2 seeds) | - |" in table
+    assert "| tanh | - | 0.650 ± 0.071 (loss 0.500, 2 seeds) |" in table
+    assert "mean success per activation: relu 0.500 ± 0.566 (2 trials), tanh 0.650 ± 0.071 (2 trials)" in table
+    best = (tmp_path / "toy_best.yml").read_text()
+    assert best.startswith("# Best cell (tanh, 256)")
+    import yaml
+
+    kwargs = yaml.safe_load(best)["routing"]["networks"]["routing"]["policy_kwargs"]
+    assert kwargs == {"net_arch": [256, 256], "activation_fn": "tanh"}
 
 
 def test_a_diverging_trial_is_pruned_not_crashed(bc_data):
@@ -96,6 +148,8 @@ def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path):
         (("--target", "mapf", "--sampler", "cmaes"), "unknown sampler 'cmaes'"),
         (("--target", "routing-ppo", "--sampler", "grid"), "needs tpe or random"),
         (("--target", "mapf", "--storage", f"sqlite:///{tmp_path}/no/such/dir/x.db"), "cannot open the storage"),
+        (("--target", "routing-ppo", "--ppo-conf", str(tmp_path / "none.yml")), "does not exist"),
+        (("--target", "routing-ppo", "--repeats", "2"), "--repeats repeats the cells of a BC target"),
     ):
         res = run(tmp_path, *args)
         assert res.returncode == 2 and match in res.stderr and len(res.stderr.strip().splitlines()) == 1, (args, res.stderr)

@@ -58,6 +58,8 @@ class BCObjective:
     :param episodes: episodes of the dataset; ``val_seeds``: number of validation seeds (900, 901, ...).
     :param bc: settings of the cloning (:class:`~sb3_flatland.training.bc.BCConfig` fields).
     :param trial_dir: where each trial's model is saved (``trial_N/LAYER.zip``).
+    :param repeats: network seeds per activation x width cell (the trial's ``seed`` parameter seeds the network
+        and the minibatch order, so a cell's score does not depend on the trial's number).
     """
 
     target: str
@@ -69,6 +71,7 @@ class BCObjective:
     decision_set: str = "signals"
     bc: dict = field(default_factory=lambda: {"epochs": 15, "batch_size": 256, "learning_rate": 1e-3, "patience": 3})
     workers: int = 1
+    repeats: int = 1
 
     @property
     def layer(self) -> str:
@@ -90,12 +93,13 @@ class BCObjective:
         from sb3_flatland.training.trajectories import load_dataset
 
         trial.set_user_attr("git_rev", git_revision())
-        params = suggest(trial, self.target)
+        params = suggest(trial, self.target, self.repeats)
         net = bc_network(self.target, params["activation"], int(params["width"]))
-        model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.decision_set, seed=trial.number)
+        model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.decision_set,
+                          seed=int(params["seed"]))
         data = load_dataset([self.dataset_dir], self.layer, decision_set=self.decision_set)
         try:
-            result = behaviour_clone(model, data, BCConfig.from_dict({**self.bc, "seed": 0}), progress=False)
+            result = behaviour_clone(model, data, BCConfig.from_dict({**self.bc, "seed": int(params["seed"])}), progress=False)
         except ValueError as exc:  # torch's distributions refuse NaN logits
             raise _diverged(trial, str(exc).splitlines()[0]) from None
         losses = [h["train_loss"] for h in result.history] + ([h["val_loss"] for h in result.history] if result.n_val else [])
@@ -110,13 +114,22 @@ class BCObjective:
         return validation_success(spec, self.level, validation_seeds(self.val_seeds), self.decision_set)
 
 
+#: The hyper-parameter file whose view sections PPO trials start from.
+PPO_CONF = "zoo_configs/maskable_ppo.yml"
+
+
 @dataclass
 class PPOObjective:
     """Train MaskablePPO on ``view`` with a trial's hyper-parameters; report validation success every
     ``eval_every`` decisions (pruned by the study's pruner), return the last evaluation.
 
-    :param n_timesteps: decisions of training per trial.
+    Everything a trial does not search comes from the view's section of ``conf`` (rl-zoo's way): the policy, its
+    extractor, ``n_envs``, ``env_kwargs`` (the reward) and ``action_prior``. Without the prior a fresh routing
+    policy stops or deviates two times in three and delivers nobody in a short trial.
+
+    :param n_timesteps: decisions of training per trial (summed over the ``n_envs`` environments).
     :param partner: the other layer's controller (routing / dispatch views), e.g. ``greedy``.
+    :param conf: the hyper-parameter file (rl-zoo layout, :func:`~sb3_flatland.training.sb3.load_hyperparams`).
     """
 
     view: str
@@ -128,27 +141,38 @@ class PPOObjective:
     partner: Optional[str] = "greedy"
     decision_set: str = "signals"
     seed: int = 0
+    conf: str = PPO_CONF
+
+    def model(self, params: dict) -> Any:
+        """A fresh MaskablePPO of the trial's ``params`` over the view's environments (the config's other settings)."""
+        from sb3_contrib import MaskablePPO
+        from stable_baselines3.common.env_util import make_vec_env
+
+        from sb3_flatland.envs import VIEW_CLASSES
+        from sb3_flatland.training.sb3 import apply_action_prior, load_hyperparams, tag_decision_set
+
+        hp = load_hyperparams(self.conf, self.view, "maskable_ppo")
+        env_kwargs = dict(hp.env_kwargs, level=self.level, decision_set=self.decision_set)
+        if self.view != "monolithic":
+            env_kwargs["partner"] = self.partner
+        venv = make_vec_env(VIEW_CLASSES[self.view], n_envs=hp.n_envs, seed=self.seed, env_kwargs=env_kwargs)
+        kwargs = dict(hp.algo_kwargs, **ppo_kwargs(params))
+        kwargs["policy_kwargs"] = dict(hp.algo_kwargs.get("policy_kwargs") or {}, **kwargs["policy_kwargs"])
+        model = MaskablePPO(hp.policy, venv, seed=self.seed, verbose=0, device="cpu", **kwargs)
+        apply_action_prior(model, hp.action_prior)
+        tag_decision_set(model, self.decision_set)
+        return model
 
     def __call__(self, trial: Any) -> float:
         import optuna
-        from sb3_contrib import MaskablePPO
 
         from sb3_flatland.controllers.base import HierarchicalController
         from sb3_flatland.controllers.policy import PolicyController, resolve_partner
-        from sb3_flatland.envs import VIEW_CLASSES
         from sb3_flatland.sim.decisions import DecisionKind
         from sb3_flatland.training.dagger import validation_seeds
-        from sb3_flatland.training.sb3 import tag_decision_set
 
         trial.set_user_attr("git_rev", git_revision())
-        params = suggest(trial, f"{self.view}-ppo")
-        env_kwargs = {"level": self.level, "decision_set": self.decision_set}
-        if self.view != "monolithic":
-            env_kwargs["partner"] = self.partner
-        env = VIEW_CLASSES[self.view](**env_kwargs)
-        policy = "MultiInputPolicy" if self.view == "dispatch" else "MlpPolicy"
-        model = MaskablePPO(policy, env, seed=self.seed, verbose=0, device="cpu", **ppo_kwargs(params))
-        tag_decision_set(model, self.decision_set)
+        model = self.model(suggest(trial, f"{self.view}-ppo"))
         seeds = validation_seeds(self.val_seeds)
         success = 0.0
         trained = 0
@@ -179,12 +203,14 @@ class PPOObjective:
 
 def objective_for(target: str, trial_dir: str, level: Any = 1, val_seeds: int = 6, decision_set: str = "signals",
                   dataset_dir: Optional[str] = None, episodes: int = 6, bc: Optional[dict] = None,
-                  n_timesteps: int = 20_000, eval_every: int = 5_000, partner: Optional[str] = "greedy"):
+                  n_timesteps: int = 20_000, eval_every: int = 5_000, partner: Optional[str] = "greedy",
+                  ppo_conf: str = PPO_CONF, repeats: int = 1):
     """The objective of ``target`` (picklable by name with its options: each worker process builds its own)."""
     if target in ("mads", "mapf"):
         kw = {"bc": bc} if bc else {}
         return BCObjective(target, Path(dataset_dir), Path(trial_dir), level=level, episodes=episodes, val_seeds=val_seeds,
-                           decision_set=decision_set, **kw)
+                           decision_set=decision_set, repeats=repeats, **kw)
     view = TARGET_VIEW[target]
     return PPOObjective(view, Path(trial_dir), level=level, n_timesteps=n_timesteps, eval_every=eval_every,
-                        val_seeds=val_seeds, partner=partner if view != "monolithic" else None, decision_set=decision_set)
+                        val_seeds=val_seeds, partner=partner if view != "monolithic" else None, decision_set=decision_set,
+                        conf=ppo_conf)

@@ -43,41 +43,71 @@ def is_bc(target: str) -> bool:
     return target in WIDTHS
 
 
-def grid_space(target: str) -> dict[str, list]:
-    """The activation x width grid of a BC target (Optuna ``GridSampler`` search space)."""
-    return {"activation": list(ACTIVATIONS), "width": list(WIDTHS[target])}
+def grid_space(target: str, repeats: int = 1) -> dict[str, list]:
+    """The activation x width grid of a BC target (Optuna ``GridSampler`` search space), each cell ``repeats``
+    times under the network seeds ``0 .. repeats - 1`` (parameter ``seed``), to see the spread between seeds."""
+    return {"activation": list(ACTIVATIONS), "width": list(WIDTHS[target]), "seed": list(range(repeats))}
 
 
-def suggest(trial: Any, target: str) -> dict:
-    """The trial's parameters (``trial`` an ``optuna.Trial``)."""
+#: The MaskablePPO search space: a list is a categorical choice; ``(low, high, log)`` a float range (log scale if
+#: ``log``); ``(low, high)`` of ints an int range. ``width`` is the hidden width of a two-layer ``net_arch``.
+PPO_SPACE: dict[str, Any] = {
+    "learning_rate": (1e-5, 3e-3, True),
+    "n_steps": [128, 256, 512, 1024],
+    "batch_size": [32, 64, 128, 256],
+    "gamma": [0.95, 0.98, 0.99, 0.995, 1.0],
+    "gae_lambda": (0.8, 1.0, False),
+    "clip_range": (0.1, 0.4, False),
+    "ent_coef": (1e-5, 0.05, True),
+    "n_epochs": (3, 15),
+    "width": [64, 128, 256],
+}
+
+
+def suggest(trial: Any, target: str, repeats: int = 1) -> dict:
+    """The trial's parameters (``trial`` an ``optuna.Trial``; ``repeats``: seeds per BC cell, see :func:`grid_space`)."""
     if is_bc(target):
-        return {"activation": trial.suggest_categorical("activation", list(ACTIVATIONS)),
-                "width": trial.suggest_categorical("width", list(WIDTHS[target]))}
-    return {
-        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 3e-3, log=True),
-        "n_steps": trial.suggest_categorical("n_steps", [128, 256, 512, 1024]),
-        "batch_size": trial.suggest_categorical("batch_size", [32, 64, 128, 256]),
-        "gamma": trial.suggest_categorical("gamma", [0.95, 0.98, 0.99, 0.995, 1.0]),
-        "gae_lambda": trial.suggest_float("gae_lambda", 0.8, 1.0),
-        "clip_range": trial.suggest_float("clip_range", 0.1, 0.4),
-        "ent_coef": trial.suggest_float("ent_coef", 1e-5, 0.05, log=True),
-        "n_epochs": trial.suggest_int("n_epochs", 3, 15),
-        "width": trial.suggest_categorical("width", [64, 128, 256]),
-    }
+        return {name: trial.suggest_categorical(name, values) for name, values in grid_space(target, repeats).items()}
+    params = {}
+    for name, dom in PPO_SPACE.items():
+        if isinstance(dom, list):
+            params[name] = trial.suggest_categorical(name, dom)
+        elif len(dom) == 2:
+            params[name] = trial.suggest_int(name, *dom)
+        else:
+            params[name] = trial.suggest_float(name, dom[0], dom[1], log=dom[2])
+    return params
 
 
-def signature(target: str, sampler: str, settings: Optional[dict] = None) -> str:
+def signature(target: str, sampler: str, settings: Optional[dict] = None, repeats: int = 1) -> str:
     """A JSON description of the search (target, sampler, space and the trials' ``settings``: level, dataset,
     budget, validation seeds), stored with the study: a study of the same name resumes only with the same
     signature, so its trials stay comparable."""
-    space = grid_space(target) if is_bc(target) else {
-        "learning_rate": [1e-5, 3e-3, "log"], "n_steps": [128, 256, 512, 1024], "batch_size": [32, 64, 128, 256],
-        "gamma": [0.95, 0.98, 0.99, 0.995, 1.0], "gae_lambda": [0.8, 1.0], "clip_range": [0.1, 0.4],
-        "ent_coef": [1e-5, 0.05, "log"], "n_epochs": [3, 15], "width": [64, 128, 256]}
-    described = {"target": target, "sampler": sampler, "space": space}
+    described = {"target": target, "sampler": sampler, "space": grid_space(target, repeats) if is_bc(target) else PPO_SPACE}
     if settings:
         described["settings"] = settings
     return json.dumps(described, sort_keys=True)
+
+
+def config_params(target: str, section: dict) -> dict:
+    """The values of a ``maskable_ppo.yml`` view ``section`` for a PPO target's searched keys, where the section
+    sets them inside the search space (``width``: a ``net_arch`` of two equal widths), to enqueue as a study's
+    first trial: the study then measures the shipped configuration under its own budget beside what it finds."""
+    if is_bc(target):
+        return {}
+    values = {k: section[k] for k in PPO_SPACE if k in section}
+    arch = (section.get("policy_kwargs") or {}).get("net_arch")
+    if isinstance(arch, list) and len(arch) == 2 and arch[0] == arch[1]:
+        values["width"] = arch[0]
+    out = {}
+    for name, v in values.items():
+        dom = PPO_SPACE[name]
+        if isinstance(dom, list):
+            if v in dom:
+                out[name] = v
+        elif dom[0] <= float(v) <= dom[1]:
+            out[name] = int(v) if len(dom) == 2 else float(v)
+    return out
 
 
 def bc_network(target: str, activation: str, width: int) -> dict:

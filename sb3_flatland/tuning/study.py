@@ -38,11 +38,11 @@ def storage_for(url: Optional[str], study_name: str, root: Path | str = "results
         raise TuneError(f"cannot open the storage {url!r}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
 
 
-def sampler_for(name: str, target: str, seed: int = 0) -> Any:
+def sampler_for(name: str, target: str, seed: int = 0, repeats: int = 1) -> Any:
     import optuna
 
     if name == "grid":
-        return optuna.samplers.GridSampler(grid_space(target), seed=seed)
+        return optuna.samplers.GridSampler(grid_space(target, repeats), seed=seed)
     if name == "tpe":
         return optuna.samplers.TPESampler(seed=seed, n_startup_trials=4)
     return optuna.samplers.RandomSampler(seed=seed)
@@ -58,17 +58,18 @@ def pruner_for(target: str) -> Any:
 
 
 def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: int = 0,
-               settings: Optional[dict] = None) -> Any:
+               settings: Optional[dict] = None, repeats: int = 1) -> Any:
     """Create the study, or load it if it exists with the same target, search space and trial ``settings``.
 
     :param settings: what every trial shares and its score depends on (level, dataset, budget, validation seeds);
-        part of the study's :func:`~sb3_flatland.tuning.spaces.signature`.
+        part of the study's :func:`~sb3_flatland.tuning.spaces.signature`, as are the ``repeats`` (network seeds per
+        cell) of a BC target.
     :raises TuneError: if a study of that name exists with another target, sampler, search space or settings.
     """
     import optuna
 
     check(target, sampler)
-    sig = signature(target, sampler, settings)
+    sig = signature(target, sampler, settings, repeats)
     existing = {s.study_name: s for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
     if study_name in existing:
         found = existing[study_name].user_attrs.get(SIGNATURE_ATTR)
@@ -76,7 +77,7 @@ def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: i
             raise TuneError(f"study {study_name!r} exists with another target, search space or settings ({found}); use "
                             f"another --study-name or the study's own --target/--sampler and options")
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize", load_if_exists=True,
-                                sampler=sampler_for(sampler, target, seed), pruner=pruner_for(target))
+                                sampler=sampler_for(sampler, target, seed, repeats), pruner=pruner_for(target))
     if study_name not in existing:
         study.set_user_attr(SIGNATURE_ATTR, sig)
         study.set_user_attr("target", target)
@@ -100,24 +101,30 @@ def optimize(study: Any, objective: Callable, n_trials: int) -> None:
 
 
 def _worker(args: tuple) -> None:
-    study_name, target, sampler, storage_url, root, seed, make_objective, n_trials, settings = args
+    study_name, target, sampler, storage_url, root, seed, make_objective, n_trials, settings, repeats = args
     import torch
 
     torch.set_num_threads(1)  # one process per core
-    study = open_study(study_name, target, sampler, storage_for(storage_url, study_name, root), seed, settings)
+    study = open_study(study_name, target, sampler, storage_for(storage_url, study_name, root), seed, settings, repeats)
     optimize(study, make_objective(), n_trials)
 
 
 def run_study(study_name: str, target: str, sampler: str, make_objective: Callable[[], Callable], n_trials: int,
               storage_url: Optional[str] = None, root: Path | str = "results/optuna", n_jobs: int = 1, seed: int = 0,
-              progress: bool = True, settings: Optional[dict] = None) -> Any:
+              progress: bool = True, settings: Optional[dict] = None, first_params: Optional[dict] = None,
+              repeats: int = 1) -> Any:
     """Add ``n_trials`` trials to the study, over ``n_jobs`` worker processes sharing its storage; return the study.
 
     :param make_objective: a picklable (top-level) callable returning the objective; each worker builds its own.
     :param settings: the trials' shared settings (see :func:`open_study`).
+    :param repeats: network seeds per cell of a BC target (see :func:`open_study`).
+    :param first_params: parameters of a new study's first trial (enqueued; e.g. the shipped configuration's,
+        :func:`~sb3_flatland.tuning.spaces.config_params`); the sampler draws any it leaves out.
     """
     storage = storage_for(storage_url, study_name, root)
-    study = open_study(study_name, target, sampler, storage, seed, settings)
+    study = open_study(study_name, target, sampler, storage, seed, settings, repeats)
+    if first_params and not study.trials:
+        study.enqueue_trial(first_params, user_attrs={"enqueued": "the configuration's own values"})
     start = finished(study)
     shares = [n_trials // n_jobs + (1 if j < n_trials % n_jobs else 0) for j in range(n_jobs)]
     bar = None
@@ -133,7 +140,7 @@ def run_study(study_name: str, target: str, sampler: str, make_objective: Callab
     else:
         ctx = mp.get_context("spawn")
         procs = [ctx.Process(target=_worker, args=((study_name, target, sampler, storage_url, str(root), seed + j + 1,
-                                                     make_objective, share, settings),)) for j, share in enumerate(shares) if share]
+                                                     make_objective, share, settings, repeats),)) for j, share in enumerate(shares) if share]
         for p in procs:
             p.start()
         try:
@@ -213,33 +220,66 @@ def write_outputs(study: Any, out: Path | str, target: str, provenance: str = ""
             except (RuntimeError, ValueError):  # too few distinct trials for the importance model
                 pass
     plt.close("all")
-    best = study.best_trial
     path = out.parent / f"{out.name}_best.yml"
     where = "zoo_configs/bc.yml stage" if is_bc(target) else "zoo_configs/maskable_ppo.yml section"
-    path.write_text(f"# Best trial {best.number} of study {study.study_name!r}: validation success {best.value:.3f}.\n"
-                    f"# Paste into a {where} ({TARGET_VIEW[target]}).\n"
-                    + yaml.safe_dump({TARGET_VIEW[target]: config_block(target, dict(best.params))}, sort_keys=False))
+    if is_bc(target):  # the best cell, by its mean over network seeds
+        (act, width), ts = max(_cells(complete).items(), key=lambda kv: _mean_sd([t.value for t in kv[1]])[0])
+        params, what = {"activation": act, "width": width}, (
+            f"Best cell ({act}, {width}) of study {study.study_name!r}: validation success "
+            f"{_mean_sd([t.value for t in ts])[0]:.3f} (mean of {len(ts)} trial(s))")
+    else:
+        best = study.best_trial
+        params, what = dict(best.params), f"Best trial {best.number} of study {study.study_name!r}: validation success {best.value:.3f}"
+    path.write_text(f"# {what}.\n# Paste into a {where} ({TARGET_VIEW[target]}).\n"
+                    + yaml.safe_dump({TARGET_VIEW[target]: config_block(target, params)}, sort_keys=False))
     written["best"] = path
     if {"activation", "width"} <= set(keys):
         written["grid"] = _grid_table(complete, out, provenance)
     return written
 
 
-def _grid_table(complete: list, out: Path, provenance: str = "") -> Path:
-    widths = sorted({int(t.params["width"]) for t in complete})
-    acts = sorted({str(t.params["activation"]) for t in complete})
-    cell = {}
+def _cells(complete: list) -> dict[tuple[str, int], list]:
+    """Complete trials of an activation x width study by cell (every network seed of a cell together)."""
+    cell: dict[tuple[str, int], list] = {}
     for t in complete:
         cell.setdefault((str(t.params["activation"]), int(t.params["width"])), []).append(t)
+    return cell
+
+
+def _mean_sd(values: list[float]) -> tuple[float, float]:
+    m = sum(values) / len(values)
+    return m, (sum((v - m) ** 2 for v in values) / (len(values) - 1)) ** 0.5 if len(values) > 1 else 0.0
+
+
+def _grid_table(complete: list, out: Path, provenance: str = "") -> Path:
+    """``OUT_grid.md``: per cell the validation success (mean and standard deviation over the cell's network seeds)
+    and the mean BC validation loss; then the mean success per activation and per width over all their trials."""
+    cell = _cells(complete)
+    widths = sorted({w for _, w in cell})
+    acts = sorted({a for a, _ in cell})
     lines = ["| activation | " + " | ".join(f"width {w}" for w in widths) + " |", "|---|" + "---|" * len(widths)]
     for a in acts:
         row = []
         for w in widths:
             ts = cell.get((a, w), [])
-            row.append(" / ".join(f"{t.value:.3f} (loss {t.user_attrs.get('val_loss', float('nan')):.3f})" for t in ts) or "-")
+            if not ts:
+                row.append("-")
+                continue
+            m, sd = _mean_sd([t.value for t in ts])
+            loss = sum(t.user_attrs.get("val_loss", float("nan")) for t in ts) / len(ts)
+            row.append(f"{m:.3f} (loss {loss:.3f})" if len(ts) == 1 else f"{m:.3f} ± {sd:.3f} (loss {loss:.3f}, {len(ts)} seeds)")
         lines.append(f"| {a} | " + " | ".join(row) + " |")
+    margins = []
+    for name, key in (("activation", lambda t: str(t.params["activation"])), ("width", lambda t: int(t.params["width"]))):
+        groups: dict = {}
+        for t in complete:
+            groups.setdefault(key(t), []).append(t.value)
+        margins.append(f"- mean success per {name}: " + ", ".join(
+            f"{k} {_mean_sd(v)[0]:.3f} ± {_mean_sd(v)[1]:.3f} ({len(v)} trials)" for k, v in sorted(groups.items())))
     path = out.parent / f"{out.name}_grid.md"
     revs = sorted({str(t.user_attrs.get("git_rev", "")) for t in complete} - {""}) or ["not recorded"]
     path.write_text(f"# {out.name}: validation success (BC validation loss) per activation and hidden width\n\n"
-                    + "\n".join(lines) + f"\n\n- git revision(s) of the trials: {', '.join(revs)}\n" + provenance)
+                    "Cells: mean ± standard deviation over the cell's network seeds.\n\n"
+                    + "\n".join(lines) + "\n\n" + "\n".join(margins)
+                    + f"\n- git revision(s) of the trials: {', '.join(revs)}\n" + provenance)
     return path
