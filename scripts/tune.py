@@ -22,7 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, interrupt_on_termination, positive_int  # noqa: E402
+from sb3_flatland.cli import (  # noqa: E402
+    ArgumentParser, command_line, fail, interrupt_on_termination, non_negative_int, positive_int)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,7 +34,8 @@ def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="tune.py", description="Optuna studies of the MADS/MAPF networks (BC) and of MaskablePPO.")
     p.add_argument("--target", required=True, help=f"what to tune: {', '.join(TARGETS)}")
     p.add_argument("--sampler", default="tpe", help=f"{', '.join(SAMPLERS)} (default tpe; grid: mads and mapf only)")
-    p.add_argument("--n-trials", type=positive_int, default=6, help="trials to add to the study (default 6)")
+    p.add_argument("--n-trials", type=non_negative_int, default=6,
+                   help="trials to add to the study (default 6; 0: only rewrite the outputs of an existing study)")
     p.add_argument("--storage", help="an Optuna RDB URL (sqlite:///x.db, postgresql://...); default the journal file "
                    "results/optuna/STUDY.journal")
     p.add_argument("--study-name", help="study name (default TARGET_SAMPLER); the same name and storage resume it")
@@ -83,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.tuning.objectives import BCObjective, objective_for
     from sb3_flatland.training.sb3 import load_hyperparams
     from sb3_flatland.tuning.spaces import TARGET_VIEW, TuneError, check, config_params, is_bc
-    from sb3_flatland.tuning.study import open_study, run_study, storage_for, write_outputs
+    from sb3_flatland.tuning.study import open_study, run_study, storage_for, study_exists, write_outputs
 
     name = args.study_name or f"{args.target}_{args.sampler}"
     root = Path(args.root)
@@ -112,10 +114,13 @@ def main(argv: list[str] | None = None) -> int:
     if not is_bc(args.target):
         settings["config"] = section
     try:
-        if args.storage is not None:
-            open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed, settings, args.repeats)
-        elif (root / f"{name}.journal").exists():
-            open_study(name, args.target, args.sampler, storage_for(None, name, root), args.seed, settings, args.repeats)
+        exists = (root / f"{name}.journal").exists() if args.storage is None else study_exists(storage_for(args.storage, name, root), name)
+        if args.n_trials == 0 and not exists:
+            raise TuneError(f"study {name!r} does not exist in {args.storage or root / (name + '.journal')}: "
+                            f"--n-trials 0 has no outputs to rewrite")
+        if exists:
+            study = open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed, settings,
+                               args.repeats)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     root.mkdir(parents=True, exist_ok=True)
@@ -123,13 +128,14 @@ def main(argv: list[str] | None = None) -> int:
         f.write(command_line(__file__, argv_used) + "\n")
     start = time.perf_counter()
     try:
-        objective = objective_for(**options)
-        if isinstance(objective, BCObjective):
-            print(f"the fixed dataset: {options['dataset_dir']}")
-            objective.prepare(progress=not args.no_progress)
-        study = run_study(name, args.target, args.sampler, functools.partial(objective_for, **options), args.n_trials,
-                          storage_url=args.storage, root=root, n_jobs=args.n_jobs, seed=args.seed, progress=not args.no_progress,
-                          settings=settings, first_params=first, repeats=args.repeats)
+        if args.n_trials:  # 0: the study as it is, outputs only
+            objective = objective_for(**options)
+            if isinstance(objective, BCObjective):
+                print(f"the fixed dataset: {options['dataset_dir']}")
+                objective.prepare(progress=not args.no_progress)
+            study = run_study(name, args.target, args.sampler, functools.partial(objective_for, **options), args.n_trials,
+                              storage_url=args.storage, root=root, n_jobs=args.n_jobs, seed=args.seed,
+                              progress=not args.no_progress, settings=settings, first_params=first, repeats=args.repeats)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     except KeyboardInterrupt:
@@ -138,12 +144,13 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - start
     from sb3_flatland.reporting import git_revision
 
-    with (root / f"{name}_wall_time.txt").open("a") as f:
-        f.write(f"{args.n_trials} trials added in {wall:.1f} s, n_jobs={args.n_jobs}, git revision {git_revision()}\n")
+    if args.n_trials:
+        with (root / f"{name}_wall_time.txt").open("a") as f:
+            f.write(f"{args.n_trials} trials added in {wall:.1f} s, n_jobs={args.n_jobs}, git revision {git_revision()}\n")
     out = Path(args.out) if args.out else root / name
     provenance = "".join(f"- {label}:\n\n```\n{(root / f'{name}_{file}').read_text()}```\n"
                          for label, file in (("commands", "command.txt"), ("wall time per session", "wall_time.txt")))
-    written = write_outputs(study, out, args.target, provenance)
+    written = write_outputs(study, out, args.target, provenance, trial_dir=options["trial_dir"])
     import optuna
 
     states = [t.state for t in study.trials]

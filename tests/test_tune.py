@@ -97,6 +97,14 @@ def test_a_tpe_study_of_routing_ppo_reports_intermediate_evaluations(tmp_path):
     assert first["state"] == "COMPLETE" and len(first["intermediate"].split(";")) == 2  # evaluated at 128 and 256
     best = (tmp_path / "ppo_best.yml").read_text()
     assert "learning_rate" in best and "net_arch" in best
+    best_number = max((r for r in rows if r["state"] == "COMPLETE"), key=lambda r: float(r["value"]))["number"]
+    assert (tmp_path / "ppo_best_model.zip").read_bytes() == (tmp_path / "ppo_trials" / f"trial_{best_number}" / "model.zip").read_bytes()
+    # --n-trials 0 rewrites the outputs of the study as it is (no trial added, no session time).
+    (tmp_path / "ppo_trials.csv").unlink()
+    res = run(tmp_path, "--target", "routing-ppo", "--sampler", "tpe", "--n-trials", "0", "--study-name", "ppo", *PPO_TOY,
+              "--ppo-conf", str(conf))
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert trials(tmp_path, "ppo") == rows and len((tmp_path / "ppo_wall_time.txt").read_text().splitlines()) == 1
     # The trials started from the file's action prior: the policy's first answers lean to Planned.
     from sb3_contrib import MaskablePPO
 
@@ -150,6 +158,7 @@ def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path):
         (("--target", "mapf", "--storage", f"sqlite:///{tmp_path}/no/such/dir/x.db"), "cannot open the storage"),
         (("--target", "routing-ppo", "--ppo-conf", str(tmp_path / "none.yml")), "does not exist"),
         (("--target", "routing-ppo", "--repeats", "2"), "--repeats repeats the cells of a BC target"),
+        (("--target", "mapf", "--n-trials", "0", "--study-name", "none"), "--n-trials 0 has no outputs to rewrite"),
     ):
         res = run(tmp_path, *args)
         assert res.returncode == 2 and match in res.stderr and len(res.stderr.strip().splitlines()) == 1, (args, res.stderr)

@@ -10,6 +10,7 @@ resume it, with more trials, only under the same signature.
 from __future__ import annotations
 
 import csv
+import shutil
 import multiprocessing as mp
 import time
 from pathlib import Path
@@ -82,6 +83,12 @@ def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: i
         study.set_user_attr(SIGNATURE_ATTR, sig)
         study.set_user_attr("target", target)
     return study
+
+
+def study_exists(storage: Any, study_name: str) -> bool:
+    import optuna
+
+    return study_name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
 
 
 def finished(study: Any) -> int:
@@ -164,10 +171,12 @@ def run_study(study_name: str, target: str, sampler: str, make_objective: Callab
     return study
 
 
-def write_outputs(study: Any, out: Path | str, target: str, provenance: str = "") -> dict[str, Path]:
+def write_outputs(study: Any, out: Path | str, target: str, provenance: str = "",
+                  trial_dir: Optional[Path | str] = None) -> dict[str, Path]:
     """Write the study's results next to ``out`` (a path prefix): ``OUT_trials.csv`` (every trial),
     ``OUT_history.png`` and ``OUT_importance.png`` (where Optuna can compute them), ``OUT_best.yml`` (the best
-    parameters as a ``zoo_configs`` block, :func:`~sb3_flatland.tuning.spaces.config_block`) and, for an
+    parameters as a ``zoo_configs`` block, :func:`~sb3_flatland.tuning.spaces.config_block`), for a PPO study
+    ``OUT_best_model.zip`` (the best trial's model, from ``trial_dir/trial_N/model.zip``) and, for an
     activation x width study, ``OUT_grid.md`` (with ``provenance``: the commands and wall times). Returns the
     paths written."""
     from sb3_flatland.tuning.spaces import TARGET_VIEW, config_block
@@ -233,6 +242,12 @@ def write_outputs(study: Any, out: Path | str, target: str, provenance: str = ""
     path.write_text(f"# {what}.\n# Paste into a {where} ({TARGET_VIEW[target]}).\n"
                     + yaml.safe_dump({TARGET_VIEW[target]: config_block(target, params)}, sort_keys=False))
     written["best"] = path
+    if not is_bc(target) and trial_dir is not None:
+        model = Path(trial_dir) / f"trial_{study.best_trial.number}" / "model.zip"
+        if model.is_file():  # trials of another machine keep their models there
+            path = out.parent / f"{out.name}_best_model.zip"
+            shutil.copyfile(model, path)
+            written["best_model"] = path
     if {"activation", "width"} <= set(keys):
         written["grid"] = _grid_table(complete, out, provenance)
     return written
