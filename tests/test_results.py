@@ -114,3 +114,12 @@ def test_mcts_issue_rows_reproduce_from_the_committed_checkpoints(file, controll
     m = evaluate_episode(controller, level, seed).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
+@pytest.mark.parametrize("seed", [0, 21])
+def test_the_tuned_routing_agent_rows_reproduce_from_its_committed_model(seed):
+    controller = "greedy+results/optuna/routing_ppo_tpe_best_model.zip"
+    row = _row(read_records(RESULTS / "optuna" / "routing_ppo_tpe_test.csv"), controller, 1, seed)
+    m = evaluate_episode(controller.replace("results/", f"{RESULTS}/"), 1, seed).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
