@@ -186,9 +186,11 @@ def test_short_maskable_ppo_learn_save_reload_predict(view, extractor, kwargs, t
     if extractor:
         policy_kwargs.update(features_extractor_class=extractor_class(extractor), features_extractor_kwargs=kwargs)
     policy = "MultiInputPolicy" if view is DispatchView else "MlpPolicy"
-    model = MaskablePPO(policy, env, n_steps=256, batch_size=64, n_epochs=1, seed=0, policy_kwargs=policy_kwargs)
-    model.learn(2048)
-    assert model.num_timesteps >= 2048
+    # Two updates of 128 decisions: learning, saving and reloading exercised (each level-0
+    # reset builds a new Flatland instance, ~0.3 s, so longer runs cost tens of seconds per view).
+    model = MaskablePPO(policy, env, n_steps=128, batch_size=64, n_epochs=1, seed=0, policy_kwargs=policy_kwargs)
+    model.learn(256)
+    assert model.num_timesteps >= 256
     path = tmp_path / "model.zip"
     model.save(path)
     loaded = MaskablePPO.load(path)

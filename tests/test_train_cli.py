@@ -98,7 +98,7 @@ def test_a_checkpoint_of_another_decision_set_is_not_continued(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.zip"]  # nothing written
 
 
-def test_unknown_config_key_and_wrong_view_model(tmp_path, tiny_conf):
+def test_unknown_config_key_and_wrong_view_model(tmp_path, tiny_conf, init_models):
     bad = yaml.safe_load(tiny_conf.read_text())
     bad["routing"]["learning_rat"] = 0.1
     path = tmp_path / "bad.yml"
@@ -106,11 +106,7 @@ def test_unknown_config_key_and_wrong_view_model(tmp_path, tiny_conf):
     res = run("--conf", str(path), "--log-root", str(tmp_path))
     assert res.returncode == 2 and "MaskablePPO does not know 'learning_rat'" in res.stderr
     # A routing model is not a routing view's partner (that needs a dispatcher).
-    res = run("--view", "routing", "--level", "0", "--timesteps", "64", "--conf", str(tiny_conf), "--log-root", str(tmp_path),
-              "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
-    assert res.returncode == 0, res.stderr[-2000:]
-    model = tmp_path / "maskable_ppo" / "routing_1" / "model.zip"
-    res = run("--view", "routing", "--partner", str(model), "--log-root", str(tmp_path))
+    res = run("--view", "routing", "--partner", str(init_models["routing"]), "--log-root", str(tmp_path))
     assert res.returncode == 2 and "is a model of the routing view, not of the dispatch view" in res.stderr
 
 
