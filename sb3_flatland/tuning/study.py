@@ -10,8 +10,8 @@ resume it, with more trials, only under the same signature.
 from __future__ import annotations
 
 import csv
-import shutil
 import multiprocessing as mp
+import shutil
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -86,6 +86,7 @@ def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: i
 
 
 def study_exists(storage: Any, study_name: str) -> bool:
+    """Whether ``storage`` holds a study named ``study_name``."""
     import optuna
 
     return study_name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
