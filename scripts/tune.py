@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     prog = parser.prog
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.levels import get_level
+    from sb3_flatland.reporting import git_revision
     from sb3_flatland.tuning.objectives import BCObjective, objective_for
     from sb3_flatland.training.sb3 import load_hyperparams
     from sb3_flatland.tuning.spaces import TARGET_VIEW, TuneError, check, config_params, is_bc
@@ -101,26 +102,25 @@ def main(argv: list[str] | None = None) -> int:
     if is_bc(args.target):
         data = root / "data" / f"{TARGET_VIEW[args.target]}_L{level}_{args.episodes}"
         options.update(dataset_dir=str(data), episodes=args.episodes, repeats=args.repeats, bc={**stage_bc(prog, args.bc_conf, args.target), "epochs": args.epochs})
-        first = None
+        first, config = None, {}
     else:
         options.update(n_timesteps=args.timesteps, eval_every=args.eval_every, partner=args.partner, ppo_conf=args.ppo_conf)
         try:
             section = load_hyperparams(args.ppo_conf, TARGET_VIEW[args.target], "maskable_ppo").raw
         except Sb3FlatlandError as exc:
             fail(prog, str(exc))
-        first = config_params(args.target, section)
+        first, config = config_params(args.target, section), {"config": section}
     # What a trial's score depends on besides its parameters: a study resumes only under the same settings.
-    settings = {k: v for k, v in options.items() if k not in ("target", "trial_dir", "dataset_dir", "ppo_conf")}
-    if not is_bc(args.target):
-        settings["config"] = section
+    settings = {k: v for k, v in options.items() if k not in ("target", "trial_dir", "dataset_dir", "ppo_conf")} | config
     try:
-        exists = (root / f"{name}.journal").exists() if args.storage is None else study_exists(storage_for(args.storage, name, root), name)
+        # Open the storage only where a study may already be (an absent journal file is not created here).
+        storage = storage_for(args.storage, name, root) if args.storage or (root / f"{name}.journal").exists() else None
+        exists = storage is not None and study_exists(storage, name)
         if args.n_trials == 0 and not exists:
             raise TuneError(f"study {name!r} does not exist in {args.storage or root / (name + '.journal')}: "
                             f"--n-trials 0 has no outputs to rewrite")
         if exists:
-            study = open_study(name, args.target, args.sampler, storage_for(args.storage, name, root), args.seed, settings,
-                               args.repeats)
+            study = open_study(name, args.target, args.sampler, storage, args.seed, settings, args.repeats)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
     root.mkdir(parents=True, exist_ok=True)
@@ -142,8 +142,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted: finished trials are kept in the study; rerun the same command to add more", file=sys.stderr)
         return 130
     wall = time.perf_counter() - start
-    from sb3_flatland.reporting import git_revision
-
     if args.n_trials:
         with (root / f"{name}_wall_time.txt").open("a") as f:
             f.write(f"{args.n_trials} trials added in {wall:.1f} s, n_jobs={args.n_jobs}, git revision {git_revision()}\n")

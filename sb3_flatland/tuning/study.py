@@ -71,7 +71,7 @@ def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: i
 
     check(target, sampler)
     sig = signature(target, sampler, settings, repeats)
-    existing = {s.study_name: s for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
+    existing = _summaries(storage)
     if study_name in existing:
         found = existing[study_name].user_attrs.get(SIGNATURE_ATTR)
         if found != sig:
@@ -85,11 +85,16 @@ def open_study(study_name: str, target: str, sampler: str, storage: Any, seed: i
     return study
 
 
-def study_exists(storage: Any, study_name: str) -> bool:
-    """Whether ``storage`` holds a study named ``study_name``."""
+def _summaries(storage: Any) -> dict[str, Any]:
+    """Optuna's study summaries of ``storage`` by study name."""
     import optuna
 
-    return study_name in {s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
+    return {s.study_name: s for s in optuna.get_all_study_summaries(storage, include_best_trial=False)}
+
+
+def study_exists(storage: Any, study_name: str) -> bool:
+    """Whether ``storage`` holds a study named ``study_name``."""
+    return study_name in _summaries(storage)
 
 
 def finished(study: Any) -> int:
