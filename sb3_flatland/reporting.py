@@ -275,3 +275,72 @@ def plot_summary(summary: Sequence[dict], path: Path | str, title: str = "", lin
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)
+
+
+#: Method families of the headline figure, in legend order: colour map and line style of each.
+FAMILIES = {
+    "heuristic": ("Oranges", "--"),
+    "planner": ("Blues", "-"),
+    "imitation": ("Greens", "-"),
+    "RL": ("Purples", ":"),
+}
+
+
+def method_family(spec: str) -> str:
+    """The family of a controller spec in the headline figure: ``planner`` (``pp*``), ``imitation`` (``maze``,
+    ``mcts(...)`` and cloned models under ``results/maze*`` or ``results/paper_recipe``), ``RL`` (any other
+    trained model) or ``heuristic``."""
+    parts = spec.split(":")[-1].split("+")
+    if any(p.startswith("pp") for p in parts) and not any(p.endswith(".zip") for p in parts):
+        return "planner"
+    if spec.startswith("mcts(") or "maze" in spec or "paper_recipe" in spec:
+        return "imitation"
+    if any(p.endswith(".zip") for p in parts):
+        return "RL"
+    return "heuristic"
+
+
+def plot_headline(summary: Sequence[dict], path: Path | str, families: Mapping[str, str], metric: str = "success_rate",
+                  title: str = "") -> Path:
+    """Success (or ``metric``) against level, one line per controller with its 95% CI as a band.
+
+    Families (``families``: controller -> a key of :data:`FAMILIES`) are told apart by colour map and line
+    style, the methods of one family by shade and marker, so every line has a look of its own however many
+    there are.
+
+    :raises ValueError: for a controller without a family, or an unknown family.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    controllers = list(dict.fromkeys(r["controller"] for r in summary))
+    missing = [c for c in controllers if families.get(c) not in FAMILIES]
+    if missing:
+        raise ValueError(f"no known family for {missing[0]!r} (families: {', '.join(FAMILIES)})")
+    levels = sorted(dict.fromkeys(r["level"] for r in summary), key=_level_key)
+    members = {f: [c for c in controllers if families[c] == f] for f in FAMILIES}
+    fig, ax = plt.subplots(figsize=(9, 5.2))
+    for family, (cmap_name, style) in FAMILIES.items():
+        group = members[family]
+        cmap = plt.get_cmap(cmap_name)
+        for k, ctrl in enumerate(group):
+            # Shades from mid to dark: the lightest ones vanish on white.
+            colour = cmap(0.45 + 0.5 * (k + 1) / (len(group) + 1) if len(group) > 1 else 0.75)
+            rows = [next((r for r in summary if r["level"] == lv and r["controller"] == ctrl), None) for lv in levels]
+            pts = [(i, r) for i, r in enumerate(rows) if r is not None and not math.isnan(r[f"{metric}_mean"])]
+            xs = [i for i, _ in pts]
+            ax.plot(xs, [r[f"{metric}_mean"] for _, r in pts], linestyle=style, color=colour, linewidth=1.8,
+                    marker=_MARKERS[k % len(_MARKERS)], markersize=6, label=ctrl if family in ctrl else f"{ctrl} ({family})")
+            ax.fill_between(xs, [r[f"{metric}_lo"] for _, r in pts], [r[f"{metric}_hi"] for _, r in pts],
+                            color=colour, alpha=0.12, linewidth=0)
+    ax.set_xticks(range(len(levels)), [f"level {lv}" for lv in levels])
+    ax.set_ylabel(f"{SUMMARY_METRICS.get(metric, metric)} (mean, 95% CI band)")
+    if metric != "arrival_delay":
+        ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    if title:
+        ax.set_title(title)
+    return save_figure(fig, path)

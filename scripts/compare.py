@@ -8,8 +8,12 @@ Example::
 
 Reads the CSVs written by ``scripts/evaluate.py`` (nothing is re-run) and writes ``OUT.md`` (one
 table per metric: controllers x levels, mean and 95% bootstrap CI, then the git revisions of every
-row) and ``OUT.png`` (the paper's results figure with every controller). ``--controllers`` picks
-and orders the controllers (default: all, in the order they appear); ``--label SPEC=NAME`` renames one.
+row), ``OUT.png`` (the headline figure: success against level, one line per controller with its 95% CI
+band, families of methods told apart by colour and line style) and ``OUT_metrics.png`` (the paper's results
+figure: four metrics per level, grouped bars). ``--controllers`` picks and orders the controllers (default:
+all, in the order they appear); ``--label SPEC=NAME`` renames one; ``--family SPEC=FAMILY`` sets the family of
+one (heuristic, planner, imitation or RL; by default read from the spec, see
+:func:`sb3_flatland.reporting.method_family`).
 """
 
 from __future__ import annotations
@@ -29,12 +33,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--label", action="append", default=[], metavar="SPEC=NAME", help="display name of a controller (repeatable)")
     parser.add_argument("--metrics", nargs="+", metavar="NAME",
                         help="metrics to tabulate, in this order (default: the summary metrics; more: n_decisions, n_arrived)")
-    parser.add_argument("--out", default="results/comparison", help="output prefix: writes OUT.md and OUT.png")
+    parser.add_argument("--family", action="append", default=[], metavar="SPEC=FAMILY",
+                        help="family of a controller in the headline figure: heuristic, planner, imitation or RL "
+                        "(repeatable; default: read from the spec)")
+    parser.add_argument("--out", default="results/comparison", help="output prefix: writes OUT.md, OUT.png and OUT_metrics.png")
     args = parser.parse_args(argv)
 
     from sb3_flatland.evaluation import read_records
     from sb3_flatland.reporting import (
-        EXTRA_METRICS, SUMMARY_METRICS, episode_span, labelled_summary, pivot_report, pivot_table, plot_summary,
+        EXTRA_METRICS, FAMILIES, SUMMARY_METRICS, episode_span, labelled_summary, method_family, pivot_report, pivot_table,
+        plot_headline, plot_summary,
     )
 
     metrics = args.metrics or list(SUMMARY_METRICS)
@@ -43,6 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         fail(parser.prog, f"unknown metric {bad[0]!r}; known: {', '.join([*SUMMARY_METRICS, *EXTRA_METRICS])}")
 
     labels = key_value_pairs(parser.prog, "--label", args.label, "SPEC=NAME")
+    family_of = key_value_pairs(parser.prog, "--family", args.family, "SPEC=FAMILY")
+    bad = {spec: f for spec, f in family_of.items() if f not in FAMILIES}
+    if bad:
+        spec, f = next(iter(bad.items()))
+        fail(parser.prog, f"--family {spec}={f}: unknown family {f!r}; known: {', '.join(FAMILIES)}")
     rows, source = [], {}
     for path in args.records:
         if not Path(path).is_file():
@@ -58,9 +71,10 @@ def main(argv: list[str] | None = None) -> int:
     missing = [c for c in wanted if c not in found]
     if missing:
         fail(parser.prog, f"no records for {', '.join(map(repr, missing))}; found: {', '.join(found)}")
-    unknown_labels = sorted(set(labels) - set(wanted))
-    if unknown_labels:
-        fail(parser.prog, f"--label names controllers that are not shown: {', '.join(unknown_labels)}")
+    for flag, named in (("--label", labels), ("--family", family_of)):
+        unknown = sorted(set(named) - set(wanted))
+        if unknown:
+            fail(parser.prog, f"{flag} names controllers that are not shown: {', '.join(unknown)}")
     order = {c: i for i, c in enumerate(wanted)}
     rows = sorted((r for r in rows if r["controller"] in order), key=lambda r: order[r["controller"]])
     summary = labelled_summary(rows, metrics, labels)
@@ -75,9 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     if labels:
         header.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
     out.with_suffix(".md").write_text(pivot_report(summary, metrics, header, command, [r.get("git_rev", "") for r in rows]))
-    plot_summary(summary, out.with_suffix(".png"), title="all controllers")
+    families = {labels.get(spec, spec): family_of.get(spec) or method_family(spec) for spec in wanted}
+    plot_headline(summary, out.with_suffix(".png"), families, title="trains delivered (success rate) per level")
+    bars = out.with_name(out.name + "_metrics.png")
+    plot_summary(summary, bars, title="all controllers")
     print(pivot_table(summary, "success_rate"))
-    print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.png')}")
+    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.png')} and {bars}")
     return 0
 
 

@@ -7,6 +7,7 @@ Examples::
     python scripts/train_sb3.py --view dispatch --partner logs/maskable_ppo/routing_1/best_model.zip   # hierarchical
     python scripts/train_sb3.py --resume logs/maskable_ppo/routing_1                                   # continue a run
     python scripts/train_sb3.py --view routing --init results/maze/routing.zip                        # fine-tune a cloned policy
+    python scripts/train_sb3.py --view routing --partner greedy --init pp_decisions                   # clone an expert first
 
 Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Runs live in
 ``logs/{algo}/{view}_{N}/`` with the model, config, command, checkpoints and TensorBoard logs.
@@ -45,10 +46,12 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "maskable_ppo.yml"), help="hyper-parameter YAML")
     p.add_argument("--log-root", default=str(ROOT / "logs"), help="root of the run folders (default logs/)")
     p.add_argument("--resume", metavar="RUN_DIR_OR_CHECKPOINT", help="continue a run from its latest checkpoint (or the given .zip)")
-    p.add_argument("--init", metavar="MODEL",
+    p.add_argument("--init", metavar="MODEL_OR_EXPERT",
                    help="start a new run from the policy weights of a saved model (e.g. a behavioural clone of "
                    "scripts/train_bc.py) instead of a fresh policy; it must be of --view, of the run's decision set and "
-                   "of the config's network; the config's action_prior is not applied")
+                   "of the config's network. An expert name (pp_decisions, conflict_aware, greedy) instead clones that "
+                   "expert into the config's network first, behind the partner, with the config's warm_start settings "
+                   "(RUN_DIR/warm_start/). The config's action_prior is not applied")
     p.add_argument("--eval-seeds", type=positive_int, default=50, help="test seeds 0..N-1 of the final evaluation (default 50)")
     p.add_argument("--eval-workers", type=positive_int, default=2, help="processes for the final evaluation (default 2)")
     p.add_argument("--device", default="auto", help="torch device (default auto)")
@@ -64,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     argv_used = argv if argv is not None else sys.argv[1:]
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.training.sb3 import ALGOS, latest_checkpoint
+    from sb3_flatland.training.warm_start import is_expert
 
     if args.init and args.resume:
         # A resumed run continues its own checkpoint; the weights it started from are in its config.yml.
@@ -73,8 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         target = Path(args.resume)
         if target.is_dir():
             resume_ckpt = latest_checkpoint(target)
-            if resume_ckpt is None:
+            saved_init = (yaml.safe_load((target / "config.yml").read_text())["args"].get("init")
+                          if (target / "config.yml").exists() else None)
+            if resume_ckpt is None and not is_expert(saved_init):
                 fail(parser.prog, f"no checkpoint in {target}/checkpoints to resume from")
+            # No checkpoint yet but an expert warm start: it resumes, then PPO starts from its clone.
             run_dir = target
         elif target.is_file():
             resume_ckpt = target
@@ -172,6 +179,17 @@ def load_init_policy(model, init: dict, path: str) -> None:
         raise ConfigError(f"the network of {path!r} does not match the config's policy_kwargs; {detail} {hint}") from None
 
 
+def _start_policy(init: str | None, view: str, run_dir: Path) -> str | None:
+    """The model a run started from: its ``--init`` file, or the clone of its warm start (None: a fresh policy)."""
+    from sb3_flatland.training.warm_start import VIEW_LAYERS, is_expert
+
+    if init is None:
+        return None
+    if is_expert(init):
+        return str(Path(run_dir) / "warm_start" / f"{VIEW_LAYERS[view][0]}.zip")
+    return init
+
+
 def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.env_util import make_vec_env
@@ -184,9 +202,11 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.reporting import write_report
     from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
     from sb3_flatland.training.sb3 import (
-        VALIDATION_SEEDS, ConfigError, algo_class, apply_action_prior, check_checkpoint_decision_set, checkpoint_attribute,
-        dump_config, load_hyperparams, next_run_dir, restore_eval_history, tag_decision_set,
+        ConfigError, algo_class, apply_action_prior, check_checkpoint_decision_set, checkpoint_attribute,
+        critic_warmup_callback, dump_config, load_hyperparams, next_run_dir, restore_eval_history, tag_decision_set,
+        validation_seeds,
     )
+    from sb3_flatland.training.warm_start import is_expert, warm_start, warm_start_section
 
     warnings.filterwarnings("ignore", category=UserWarning)
     level = get_level(args.level)
@@ -204,7 +224,14 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     if resume_ckpt is not None:
         check_checkpoint_decision_set(resume_ckpt, decision_set)
     # On a resumed run, args.init is only the record of what the run started from: the checkpoint is loaded.
-    init_policy = read_init_policy(args.init, args.view, decision_set) if args.init and resume_ckpt is None else None
+    warm_section = None
+    if args.init and resume_ckpt is None and is_expert(args.init):
+        # Checked now (a bad warm_start mapping, the monolithic view), the clone is made once the run folder is.
+        network = {"policy": hp.policy, "policy_kwargs": dict(hp.raw.get("policy_kwargs") or {})}
+        warm_section = warm_start_section(args.view, args.level, partner or "greedy", args.init, decision_set, network,
+                                     hp.warm_start, mapf_layout=env_kwargs.get("mapf_layout", "paper"))
+    init_policy = (read_init_policy(args.init, args.view, decision_set)
+                   if args.init and resume_ckpt is None and warm_section is None else None)
     if args.view == "routing":
         # The routing view builds the MAPF layout the policy was trained on (a clone's or the checkpoint's own).
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
@@ -220,9 +247,21 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
 
     vec_cls = SubprocVecEnv if args.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
     venv = make_vec_env(view_cls, n_envs=n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
-    eval_env = Monitor(view_cls(**dict(env_kwargs, seeds=list(VALIDATION_SEEDS))))
+    val_seeds = validation_seeds(hp.eval_episodes)
+    eval_env = Monitor(view_cls(**dict(env_kwargs, seeds=list(val_seeds))))
 
     cls = algo_class(args.algo)
+    if warm_section is not None:
+        # The folder first: the warm start writes into it (and resumes there when interrupted).
+        if run_dir is None:
+            run_dir = next_run_dir(args.log_root, args.algo, args.view)
+        dump_config(Path(run_dir), dict(vars(args), n_envs=n_envs, timesteps=total), hp)
+        print(f"warm start: cloning {args.init} behind {partner or 'greedy'} into {run_dir}/warm_start")
+        t0 = time.perf_counter()
+        start_model = warm_start(run_dir, warm_section, workers=args.eval_workers, progress=not args.no_progress)
+        with (Path(run_dir) / "training_time.txt").open("a") as f:
+            f.write(f"warm start: {time.perf_counter() - t0:.1f} s this session\n")
+        init_policy = read_init_policy(str(start_model), args.view, decision_set)
     if resume_ckpt is not None:
         model = cls.load(resume_ckpt, env=venv, device=args.device)
     else:
@@ -253,6 +292,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         print(f"resuming {resume_ckpt} at {model.num_timesteps} timesteps")
     elif init_policy is not None:
         print(f"starting from the policy of {args.init}")
+    start_policy = _start_policy(args.init, args.view, run_dir)
 
     every = max(hp.checkpoint_freq // n_envs, 1)
     callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model")]
@@ -260,15 +300,17 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     if args.algo == "maskable_ppo":
         from sb3_contrib.common.maskable.callbacks import MaskableEvalCallback
 
-        callbacks.append(MaskableEvalCallback(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=eval_every,
+        callbacks.append(MaskableEvalCallback(eval_env, n_eval_episodes=len(val_seeds), eval_freq=eval_every,
                                               best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True))
     else:
         from stable_baselines3.common.callbacks import EvalCallback
 
-        callbacks.append(EvalCallback(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=eval_every,
+        callbacks.append(EvalCallback(eval_env, n_eval_episodes=len(val_seeds), eval_freq=eval_every,
                                       best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True))
     if resume_ckpt is not None:
         restore_eval_history(callbacks[-1], run_dir)
+    if hp.critic_warmup and start_policy is not None:
+        callbacks.append(critic_warmup_callback(hp.critic_warmup))
     remaining = total - model.num_timesteps
     start = time.perf_counter()
     if remaining > 0:
@@ -293,12 +335,14 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     best = run_dir / "best_model.zip"
     trained = best if best.exists() else run_dir / "model.zip"
     other = partner or "greedy"
+    # The trained policy, the policy it started from (an --init), and the heuristic of its layer.
+    own = [trained] + ([start_policy] if start_policy is not None else [])
     if args.view == "routing":
-        specs = [f"{other}+{trained}", f"{other}+greedy"]
+        specs = [f"{other}+{m}" for m in own] + [f"{other}+greedy"]
     elif args.view == "dispatch":
-        specs = [f"{trained}+{other}", f"greedy+{other}"]
+        specs = [f"{m}+{other}" for m in own] + [f"greedy+{other}"]
     else:
-        specs = [str(trained), "greedy"]
+        specs = [str(m) for m in own] + ["greedy"]
     if remaining > 0:
         # Rows of an earlier session of this run describe an older checkpoint; the partner's stay valid.
         drop_records(run_dir / "evaluation.csv", controller_name(specs[0], decision_set))

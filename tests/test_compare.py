@@ -56,6 +56,32 @@ def test_compare_merges_files_orders_and_labels(records, tmp_path):
     assert f"{success['dla']:.2f}" in lines[0] and f"{success['greedy']:.2f}" in lines[1]
     assert "Deadlock Avoidance = `dla`" in md and "git revision" in md
     assert out.with_suffix(".png").stat().st_size > 10_000
+    assert out.with_name("cmp_metrics.png").stat().st_size > 10_000  # the per-metric bars beside the headline
+
+
+@pytest.mark.parametrize("spec, family", [
+    ("greedy", "heuristic"), ("conflict_aware", "heuristic"), ("dla", "heuristic"), ("conflict_aware+greedy", "heuristic"),
+    ("pp", "planner"), ("pp_decisions", "planner"), ("guarded:pp_decisions+greedy", "planner"),
+    ("maze", "imitation"), ("guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip", "imitation"),
+    ("results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip", "imitation"), ("mcts(4,10,0.9):maze", "imitation"),
+    ("greedy+results/routing_level1/best_model.zip", "RL"), ("results/monolithic_level1/best_model.zip", "RL"),
+    ("pp_decisions+logs/x/routing.zip", "RL"),
+])
+def test_method_family_of_a_spec(spec, family):
+    from sb3_flatland.reporting import method_family
+
+    assert method_family(spec) == family
+
+
+def test_headline_figure_needs_a_family_for_every_line(tmp_path):
+    from sb3_flatland.reporting import plot_headline
+
+    summary = summarize([{"controller": c, "level": "0", "success_rate": v} for c, v in (("a", 1.0), ("b", 0.5))],
+                        metrics=("success_rate",))
+    path = plot_headline(summary, tmp_path / "h.png", {"a": "planner", "b": "RL"})
+    assert path.stat().st_size > 5_000
+    with pytest.raises(ValueError, match="no known family for 'b'"):
+        plot_headline(summary, tmp_path / "h.png", {"a": "planner", "b": "oracle"})
 
 
 def test_duplicate_episode_in_two_files_is_refused(records, tmp_path):
@@ -72,6 +98,8 @@ def test_duplicate_episode_in_two_files_is_refused(records, tmp_path):
         (["--label", "greedy"], "must be SPEC=NAME"),
         (["--controllers", "pp"], "no records for 'pp'"),
         (["--label", "pp=PP"], "not shown: pp"),
+        (["--family", "greedy=oracle"], "unknown family 'oracle'; known: heuristic, planner, imitation, RL"),
+        (["--family", "pp=planner"], "--family names controllers that are not shown: pp"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(records, tmp_path, extra, needle):
@@ -110,13 +138,27 @@ def test_validation_curves_load_and_plot(tmp_path):
     assert res.returncode == 0, res.stderr
     assert out.stat().st_size > 10_000
     md = out.with_suffix(".md").read_text()
-    assert "| a | 2 | 20 | 2.00 ± 0.00 | 20 | 2.00 ± 0.00 |" in md and "git revision" in md
+    assert "| a | 2 | 20 | 2.00 ± 0.00 | 20 | 2.00 ± 0.00 | +0.00 |" in md and "git revision" in md
+    # The success curve: the best evaluation, the last, and how far below the best the last one ended.
+    np.savez(run / "evaluations.npz", timesteps=np.array([10, 20, 30]), results=np.zeros((3, 2)),
+             ep_lengths=np.ones((3, 2)), successes=np.array([[0.5, 0.7], [0.9, 0.7], [0.6, 0.6]]))
+    assert load_curve(run, "success")[1].tolist() == pytest.approx([0.6, 0.8, 0.6])
+    res = subprocess.run([sys.executable, str(PLOT_TRAINING), "--run", f"a={run}", "--metric", "success", "--out", str(out)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "| a | 3 | 20 | 0.80 ± 0.10 | 30 | 0.60 ± 0.00 | -0.20 |" in out.with_suffix(".md").read_text()
+    old = tmp_path / "old"
+    old.mkdir()
+    np.savez(old / "evaluations.npz", timesteps=np.array([10]), results=np.zeros((1, 2)), ep_lengths=np.ones((1, 2)))
+    with pytest.raises(ResultsFileError, match="has no success per episode"):
+        load_curve(old, "success")
 
 
 @pytest.mark.parametrize("args, needle", [
     (["--run", "nolabel"], "must be LABEL=RUN_DIR"),
     (["--run", "a=/no/such/run"], "does not exist"),
     (["--run", "a=.", "--out", "x.pdf"], "must end in .png"),
+    (["--run", "a=.", "--metric", "reward"], "unknown --metric 'reward'; known: return, success"),
 ])
 def test_plot_training_bad_input(args, needle):
     res = subprocess.run([sys.executable, str(PLOT_TRAINING), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)

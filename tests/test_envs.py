@@ -116,6 +116,8 @@ def test_routing_view_with_greedy_actions_reproduces_the_greedy_controller():
     env = RoutingView(level=1, seeds=[4], partner="greedy")
     _, _, final = _play(env, policy="first")
     assert final["metrics"] == evaluate_episode("greedy", 1, 4).metrics.as_dict()
+    # SB3's eval callbacks read the episode's success from here (``successes`` in evaluations.npz).
+    assert final["is_success"] == final["metrics"]["success_rate"]
 
 
 @pytest.mark.parametrize("view", VIEWS)

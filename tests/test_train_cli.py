@@ -24,8 +24,10 @@ def run(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
 def tiny_conf(tmp_path_factory) -> Path:
     conf = yaml.safe_load((ROOT / "zoo_configs" / "maskable_ppo.yml").read_text())
     for section in conf.values():
-        section.update(n_steps=64, batch_size=32, n_epochs=1, eval_freq=128, checkpoint_freq=128)
+        section.update(n_steps=64, batch_size=32, n_epochs=1, eval_freq=128, checkpoint_freq=128, critic_warmup=0)
     conf["routing"]["policy_kwargs"] = {"net_arch": [8]}
+    conf["routing"]["warm_start"] = {"episodes": 2, "iterations": 1, "validation_seeds": 1,
+                                     "bc": {"epochs": 2, "batch_size": 64, "class_weight": "none"}}
     path = tmp_path_factory.mktemp("conf") / "tiny.yml"
     path.write_text(yaml.safe_dump(conf))
     return path
@@ -273,3 +275,52 @@ def test_init_and_resume_do_not_combine(tmp_path, init_models):
     res = run("--init", str(init_models["routing"]), "--resume", str(tmp_path), "--log-root", str(tmp_path))
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and "cannot be combined with --resume" in lines[0], res.stderr
+
+
+def test_init_with_an_expert_clones_it_first_and_evaluates_the_clone(tmp_path, tiny_conf):
+    import torch
+
+    res = run("--view", "routing", "--level", "0", "--timesteps", "256", "--init", "pp_decisions", "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    run_dir = tmp_path / "maskable_ppo" / "routing_1"
+    clone = run_dir / "warm_start" / "routing.zip"
+    assert "warm start: cloning pp_decisions behind greedy" in res.stdout and clone.is_file()
+    # The clone was made behind the run's partner (the greedy dispatcher) on the run's level, in the config's network.
+    section = yaml.safe_load((run_dir / "warm_start" / "config.yml").read_text())["section"]
+    assert (section["learn"], section["drivers"], section["expert"], section["levels"]) == (
+        ["routing"], {"dispatch": "greedy"}, "pp_decisions", [0])
+    assert section["networks"]["routing"] == {"policy": "MlpPolicy", "policy_kwargs": {"net_arch": [8]}}
+    want = _policy_weights(clone)
+    first = _policy_weights(run_dir / "checkpoints" / "model_128_steps.zip")
+    assert [k for k in want if not torch.equal(first[k], want[k])] == []
+    # The final table has the trained agent, the clone it started from, and greedy routing.
+    names = {r["controller"] for r in read_records(run_dir / "evaluation.csv")}
+    assert names == {f"greedy+{run_dir / 'best_model.zip'}", f"greedy+{clone}", "greedy+greedy"}
+
+
+def test_init_with_an_expert_refuses_the_monolithic_view(tmp_path, tiny_conf):
+    res = run("--view", "monolithic", "--level", "0", "--init", "pp_decisions", "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), "--no-progress")
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and "the monolithic view has no imitation warm start" in lines[0], res.stderr
+    assert not (tmp_path / "maskable_ppo").exists()
+
+
+def test_critic_warmup_trains_only_the_value_function(tmp_path, tiny_conf, init_models):
+    import torch
+
+    conf = yaml.safe_load(tiny_conf.read_text())
+    conf["routing"]["critic_warmup"] = 100_000
+    path = tmp_path / "warmup.yml"
+    path.write_text(yaml.safe_dump(conf))
+    init = init_models["routing"]
+    res = run("--view", "routing", "--level", "0", "--timesteps", "256", "--init", str(init), "--conf", str(path),
+              "--log-root", str(tmp_path), "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    want = _policy_weights(init)
+    final = _policy_weights(tmp_path / "maskable_ppo" / "routing_1" / "model.zip")
+    changed = {k for k in want if not torch.equal(final[k], want[k])}
+    # The actor (policy branch and action head) is as cloned; the critic trained.
+    assert changed and all(k.startswith(("mlp_extractor.value_net", "value_net")) for k in changed), sorted(changed)
+    assert any(k.startswith("value_net") for k in changed)

@@ -168,6 +168,8 @@ class DecisionView(gym.Env):
         if terminated:
             info["metrics"] = sim.metrics().as_dict()
             info["episode_return"] = self._return
+            # SB3's eval callbacks log this at the episode's end (``successes`` in evaluations.npz).
+            info["is_success"] = info["metrics"]["success_rate"]
         return obs, float(reward), terminated, False, info
 
     def action_masks(self) -> np.ndarray:

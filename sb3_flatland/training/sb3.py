@@ -22,6 +22,13 @@ ALGOS = ("maskable_ppo", "ppo")
 VALIDATION_SEEDS = tuple(range(900, 910))
 
 
+def validation_seeds(n: int) -> tuple[int, ...]:
+    """The first ``n`` validation seeds (900, 901, ...; at most 100, below the training stream)."""
+    if not 1 <= n <= 100:
+        raise ConfigError(f"eval_episodes={n} must be between 1 and 100 (validation seeds 900-999)")
+    return tuple(range(900, 900 + n))
+
+
 class ConfigError(Sb3FlatlandError, ValueError):
     """A hyper-parameter file or key that cannot be used."""
 
@@ -52,7 +59,8 @@ def extractor_class(name: str):
 
 
 #: Keys of a view's YAML section that are not algorithm arguments.
-META_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "eval_freq", "checkpoint_freq", "action_prior"}
+META_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "eval_freq", "eval_episodes", "checkpoint_freq", "action_prior",
+             "critic_warmup", "warm_start"}
 
 
 @dataclass
@@ -68,6 +76,9 @@ class Hyperparams:
     checkpoint_freq: int
     action_prior: Optional[list]
     raw: dict
+    critic_warmup: int = 0
+    warm_start: Optional[dict] = None
+    eval_episodes: int = len(VALIDATION_SEEDS)
 
 
 def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
@@ -104,6 +115,9 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
         checkpoint_freq=int(section.get("checkpoint_freq", 20_000)),
         action_prior=[float(x) for x in section["action_prior"]] if section.get("action_prior") is not None else None,
         raw=section,
+        critic_warmup=int(float(section.get("critic_warmup", 0))),
+        warm_start=dict(section["warm_start"]) if section.get("warm_start") else None,
+        eval_episodes=len(validation_seeds(int(section.get("eval_episodes", len(VALIDATION_SEEDS))))),
     )
 
 
@@ -138,6 +152,47 @@ def apply_action_prior(model, prior: Optional[list]) -> None:
         raise ConfigError(f"action_prior {prior} needs {bias.shape[0]} values, one per action")
     with torch.no_grad():
         bias += torch.as_tensor(prior, dtype=bias.dtype, device=bias.device)
+
+
+def actor_parameters(policy) -> list:
+    """The parameters of an SB3 actor-critic policy that only the action distribution depends on (the policy
+    branch of the MLP extractor, the action head and, when the extractor is not shared, the actor's extractor)."""
+    parts = [policy.mlp_extractor.policy_net, policy.action_net]
+    if not getattr(policy, "share_features_extractor", True):
+        parts.append(policy.pi_features_extractor)
+    return [p for part in parts for p in part.parameters()]
+
+
+def critic_warmup_callback(timesteps: int):
+    """An SB3 callback that trains only the critic for the first ``timesteps`` decisions of a run.
+
+    A policy started from a clone (``--init``) acts well, but its value head has never been trained: the first
+    advantages are noise, and full PPO updates on them pull the policy away from where it started. Until
+    ``timesteps`` the actor's parameters (:func:`actor_parameters`) are frozen (Adam skips parameters without
+    gradients), so the updates fit the critic to the clone's own returns; then both train.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CriticWarmup(BaseCallback):
+        def _set_actor(self, trainable: bool) -> None:
+            for p in actor_parameters(self.model.policy):
+                p.requires_grad_(trainable)
+
+        def _on_training_start(self) -> None:
+            self._set_actor(self.model.num_timesteps >= timesteps)
+
+        def _on_rollout_end(self) -> None:
+            # Called before the update of this rollout: the first update past the warm-up trains the actor too.
+            if self.model.num_timesteps >= timesteps:
+                self._set_actor(True)
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_training_end(self) -> None:
+            self._set_actor(True)
+
+    return CriticWarmup()
 
 
 #: Attribute of a model that names the decision set it was trained under (saved in the model's zip by SB3).
