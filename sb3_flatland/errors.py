@@ -42,3 +42,7 @@ class PartnerModelError(Sb3FlatlandError, ValueError):
 
 class InvalidNetConfigError(Sb3FlatlandError, ValueError):
     """A network hyperparameter or observation space that a feature extractor cannot be built from."""
+
+
+class PerturbationError(Sb3FlatlandError, ValueError):
+    """Settings of a perturbed controller (``perturbed(...)``) that cannot be used."""

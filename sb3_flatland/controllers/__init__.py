@@ -59,7 +59,8 @@ def make_controller(name: str) -> Controller:
     """Build a controller from its spec.
 
     A spec is a name of :data:`CONTROLLERS`; ``mcts(SIMS,DEPTH):SPEC`` (:mod:`sb3_flatland.controllers.search`,
-    MCTS online over the base controller SPEC); ``DISPATCHER+ROUTER`` where each part is a partner name
+    MCTS online over the base controller SPEC); ``perturbed(EPS[,MODE[,LAYERS[,KINDS]]]):SPEC``
+    (:mod:`sb3_flatland.controllers.perturbed`, SPEC's answers some replaced); ``DISPATCHER+ROUTER`` where each part is a partner name
     of :data:`PARTNERS` or the path of a trained model of that layer (e.g.
     ``conflict_aware+logs/maskable_ppo/routing_1/best_model.zip``); or the path of a trained model of
     the monolithic view.
@@ -73,6 +74,10 @@ def make_controller(name: str) -> Controller:
 
     if is_mcts_spec(name):
         return mcts_controller(name)
+    from sb3_flatland.controllers.perturbed import is_perturbed_spec, perturbed_controller
+
+    if is_perturbed_spec(name):
+        return perturbed_controller(name)
     if "+" in name:
         dispatcher, router = name.split("+", 1)
         return HierarchicalController(
@@ -82,6 +87,7 @@ def make_controller(name: str) -> Controller:
         return PolicyController.load(name, view="monolithic", name=name)
     raise UnknownNameError(
         f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}, DISPATCHER+ROUTER, mcts(SIMS,DEPTH):SPEC, "
+        "perturbed(EPS):SPEC, "
         "or a monolithic model .zip"
     )
 
