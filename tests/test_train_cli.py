@@ -307,20 +307,42 @@ def test_init_with_an_expert_refuses_the_monolithic_view(tmp_path, tiny_conf):
     assert not (tmp_path / "maskable_ppo").exists()
 
 
-def test_critic_warmup_trains_only_the_value_function(tmp_path, tiny_conf, init_models):
+def test_critic_warmup_trains_only_the_value_function():
     import torch
+    from sb3_contrib import MaskablePPO
+
+    from sb3_flatland.envs import RoutingView
+    from sb3_flatland.training.sb3 import critic_warmup_callback
+
+    model = MaskablePPO("MlpPolicy", RoutingView(level="0", partner="greedy"), n_steps=64, batch_size=32, n_epochs=2,
+                        seed=0, device="cpu", policy_kwargs={"net_arch": [8]})
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+    def changed() -> set:
+        return {k for k, v in model.policy.state_dict().items() if not torch.equal(v, before[k])}
+
+    model.learn(128, callback=critic_warmup_callback(192))  # two updates (after 64 and 128 decisions), both within it
+    # The actor (policy branch and action head) is as it started; the critic trained.
+    assert changed() and all(k.startswith(("mlp_extractor.value_net", "value_net")) for k in changed()), sorted(changed())
+    model.learn(64, callback=critic_warmup_callback(192), reset_num_timesteps=False)  # the update at 192: both train
+    assert any(k.startswith(("mlp_extractor.policy_net", "action_net")) for k in changed())
+
+
+def test_schedules_and_validation_episodes_in_a_config(tmp_path, tiny_conf):
+    from sb3_flatland.training.sb3 import ConfigError, LinearSchedule, load_hyperparams
 
     conf = yaml.safe_load(tiny_conf.read_text())
-    conf["routing"]["critic_warmup"] = 100_000
-    path = tmp_path / "warmup.yml"
+    conf["routing"].update(learning_rate="lin_1.0e-3", eval_episodes=25)
+    path = tmp_path / "lin.yml"
     path.write_text(yaml.safe_dump(conf))
-    init = init_models["routing"]
-    res = run("--view", "routing", "--level", "0", "--timesteps", "256", "--init", str(init), "--conf", str(path),
-              "--log-root", str(tmp_path), "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
-    assert res.returncode == 0, res.stderr[-2000:]
-    want = _policy_weights(init)
-    final = _policy_weights(tmp_path / "maskable_ppo" / "routing_1" / "model.zip")
-    changed = {k for k in want if not torch.equal(final[k], want[k])}
-    # The actor (policy branch and action head) is as cloned; the critic trained.
-    assert changed and all(k.startswith(("mlp_extractor.value_net", "value_net")) for k in changed), sorted(changed)
-    assert any(k.startswith("value_net") for k in changed)
+    hp = load_hyperparams(path, "routing", "maskable_ppo")
+    lr = hp.algo_kwargs["learning_rate"]
+    assert isinstance(lr, LinearSchedule) and (lr(1.0), lr(0.5), lr(0.0)) == (1e-3, 5e-4, 0.0)
+    assert hp.eval_episodes == 25
+    for key, value, needle in (("learning_rate", "fast", "'fast' is neither a number nor a schedule lin_X"),
+                               ("eval_episodes", 0, "eval_episodes=0 must be between 1 and 100")):
+        conf["routing"][key] = value
+        path.write_text(yaml.safe_dump(conf))
+        with pytest.raises(ConfigError, match=needle):
+            load_hyperparams(path, "routing", "maskable_ppo")
+        conf["routing"].update(learning_rate=1e-3, eval_episodes=10)

@@ -5,36 +5,55 @@
 # has the paper-sized networks (MAPF: 512-wide, 16 heads; MADS: 128-wide) for longer runs.
 
 routing:
-  n_timesteps: 50000
+  # make run: clone pp_decisions behind the greedy dispatcher (--init pp_decisions, the warm_start below), then
+  # fine-tune with PPO. A fresh policy here peaked at 10k decisions and collapsed to 0.01 validation success by
+  # 30k under the signals decision set (results/optuna/routing_ppo_tpe_*); from a clone, PPO starts near the
+  # expert and moves slowly (low learning rate, few epochs, a KL stop) after a critic-only warm-up.
+  n_timesteps: 40000
   n_envs: 2
   policy: MlpPolicy
-  # Start near the greedy router (Planned ~58%) and explore Stop/Deviate from there.
+  # For a fresh policy (no --init): start near the greedy router (Planned ~58%) and explore Stop/Deviate from there.
   action_prior: [1.0, 0.0, 0.0]
-  # An arrival is worth twice a deadlock: otherwise "nobody moves" scores like greedy routing.
-  env_kwargs: {reward: {arrival: 2.0}}
+  # An arrival is worth twice a deadlock: otherwise "nobody moves" scores like greedy routing. look_through: at a
+  # holding decision the observation shows the section beyond the junction that holding the train protects.
+  env_kwargs: {reward: {arrival: 2.0}, mapf_layout: look_through}
+  # --init EXPERT: behavioural cloning of the expert's routing behind the partner (sb3_flatland/training/warm_start.py).
+  warm_start:
+    episodes: 80
+    iterations: 1
+    beta: [1.0]
+    validation_seeds: 10
+    bc: {epochs: 30, batch_size: 256, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: none}
+  # Decisions of critic-only training at the start of a run from --init (the clone has no trained value head).
+  critic_warmup: 10000
   n_steps: 1024
   batch_size: 256
-  n_epochs: 10
+  n_epochs: 5
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: 1.0e-3
-  ent_coef: 0.005
-  clip_range: 0.2
+  # From the clone, 1e-4 (KL stop 0.02) lowered validation success from 0.50 to 0.42 within 50k decisions, and
+  # 3e-4 or the Optuna study's 5.3e-4 with 6 epochs faster (0.14 at 10k): PPO on the global reward moves the
+  # clone away from the expert faster than it improves it. 3e-5 with a KL stop of 0.01 keeps it where it starts.
+  learning_rate: 3.0e-5
+  ent_coef: 0.0
+  clip_range: 0.1
+  target_kl: 0.01
   eval_freq: 10000
+  # Validation on 20 seeds (900-919): on 10, the success of one policy moved by +-0.05 from one evaluation to the next.
+  eval_episodes: 20
   checkpoint_freq: 10000
-  # A plain MLP over the flattened [3, 53] observation learns fastest within the 10-minute budget
-  # (in a 50k-decision comparison it led the small attention extractor at every evaluation);
-  # zoo_configs/maskable_ppo_paper.yml has the paper's MAPF network.
+  # The imitation agent's routing network (zoo_configs/bc.yml), so that its clones load too.
   policy_kwargs:
-    net_arch: [128, 128]
+    net_arch: [256, 256]
 
 dispatch:
   n_timesteps: 30000
   n_envs: 2
   policy: MultiInputPolicy
-  # A mild Wait prior (P(dispatch) ~ 0.38 per timestep at the start), so that holding a train back
-  # for a few timesteps gets explored; 1/2 per timestep never waits long enough for an opposing train.
-  action_prior: [0.0, 0.5]
+  # A mild Dispatch prior: the deterministic policy starts as greedy dispatching and the sampled one
+  # dispatches with P ~ 0.62 per timestep, so that holding a train back gets explored. The earlier Wait
+  # prior [0, 0.5] made the deterministic (validated) policy dispatch nobody (success 0.00) from the start.
+  action_prior: [0.5, 0.0]
   # Same objective as the routing agent it is trained with (hierarchical baseline).
   env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 512
@@ -47,10 +66,13 @@ dispatch:
   # too little to carry the end-of-episode cost back), so the advantage is the full return minus V.
   gamma: 1.0
   gae_lambda: 1.0
-  learning_rate: 3.0e-4
+  # 3e-4 without a KL stop peaked at 20k decisions and fell after; 1e-4 with target_kl 0.01 keeps each update small.
+  learning_rate: 1.0e-4
+  target_kl: 0.01
   ent_coef: 0.01
-  eval_freq: 5000
-  checkpoint_freq: 5000
+  eval_freq: 10000
+  eval_episodes: 20
+  checkpoint_freq: 10000
   policy_kwargs:
     features_extractor: mads
     features_extractor_kwargs: {embed_dim: 64, net_arch: [128, 64], activation: tanh}
@@ -65,15 +87,22 @@ monolithic:
   # paid at the end, hundreds of decisions later (waiting trains are asked every timestep).
   # Favour MOVE_FORWARD (dispatch off the map, straight on), pay an arrival double, don't discount.
   action_prior: [0.0, 0.0, 2.0, 0.0, 0.0]
-  env_kwargs: {reward: {arrival: 2.0}}
+  # A never-dispatched train is charged one train's share at the end (cancellation 1): without it, lr 1e-4 still
+  # fell to "dispatch nobody" by 30k decisions (dispatching risks a deadlock soon, waiting costs only at the end).
+  env_kwargs: {reward: {arrival: 2.0, cancellation: 1.0}}
   n_steps: 1024
   batch_size: 256
-  n_epochs: 10
+  n_epochs: 5
   gamma: 1.0
-  gae_lambda: 0.95
-  learning_rate: 1.0e-3
+  # Monte-Carlo advantages, as for the dispatcher: the end-of-episode charge reaches every decision.
+  gae_lambda: 1.0
+  # 1e-3 with 10 epochs peaked mid-run and then degraded (results/monolithic_level1); 3e-4 with 5 epochs and a
+  # KL stop of 0.02 fell to "dispatch nobody" (validation success 0.18 at 40k, 0.00 at 50k); 1e-4, KL stop 0.01.
+  learning_rate: 1.0e-4
+  target_kl: 0.01
   ent_coef: 0.03
   eval_freq: 10000
+  eval_episodes: 20
   checkpoint_freq: 10000
   policy_kwargs:
     net_arch: [256, 128]

@@ -94,7 +94,7 @@ def plot_robustness(summary: Sequence[dict], path: Path | str, title: str = "") 
             (line,) = ax.plot(xs, [s[f"{m}_mean"] for _, s in pts], marker="o", ms=4, label=f"{ctrl}, level {level}")
             ax.fill_between(xs, [s[f"{m}_lo"] for _, s in pts], [s[f"{m}_hi"] for _, s in pts], color=line.get_color(),
                             alpha=0.15, linewidth=0)
-        ax.set_xlabel("epsilon (probability of a foreign answer per decision with a choice)")
+        ax.set_xlabel("epsilon (P of a foreign answer)")
         ax.set_title(m.replace("_rate", ""))
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)

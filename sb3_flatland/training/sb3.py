@@ -102,6 +102,9 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
     if unknown:
         raise ConfigError(f"{path} [{view}]: {cls.__name__} does not know {', '.join(map(repr, unknown))}")
     algo_kwargs = {k: v for k, v in section.items() if k not in META_KEYS}
+    for key in ("learning_rate", "clip_range"):
+        if isinstance(algo_kwargs.get(key), str):
+            algo_kwargs[key] = linear_schedule(algo_kwargs[key], f"{path} [{view}] {key}")
     pk = resolve_policy_kwargs(algo_kwargs.get("policy_kwargs"))
     if pk:
         algo_kwargs["policy_kwargs"] = pk
@@ -119,6 +122,33 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
         warm_start=dict(section["warm_start"]) if section.get("warm_start") else None,
         eval_episodes=len(validation_seeds(int(section.get("eval_episodes", len(VALIDATION_SEEDS))))),
     )
+
+
+class LinearSchedule:
+    """``lin_X`` of rl-zoo3: a value falling linearly from ``X`` at the start of a run to 0 at its end (SB3 calls it
+    with the progress remaining, 1 -> 0). A class, not a closure, so that saved models can be loaded again."""
+
+    def __init__(self, start: float) -> None:
+        self.start = float(start)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.start
+
+    def __repr__(self) -> str:
+        return f"lin_{self.start:g}"
+
+
+def linear_schedule(text: str, where: str) -> LinearSchedule:
+    """Parse ``lin_X`` (e.g. ``lin_1.0e-3``).
+
+    :raises ConfigError: for any other string.
+    """
+    try:
+        if not text.startswith("lin_"):
+            raise ValueError
+        return LinearSchedule(float(text[len("lin_"):]))
+    except ValueError:
+        raise ConfigError(f"{where}: {text!r} is neither a number nor a schedule lin_X (e.g. lin_1.0e-3)") from None
 
 
 def resolve_policy_kwargs(policy_kwargs: Optional[dict]) -> dict:
