@@ -87,19 +87,18 @@ monolithic:
   # paid at the end, hundreds of decisions later (waiting trains are asked every timestep).
   # Favour MOVE_FORWARD (dispatch off the map, straight on), pay an arrival double, don't discount.
   action_prior: [0.0, 0.0, 2.0, 0.0, 0.0]
-  # A never-dispatched train is charged one train's share at the end (cancellation 1): without it, lr 1e-4 still
-  # fell to "dispatch nobody" by 30k decisions (dispatching risks a deadlock soon, waiting costs only at the end).
-  env_kwargs: {reward: {arrival: 2.0, cancellation: 1.0}}
+  env_kwargs: {reward: {arrival: 2.0}}
   n_steps: 1024
   batch_size: 256
-  n_epochs: 5
+  n_epochs: 10
   gamma: 1.0
-  # Monte-Carlo advantages, as for the dispatcher: the end-of-episode charge reaches every decision.
-  gae_lambda: 1.0
-  # 1e-3 with 10 epochs peaked mid-run and then degraded (results/monolithic_level1); 3e-4 with 5 epochs and a
-  # KL stop of 0.02 fell to "dispatch nobody" (validation success 0.18 at 40k, 0.00 at 50k); 1e-4, KL stop 0.01.
-  learning_rate: 1.0e-4
-  target_kl: 0.01
+  gae_lambda: 0.95
+  # This view still falls to "dispatch nobody" when trained long (results/no_collapse/README.md): at a constant
+  # 1e-3 (results/monolithic_level1) it peaked mid-run and degraded; at 3e-4 or 1e-4 with KL stops, and with a
+  # cancellation charge and Monte-Carlo advantages, it never rose above 0.18 validation success and ended at 0.00.
+  # A linear decay from 1e-3 learns first (0.38 at 20k of 120k decisions) and moves less as it goes; the run
+  # keeps its best validation checkpoint as best_model.zip.
+  learning_rate: lin_1.0e-3
   ent_coef: 0.03
   eval_freq: 10000
   eval_episodes: 20
