@@ -17,10 +17,11 @@ $(STAMP): setup.cfg pyproject.toml
 
 setup: $(STAMP)
 
-# The main job: train a routing agent (MaskablePPO, level 1, GreedyDispatcher partner, ~10 min on
-# 2 cores) and print its evaluation against GreedyRouter on the 50 test seeds.
+# The main job: train a routing agent on level 1 behind the greedy dispatcher (clone pp_decisions' routing,
+# then fine-tune it with MaskablePPO; under 10 min on 2 cores) and print it, the clone it started from and
+# GreedyRouter on the 50 test seeds.
 run: $(STAMP)
-	$(PY) scripts/train_sb3.py --algo maskable_ppo --view routing --level 1 --partner greedy
+	$(PY) scripts/train_sb3.py --algo maskable_ppo --view routing --level 1 --partner greedy --init pp_decisions
 
 # The baseline table of results/baselines.md, quickly: greedy and Deadlock Avoidance on level 0.
 baselines: $(STAMP)
@@ -92,6 +93,10 @@ tables: $(STAMP)
 	  --run "hierarchical dispatcher (dispatch view)=results/hierarchical_level1" \
 	  --run "monolithic MLP=results/monolithic_level1" --run "TreeLSTM (monolithic view)=results/tree_lstm_level1" \
 	  --out results/training_curves.png
+	# The shipped routing, dispatch and monolithic sections trained 3x as long as make run (results/no_collapse/).
+	$(PY) scripts/plot_training.py --metric success --run "routing (--init pp_decisions, greedy dispatcher)=results/no_collapse/routing" \
+	  --run "dispatch (greedy router)=results/no_collapse/dispatch" --run "monolithic=results/no_collapse/monolithic" \
+	  --title "validation success, the shipped sections trained for 120,000 decisions" --out results/training_curves_success.png
 
 # The Maze-Flatland agent by imitation (results/maze/): DAgger + behavioural cloning of pp_decisions, MAPF first
 # (pp dispatching), then MADS (the frozen MAPF routing), then a joint round with both learned layers driving

@@ -229,7 +229,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         # Checked now (a bad warm_start mapping, the monolithic view), the clone is made once the run folder is.
         network = {"policy": hp.policy, "policy_kwargs": dict(hp.raw.get("policy_kwargs") or {})}
         warm_section = warm_start_section(args.view, args.level, partner or "greedy", args.init, decision_set, network,
-                                     hp.warm_start, mapf_layout=env_kwargs.get("mapf_layout", "paper"))
+                                          hp.warm_start, mapf_layout=env_kwargs.get("mapf_layout", "paper"))
     init_policy = (read_init_policy(args.init, args.view, decision_set)
                    if args.init and resume_ckpt is None and warm_section is None else None)
     if args.view == "routing":
