@@ -77,11 +77,6 @@ def main(argv: list[str] | None = None) -> int:
         target = Path(args.resume)
         if target.is_dir():
             resume_ckpt = latest_checkpoint(target)
-            saved_init = (yaml.safe_load((target / "config.yml").read_text())["args"].get("init")
-                          if (target / "config.yml").exists() else None)
-            if resume_ckpt is None and not is_expert(saved_init):
-                fail(parser.prog, f"no checkpoint in {target}/checkpoints to resume from")
-            # No checkpoint yet but an expert warm start: it resumes, then PPO starts from its clone.
             run_dir = target
         elif target.is_file():
             resume_ckpt = target
@@ -89,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             fail(parser.prog, f"--resume {args.resume!r} is neither a run folder nor a checkpoint file")
         saved = yaml.safe_load((run_dir / "config.yml").read_text())["args"] if (run_dir / "config.yml").exists() else {}
+        # No checkpoint yet is fine after an expert warm start: it resumes, then PPO starts from its clone.
+        if resume_ckpt is None and not is_expert(saved.get("init")):
+            fail(parser.prog, f"no checkpoint in {target}/checkpoints to resume from")
         # ``init`` only goes back into config.yml: a resumed run loads its checkpoint, not the init weights.
         for key in ("algo", "view", "level", "partner", "decision_set", "seed", "conf", "n_envs", "vec_env", "init"):
             if key in saved and f"--{key.replace('_', '-')}" not in argv_used:
