@@ -46,9 +46,10 @@ def robustness_specs(controllers: Sequence[str], epsilons: Sequence[float], mode
                 spec = c if eps == 0 else (f"perturbed({eps:g},{mode},{layers}):{c}" if k == ALL
                                            else f"perturbed({eps:g},{mode},{layers},{k}):{c}")
                 out.append({"spec": spec, "controller": c, "epsilon": float(eps), "kinds": k})
-    for entry in out:
-        if entry["epsilon"] > 0:
-            perturbed_controller(entry["spec"])  # a bad base fails here, before any episode runs
+    if any(e > 0 for e in epsilons):
+        for c in controllers:
+            # A base that cannot be perturbed (or does not exist) fails here, once, before any episode runs.
+            perturbed_controller(f"perturbed(0,{mode},{layers}):{c}")
     return out
 
 

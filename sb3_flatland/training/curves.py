@@ -40,8 +40,7 @@ def load_curve(run_dir: Path | str, metric: str = "return") -> tuple[np.ndarray,
 def curves_table(runs: Mapping[str, Path | str], metric: str = "return") -> str:
     """Markdown table: per run, its evaluations, the best one (decisions, mean ± std of ``metric``), the last, and
     how far the last is below the best."""
-    name = "return" if metric == "return" else "success"
-    lines = [f"| run | evaluations | best at [decisions] | best {name} | last at [decisions] | last {name} | last - best |",
+    lines = [f"| run | evaluations | best at [decisions] | best {metric} | last at [decisions] | last {metric} | last - best |",
              "|---|---|---|---|---|---|---|"]
     for label, run_dir in runs.items():
         steps, mean, std = load_curve(run_dir, metric)
