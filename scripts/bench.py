@@ -175,6 +175,36 @@ def bench_pp_planning(level: int, seeds: range) -> tuple[float, float, float]:
     return statistics.mean(with_lns), statistics.mean(without), statistics.mean(steps)
 
 
+def bench_repair(level: int, seeds: range, epsilon: float = 0.02) -> tuple[float, float, float, float]:
+    """(repair s/event, repair events/episode, full replan s/event, full replans/episode) of ``pp_decisions`` under
+    foreign answers (``perturbed(EPSILON)``, both layers), once repairing and once replanning everyone."""
+    from sb3_flatland.controllers.perturbed import PerturbedController
+    from sb3_flatland.controllers.pp_decisions import PPDecisionController
+    from sb3_flatland.evaluation import run_episode
+
+    out = []
+    for repair in (True, False):
+        events, seconds = 0, 0.0
+        for seed in seeds:
+            expert = PPDecisionController(repair=repair)
+            spent = [0.0]
+            if not repair:  # time the full replans alone
+                inner = expert.planner._full_replan
+
+                def timed(sim: Simulator, inner=inner, spent=spent) -> None:
+                    t0 = time.perf_counter()
+                    inner(sim)
+                    spent[0] += time.perf_counter() - t0
+
+                expert.planner._full_replan = timed
+            run_episode(PerturbedController(expert, epsilon), Simulator(make_env(level, seed)))
+            st = expert.planner.stats
+            events += st["repairs"] if repair else st["full_replans"]
+            seconds += st["repair_time_s"] if repair else spent[0]
+        out.append((seconds / max(events, 1), events / len(seeds)))
+    return out[0][0], out[0][1], out[1][0], out[1][1]
+
+
 def bench_decisions_per_episode(level: int, seeds: range) -> dict[str, float]:
     """Mean decisions per episode of the ``pp_decisions`` expert under each decision set (what a policy answers)."""
     from sb3_flatland.evaluation import run_episode
@@ -317,6 +347,10 @@ def main() -> int:
     print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 2.0)")
     pp_t, pp0_t, step_t = bench_pp_planning(args.level, range(args.seed, args.seed + 5))
     print(f"prioritised planning of a level-{args.level} instance (5 seeds): {pp_t:.3f} s with LNS, {pp0_t:.3f} s without")
+    rep_t, rep_n, full_t, full_n = bench_repair(args.level, range(args.seed, args.seed + 3))
+    print(f"plan repair under 2% foreign answers, level {args.level} (3 seeds): {rep_t * 1e3:.0f} ms/repair "
+          f"({rep_n:.0f} per episode); replanning everyone instead {full_t * 1e3:.0f} ms/replan ({full_n:.0f} per episode)")
+    print(f"  ratio repair / full replan      = {rep_t / max(full_t, 1e-9):.2f}  (per event; no target yet)")
     per_set = bench_decisions_per_episode(args.level, range(args.seed, args.seed + 3))
     print(f"decisions per level-{args.level} episode of pp_decisions (3 seeds): "
           + ", ".join(f"{k} {v:.0f}" for k, v in per_set.items()))

@@ -23,6 +23,7 @@ CONTROLLERS: dict[str, Callable[[], Controller]] = {
     "random": lambda: RandomController(seed=0),
     "pp": lambda: PrioritisedPlanningController(),
     "pp_decisions": lambda: PPDecisionController(),
+    "pp_decisions_full_replan": lambda: PPDecisionController(repair=False, name="pp_decisions_full_replan"),
     "maze": lambda: maze_controller(),
 }
 
@@ -50,6 +51,8 @@ DESCRIPTIONS = {
     "pp": "prioritised planning: SIPP in longest-first order + LNS, MCP execution, replanning on malfunctions",
     "pp_decisions": "the same plans carried out only through Dispatch/Wait + Planned/Deviate/Stop decisions "
     "(the imitation expert; also a DISPATCHER or ROUTER part)",
+    "pp_decisions_full_replan": "pp_decisions before plan repair: when the trains leave its plan it replans every "
+    "train from where it stands (for comparison)",
     "maze": "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router (results/maze/, "
     "behavioural cloning + DAgger of pp_decisions)",
 }

@@ -4,14 +4,21 @@ The method of the 2020 Flatland challenge winner (Li et al., ICAPS 2021, "Scalab
 Replanning"), built from :mod:`sb3_flatland.planning`:
 
 - ``reset``: every train is planned at step 0 by SIPP in priority order (the chosen ordering, then random
-  orderings while ``n_random_orders`` and ``time_budget_s`` allow; the best plan is kept), then improved by
-  large-neighbourhood search for ``lns_time_s``. A train without a conflict-free path arriving by T_max is
-  cancelled: never dispatched.
+  orderings while ``n_random_orders`` allow; the best plan is kept), then improved by ``lns_iterations``
+  iterations of large-neighbourhood search. Both are bounded by counts, so a (level, seed) gets the same plan on
+  any machine; ``time_budget_s`` and ``lns_time_s`` add optional wall-clock caps. A train without a
+  conflict-free path arriving by T_max is cancelled: never dispatched.
 - every timestep, ``flatland_actions`` executes the plan by the minimum-communication policy
   (:mod:`sb3_flatland.planning.mcp`): a train enters a cell only when the train planned to visit it before has
   left it (or leaves it in the same step) and never earlier than planned.
 - when a train breaks down (``replan=True``), the trains the breakdown delays are replanned around the broken
-  train's updated occupancy (:func:`~sb3_flatland.planning.replanning.replan_after_malfunction`).
+  train's updated occupancy (:func:`~sb3_flatland.planning.replanning.replan_after_malfunction`); a train held
+  when its plan moved it (someone else answered its decision) is re-timed the same way.
+- when the trains leave the plan (``repair=True``) — a train off its path, one that entered a cell before the
+  train planned there first had left it, a train without a plan that moved — the plan is *repaired*: the
+  disturbed trains are put back into the plan that still holds for the others (:mod:`sb3_flatland.planning.repair`),
+  replanning everyone from where they stand only where that delivers more trains. ``repair=False`` is the
+  previous behaviour (always replan everyone), kept for comparison as ``pp_decisions_full_replan``.
 - :meth:`PrioritisedPlanningController.decision_action` answers a simulator :class:`Decision` with the
   decision-level action its plan implies, so PP can serve as an expert for other controllers.
 
@@ -32,11 +39,12 @@ from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.controllers.base import FlatlandController
 from sb3_flatland.planning.lns import improve_lns
-from sb3_flatland.planning.mcp import MCPSchedule, project
+from sb3_flatland.planning.mcp import DeadlockError, MCPSchedule, project
 from sb3_flatland.planning.orderings import check_ordering, priority_order
-from sb3_flatland.planning.paths import TimedPath
+from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
 from sb3_flatland.planning.prioritised import plan_with_search
 from sb3_flatland.planning.problem import PlanningProblem
+from sb3_flatland.planning.repair import best_repair
 from sb3_flatland.planning.replanning import replan_after_malfunction, replan_from_state
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
@@ -56,11 +64,13 @@ class PrioritisedPlanningController(FlatlandController):
     :param n_random_orders: random orderings tried after the first one; the plan with most arrivals, then least
         total arrival time, is kept.
     :param replan: replan the trains a malfunction delays (False: MCP only absorbs the delay).
-    :param time_budget_s: wall-clock budget in seconds of the initial planning. When it runs out the random-order
-        search stops with the best complete plan; if even the first ordering is not done, the trains not yet
-        planned are cancelled. Replanning is bounded per search by ``max_expansions``.
-    :param lns_time_s: seconds of large-neighbourhood search (:mod:`sb3_flatland.planning.lns`) after the
-        orderings, within what is left of ``time_budget_s``, to fit cancelled trains in (0: none).
+    :param time_budget_s: optional wall-clock cap in seconds on the initial planning (None: none). When it runs
+        out the random-order search stops with the best complete plan; if even the first ordering is not done, the
+        trains not yet planned are cancelled. A cap makes the plan depend on the machine's speed and load.
+    :param lns_iterations: iterations of large-neighbourhood search (:mod:`sb3_flatland.planning.lns`) after the
+        orderings, to fit cancelled trains in (0: none). Replanning is bounded per search by ``max_expansions``.
+    :param lns_time_s: optional wall-clock cap in seconds on the LNS, within what is left of ``time_budget_s``
+        (None: none; 0: no LNS).
     :param wait_at_decisions_only: plan on-map waits only in the simulator's decision states (its decision set),
         the only places a decision-level simulator can hold a train, and behind a train ahead (for
         :meth:`decision_action`). None: when the simulator skips steps (is driven by :meth:`Simulator.step`).
@@ -71,10 +81,16 @@ class PrioritisedPlanningController(FlatlandController):
         comparison).
     :param seed: seed of the random orderings.
     :param max_expansions: node expansions per SIPP search before the train counts as infeasible.
-    :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or a non-positive budget.
+    :param repair: repair the plan when the trains leave it, and re-time trains held when the plan moved them
+        (False: replan every train from where it stands, and let MCP absorb holds).
+    :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or ``lns_iterations``, or a
+        non-positive budget.
 
-    :ivar stats: counters of the current episode (planning time in seconds, orders tried, cancelled trains,
-        malfunction events, replans accepted, full replans).
+    :ivar stats: counters of the current episode: planning time in seconds, orders tried, cancelled trains,
+        malfunction events, replans (accepted), full replans, ``repairs`` (events), ``repaired_trains`` (trains
+        replanned by them), ``repair_time_s``, ``repair_cancelled`` (trains with a plan before a repair and none
+        after it, parked trains included), ``repair_full_replans`` (repairs that kept the full replan instead) and
+        ``retimings`` (re-timings of held trains).
     """
 
     name = "pp"
@@ -84,27 +100,33 @@ class PrioritisedPlanningController(FlatlandController):
         ordering: str = "longest_first",
         n_random_orders: int = 0,
         replan: bool = True,
-        time_budget_s: float = 1.0,
+        time_budget_s: Optional[float] = None,
         seed: int = 0,
         max_expansions: int = MAX_EXPANSIONS,
-        lns_time_s: float = 0.3,
+        lns_time_s: Optional[float] = None,
+        lns_iterations: int = 50,
         wait_at_decisions_only: Optional[bool] = None,
         full_replan_on_malfunction: bool = False,
+        repair: bool = True,
     ) -> None:
         self.ordering = check_ordering(ordering)
         if n_random_orders < 0:
             raise ValueError(f"n_random_orders={n_random_orders!r} must be >= 0")
-        if not time_budget_s > 0:
-            raise ValueError(f"time_budget_s={time_budget_s!r} must be > 0")
-        if not lns_time_s >= 0:
-            raise ValueError(f"lns_time_s={lns_time_s!r} must be >= 0")
-        self.lns_time_s = float(lns_time_s)
+        if time_budget_s is not None and not time_budget_s > 0:
+            raise ValueError(f"time_budget_s={time_budget_s!r} must be > 0 (or None: no cap)")
+        if lns_time_s is not None and not lns_time_s >= 0:
+            raise ValueError(f"lns_time_s={lns_time_s!r} must be >= 0 (or None: no cap)")
+        if lns_iterations < 0:
+            raise ValueError(f"lns_iterations={lns_iterations!r} must be >= 0")
+        self.lns_time_s = None if lns_time_s is None else float(lns_time_s)
+        self.lns_iterations = int(lns_iterations)
         self.wait_at_decisions_only = wait_at_decisions_only
         self.full_replan_on_malfunction = bool(full_replan_on_malfunction)
+        self.repair = bool(repair)
         self.decision_level = False  # resolved per episode in reset()
         self.n_random_orders = int(n_random_orders)
         self.replan = bool(replan)
-        self.time_budget_s = float(time_budget_s)
+        self.time_budget_s = None if time_budget_s is None else float(time_budget_s)
         self.seed = int(seed)
         self.max_expansions = int(max_expansions)
         self._sim: Optional[Simulator] = None
@@ -114,7 +136,8 @@ class PrioritisedPlanningController(FlatlandController):
 
     def __repr__(self) -> str:
         return (f"PrioritisedPlanningController(ordering={self.ordering!r}, n_random_orders={self.n_random_orders}, "
-                f"replan={self.replan}, time_budget_s={self.time_budget_s}, lns_time_s={self.lns_time_s})")
+                f"replan={self.replan}, lns_iterations={self.lns_iterations}, time_budget_s={self.time_budget_s}, "
+                f"lns_time_s={self.lns_time_s}, repair={self.repair})")
 
     # ------------------------------------------------------------------ episode
     def reset(self, sim: Simulator) -> None:
@@ -125,7 +148,8 @@ class PrioritisedPlanningController(FlatlandController):
         n = sim.n_trains
         self.parked: dict[int, int] = {}  # on-map trains without a path -> the cell they hold forever
         self.stats = {"planning_time_s": 0.0, "orders_tried": 0, "budget_exceeded": 0, "malfunction_events": 0,
-                      "replans": 0, "replans_accepted": 0, "replan_time_s": 0.0, "full_replans": 0}
+                      "replans": 0, "replans_accepted": 0, "replan_time_s": 0.0, "full_replans": 0,
+                      "repairs": 0, "repaired_trains": 0, "repair_time_s": 0.0, "repair_cancelled": 0, "repair_full_replans": 0, "retimings": 0}
         self._cache_key: Optional[tuple] = None
         self._actions: dict[int, int] = {}
         self._moves_to: dict[int, int] = {}
@@ -135,15 +159,17 @@ class PrioritisedPlanningController(FlatlandController):
         t_start = time.perf_counter()
         if (sim.positions < 0).all() and (sim.train_states != _DONE).all():
             # Nobody has departed yet (step 0, or the first decision of a step-skipping simulator).
+            budget = INF_TIME if self.time_budget_s is None else self.time_budget_s
             result = plan_with_search(self.problem, self.ordering, self.n_random_orders, self.seed,
-                                      self.time_budget_s, self.max_expansions, now=now)
+                                      budget, self.max_expansions, now=now)
             self.rank = np.empty(n, dtype=np.int64)
             self.rank[result.order] = np.arange(n)
             paths = result.paths
-            lns_time = min(self.lns_time_s, self.time_budget_s - result.planning_time_s)
-            if lns_time > 0 and not result.budget_exceeded:
-                paths, iterations, accepted = improve_lns(self.problem, paths, lns_time, self.seed,
-                                                          max_expansions=self.max_expansions, now=now)
+            lns_time = min(INF_TIME if self.lns_time_s is None else self.lns_time_s, budget - result.planning_time_s)
+            if self.lns_iterations > 0 and lns_time > 0 and not result.budget_exceeded:
+                paths, iterations, accepted = improve_lns(
+                    self.problem, paths, None if lns_time >= INF_TIME else lns_time, self.seed,
+                    max_iterations=self.lns_iterations, max_expansions=self.max_expansions, now=now)
                 self.stats.update(lns_iterations=iterations, lns_accepted=accepted)
             self.stats.update(planning_time_s=time.perf_counter() - t_start, orders_tried=result.orders_tried,
                               budget_exceeded=int(result.budget_exceeded))
@@ -211,13 +237,14 @@ class PrioritisedPlanningController(FlatlandController):
         return dict(self._actions)
 
     def _sync(self, sim: Simulator) -> None:
-        """Advance each train's progress to where it stands; replan after breakdowns or when the trains left the plan."""
+        """Advance each train's progress to where it stands; repair the plan where the trains left it, replan after breakdowns."""
         now = sim.elapsed_steps
         pos = sim.positions.tolist()
         tst = sim.train_states.tolist()
         counters = sim.malfunction_remaining()
         sched = self.schedule
         lost = now < self._last_now  # restored to an earlier state (e.g. by a tree search)
+        disturbed: set[int] = set()
         entered: list[tuple[int, int]] = []
         for h in range(sim.n_trains):
             if lost:
@@ -226,7 +253,7 @@ class PrioritisedPlanningController(FlatlandController):
             k = sched.progress[h]
             if p is None:
                 if tst[h] != _DONE and pos[h] >= 0 and self.parked.get(h) != pos[h] >> 2:
-                    lost = True  # a train without a plan moved (someone else dispatched or moved it)
+                    disturbed.add(h)  # a train without a plan moved (someone else dispatched or moved it)
                 continue
             if k >= len(p):
                 continue
@@ -239,31 +266,96 @@ class PrioritisedPlanningController(FlatlandController):
                 try:
                     j = p.states.index(pos[h], k + 1)
                 except ValueError:
-                    lost = True  # not on its path any more
+                    disturbed.add(h)  # not on its path any more (a deviation)
                     continue
                 entered.extend((h, i) for i in range(k + 1, j + 1))
                 sched.progress[h] = j
-        if not lost:
-            # MCP order check: a visit may only have started after the one before it in its cell ended.
-            for h, i in entered:
-                before = sched.prev[h][i]
-                if before is not None and not sched.visit_complete(*before):
-                    lost = True
-                    break
+        # MCP order check: a visit may only have started after the one before it in its cell ended.
+        for h, i in entered:
+            before = sched.prev[h][i]
+            if before is not None and not sched.visit_complete(*before):
+                disturbed.add(h)
         self._last_now = now
-        if lost:
-            self._full_replan(sim)
-            self._counters = counters
-            return
         new_broken = [h for h in range(sim.n_trains)
                       if counters[h] > 0 and self._counters[h] == 0 and not sched.done(h)]
         self._counters = counters
-        if new_broken:
-            self.stats["malfunction_events"] += len(new_broken)
-            if self.replan and self.full_replan_on_malfunction:
+        self.stats["malfunction_events"] += len(new_broken)
+        if lost or (disturbed and not self.repair):
+            self._full_replan(sim)
+            return
+        if disturbed:
+            self._repair(sim, disturbed | self._overdue(sim, counters) if self.replan else disturbed, counters)
+            return
+        if new_broken and self.replan:
+            if self.full_replan_on_malfunction:
                 self._full_replan(sim)
-            elif self.replan:
-                self._replan_after_malfunction(sim, new_broken, counters)
+                return
+            self._replan_after_malfunction(sim, new_broken, counters)
+        if self.repair and self.replan:
+            # Trains late for their plan (held when it moved them): re-time them like a breakdown, before the
+            # trains ordered behind them wait for them.
+            overdue = self._overdue(sim, counters)
+            if overdue:
+                self._replan_after_malfunction(sim, sorted(overdue), counters)
+                self.stats["retimings"] += 1
+
+    def _overdue(self, sim: Simulator, counters: np.ndarray) -> set[int]:
+        """Trains that cannot make their next planned move in time: held when the plan moved them, or broken down.
+
+        A train ahead of its plan needs nothing: MCP holds it where it can, and where it cannot, it only matters
+        once it enters a cell out of order, which the order check catches.
+        """
+        sched = self.schedule
+        free_at = self._free_at(sim, counters)
+        return {h for h, p in enumerate(sched.paths)
+                if p is not None and not sched.done(h) and p.times[sched.progress[h] + 1] < free_at[h]}
+
+    def _repair(self, sim: Simulator, disturbed: set[int], counters: np.ndarray) -> None:
+        """Put the disturbed trains back into the plan that still holds for the others.
+
+        The others are re-timed by MCP projection without the disturbed trains (which also re-times the late ones),
+        the disturbed trains (and the parked ones, which may have room again) are replanned around them
+        (:func:`~sb3_flatland.planning.repair.repair_plan`), and the trains that end up later than planned get the
+        partial replanning of a breakdown (:func:`~sb3_flatland.planning.replanning.replan_after_malfunction`).
+        """
+        t0 = time.perf_counter()
+        now = sim.elapsed_steps
+        sched = self.schedule
+        # Deadlocked trains hold their cells forever; the other parked trains may have room again.
+        stuck = {int(h) for h in np.flatnonzero(sim.deadlock_step >= 0)}
+        group = (set(disturbed) | set(self.parked)) - stuck
+        free_at = self._free_at(sim, counters)
+        planned = [p.arrival if p is not None and not sched.done(h) else None for h, p in enumerate(sched.paths)]
+        rest = MCPSchedule([None if h in group else p for h, p in enumerate(sched.paths)], sched.progress)
+        try:
+            kept = project(rest, now, free_at, self.problem.steps_per_cell.tolist())
+        except DeadlockError:
+            self._full_replan(sim)
+            return
+        current = sim.positions.tolist()
+        for h in stuck:
+            kept[h] = None
+        result = best_repair(self.problem, kept, group, current, free_at, self.rank.tolist(), now,
+                             [(h, current[h] >> 2) for h in stuck if current[h] >= 0], self.max_expansions)
+        parked = [(h, current[h] >> 2) for h in sorted(set(result.parked) | stuck) if current[h] >= 0]
+        on_map = [c >= 0 for c in current]
+        polished = replan_after_malfunction(self.problem, result.paths, planned, on_map, [], free_at,
+                                            self.rank.tolist(), now, parked, self.max_expansions)
+        paths = polished.paths
+        st = self.stats
+        if set(result.parked) - stuck:
+            # A train the repair could not fit: replanning everyone from where they stand may fit it.
+            full = replan_from_state(self.problem, current, [bool(t != _DONE) for t in sim.train_states.tolist()],
+                                     free_at, self.rank.tolist(), now, self.max_expansions)
+            if plan_score(full.paths, self.problem.deadline) < plan_score(paths, self.problem.deadline):
+                paths, parked = full.paths, [(h, current[h] >> 2) for h in full.parked]
+                st["repair_full_replans"] += 1
+        self.parked = dict(parked)
+        self._install(paths)
+        st["repairs"] += 1
+        st["repaired_trains"] += len(result.affected)
+        st["repair_time_s"] += time.perf_counter() - t0
+        st["repair_cancelled"] += sum(1 for h, p in enumerate(paths) if p is None and planned[h] is not None)
 
     def _replan_after_malfunction(self, sim: Simulator, broken: list[int], counters: np.ndarray) -> None:
         now = sim.elapsed_steps

@@ -10,6 +10,7 @@ The method of the 2020 Flatland challenge winner (Li et al., ICAPS 2021), on spe
 - :mod:`.prioritised`: planning in priority order, and the search over random orderings.
 - :mod:`.mcp`: the minimum-communication execution policy and its projection ahead in time.
 - :mod:`.replanning`: partial replanning after malfunctions, full replanning after losing track.
+- :mod:`.repair`: plan repair when the trains leave the plan (foreign actions).
 
 :class:`sb3_flatland.controllers.prioritised.PrioritisedPlanningController` puts them together.
 """
@@ -19,6 +20,7 @@ from sb3_flatland.planning.orderings import ORDERINGS, check_ordering, priority_
 from sb3_flatland.planning.paths import INF_TIME, TimedPath, find_conflicts, plan_score
 from sb3_flatland.planning.prioritised import PlanResult, off_map_start, plan_in_order, plan_with_search
 from sb3_flatland.planning.problem import PlanningProblem, successor_lists
+from sb3_flatland.planning.repair import best_repair, repair_by_precedence, repair_plan
 from sb3_flatland.planning.replanning import ReplanResult, replan_after_malfunction, replan_from_state
 from sb3_flatland.planning.reservations import ReservationTable
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
@@ -43,6 +45,9 @@ __all__ = [
     "plan_with_search",
     "priority_order",
     "project",
+    "best_repair",
+    "repair_by_precedence",
+    "repair_plan",
     "replan_after_malfunction",
     "replan_from_state",
     "sipp",

@@ -4,7 +4,7 @@ Each iteration picks a cancelled train ``c`` and a few planned trains that hold 
 around the times ``c`` would need them (its *blockers*), drops their paths, replans ``c`` and them in a random
 order around everyone else, and keeps the result only if the plan scores better (more arrivals by T_max, then
 less total arrival time); otherwise the old paths are restored. Every accepted plan is conflict-free, so the
-search can stop at any time (the time budget) with a valid plan. This is the LNS idea of Li et al. (ICAPS
+search can stop after any iteration (the iteration budget, or an optional time cap) with a valid plan. This is the LNS idea of Li et al. (ICAPS
 2021), with neighbourhoods aimed at the objective that matters here: trains delivered.
 """
 
@@ -55,28 +55,29 @@ def blockers(problem: PlanningProblem, reservations: ReservationTable, c: int, n
 def improve_lns(
     problem: PlanningProblem,
     paths: Sequence[Optional[TimedPath]],
-    time_budget_s: float,
+    time_budget_s: Optional[float] = None,
     seed: int = 0,
     neighbourhood: int = 4,
     max_iterations: int = 1_000,
     max_expansions: int = MAX_EXPANSIONS,
     now: int = 0,
 ) -> tuple[list[Optional[TimedPath]], int, int]:
-    """Improve a plan made before any departure by LNS until the budget or iterations run out, or none is cancelled.
+    """Improve a plan made before any departure by LNS until the iterations (or the time cap) run out, or none is cancelled.
 
     :param paths: a conflict-free plan made at time ``now`` with every train off the map; not modified.
-    :param time_budget_s: wall-clock budget in seconds (checked between iterations).
+    :param time_budget_s: optional wall-clock cap in seconds (checked between iterations; None: only
+        ``max_iterations`` bounds the search, so the result is the same on any machine).
     :param neighbourhood: blockers dropped per iteration (at most).
     :return: ``(paths, iterations, accepted)``.
     """
-    t_end = time.perf_counter() + time_budget_s
+    t_end = None if time_budget_s is None else time.perf_counter() + time_budget_s
     rng = np.random.default_rng(seed)
     cur = list(paths)
     score = plan_score(cur, problem.deadline)
     res = ReservationTable()
     res.add_paths(enumerate(cur))
     it = accepted = 0
-    while it < max_iterations and time.perf_counter() < t_end:
+    while it < max_iterations and (t_end is None or time.perf_counter() < t_end):
         cancelled = [h for h, p in enumerate(cur)
                      if p is None and off_map_start(problem, h, now).time + problem.travel_time(h) <= problem.deadline]
         if not cancelled:

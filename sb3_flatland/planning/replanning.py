@@ -18,8 +18,8 @@ corridor. Instead:
 
 So MCP stays deadlock-free whatever the outcome, and the plan is never worse than the projection.
 
-**Full replanning** (:func:`replan_from_state`) is the fallback when the trains no longer follow the plan
-(e.g. when the simulator is driven by another controller and this one is only asked as an expert): every
+**Full replanning** (:func:`replan_from_state`) is the fallback when the trains no longer follow the plan and
+the repair of :mod:`sb3_flatland.planning.repair` cannot fit them back in (or is turned off): every
 train is planned from where it stands, on-map trains first (failed ones moved to the front and the round
 repeated); a train on the map for which no path exists (e.g. deadlocked) keeps its cell forever and the others
 plan around it.
@@ -134,7 +134,7 @@ def replan_after_malfunction(
     return result
 
 
-def _search_on_map(problem: PlanningProblem, h: int, state: int, now: int, free_at: int, res: ReservationTable,
+def search_on_map(problem: PlanningProblem, h: int, state: int, now: int, free_at: int, res: ReservationTable,
                    max_expansions: int) -> Optional[TimedPath]:
     start = Start(int(state), now, on_map=True, first_move=max(now + 1, free_at))
     path = problem.search(h, start, res, INF_TIME, max_expansions)
@@ -145,11 +145,15 @@ def _search_on_map(problem: PlanningProblem, h: int, state: int, now: int, free_
     return path
 
 
-def _plan_on_map(
+def plan_on_map(
     problem: PlanningProblem, trains: Sequence[int], current: Sequence[int], free_at: Sequence[int], now: int,
-    max_expansions: int, rounds: int = 4,
+    max_expansions: int, rounds: int = 4, base: Optional[ReservationTable] = None,
 ) -> tuple[ReservationTable, dict[int, TimedPath], list[int]]:
     """Plan the trains standing on the map (they cannot be cancelled); return the table, paths and trains left.
+
+    ``base`` (not modified): reservations of trains that keep their paths; the trains are planned around them
+    (the consistency check below covers only the trains planned here: a caller with a ``base`` checks that no
+    kept path crosses the cell of a train left without a path).
 
     Each train not yet planned holds only its current cell at ``now``, so the trains planned first may follow
     it out. A train whose search fails then holds its cell forever; that is consistent only if no train planned
@@ -158,15 +162,19 @@ def _plan_on_map(
     pass plans nobody new (always consistent, but trains queued behind an unplanned one may be left too).
     """
     order = list(trains)
+
+    def fresh() -> ReservationTable:
+        return base.copy() if base is not None else ReservationTable()
+
     for _ in range(rounds):
-        res = ReservationTable()
+        res = fresh()
         for h in order:
             res.add(h, current[h] >> 2, now, now + 1)
         planned: dict[int, TimedPath] = {}
         failed: list[int] = []
         for h in order:
             res.remove(h)
-            path = _search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
+            path = search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
             if path is None:
                 failed.append(h)
                 res.add(h, current[h] >> 2, now)
@@ -179,7 +187,7 @@ def _plan_on_map(
         if not find_conflicts(list(planned.values()), blocked):
             return res, planned, failed
         order = failed + [h for h in order if h not in failed]
-    res = ReservationTable()
+    res = fresh()
     waiting = list(trains)
     for h in waiting:
         res.add(h, current[h] >> 2, now)
@@ -190,7 +198,7 @@ def _plan_on_map(
         still = []
         for h in waiting:
             res.remove(h)
-            path = _search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
+            path = search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
             if path is None:
                 res.add(h, current[h] >> 2, now)
                 still.append(h)
@@ -222,7 +230,7 @@ def replan_from_state(
     n = len(current)
     on_map = sorted((h for h in range(n) if active[h] and current[h] >= 0), key=lambda h: rank[h])
     paths: list[Optional[TimedPath]] = [None] * n
-    res, planned, waiting = _plan_on_map(problem, on_map, current, free_at, now, max_expansions)
+    res, planned, waiting = plan_on_map(problem, on_map, current, free_at, now, max_expansions)
     for h, p in planned.items():
         paths[h] = p
     for h in sorted((h for h in range(n) if active[h] and current[h] < 0), key=lambda h: rank[h]):
