@@ -33,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", default="flip", help="flip (another allowed action, default) or random (any allowed action)")
     parser.add_argument("--layers", default="both", help="both (default), dispatch or routing: whose answers are replaced")
     parser.add_argument("--by-kind", action="store_true", help="also one row per kind of replacement (delay, go, deviate)")
+    parser.add_argument("--by-kind-at", nargs="+", type=float, default=None, metavar="EPS",
+                        help="like --by-kind, but only at these epsilons (e.g. 0.02)")
     parser.add_argument("--seeds", type=positive_int, default=10, help="seeds per level (default 10)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0, the test seeds)")
     parser.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
@@ -48,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
 
     levels = level_option(parser.prog, args.levels)
     try:
-        specs = robustness_specs(args.controller, args.epsilons, args.mode, args.layers, args.by_kind)
+        specs = robustness_specs(args.controller, args.epsilons, args.mode, args.layers,
+                                 True if args.by_kind else (args.by_kind_at or False))
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     out = Path(args.out)

@@ -111,6 +111,15 @@ def test_bad_specs_raise_specific_errors(spec, error, needle):
     assert needle in str(info.value)
 
 
+def test_by_kind_rows_only_at_the_epsilons_asked():
+    from sb3_flatland.analysis.robustness import robustness_specs
+
+    specs = robustness_specs(["greedy"], [0, 0.02, 0.05], by_kind=[0.02])
+    assert [(s["epsilon"], s["kinds"]) for s in specs] == [
+        (0.0, "all"), (0.02, "all"), (0.02, "delay"), (0.02, "go"), (0.02, "deviate"), (0.05, "all")]
+    assert len(robustness_specs(["greedy"], [0, 0.02, 0.05], by_kind=True)) == 9
+
+
 SCRIPT = ROOT / "scripts" / "expert_robustness.py"
 
 

@@ -23,11 +23,12 @@ ALL = "all"
 
 
 def robustness_specs(controllers: Sequence[str], epsilons: Sequence[float], mode: str = "flip", layers: str = "both",
-                     by_kind: bool = False) -> list[dict]:
+                     by_kind: bool | Sequence[float] = False) -> list[dict]:
     """One entry per perturbed controller to evaluate: ``{"spec", "controller", "epsilon", "kinds"}``.
 
-    ``epsilon`` 0 is the controller itself (no draw can replace an answer). With ``by_kind``, every epsilon > 0
-    also gets one spec per replacement kind (only replacements of that kind).
+    ``epsilon`` 0 is the controller itself (no draw can replace an answer). With ``by_kind`` True, every epsilon
+    > 0 also gets one spec per replacement kind (only replacements of that kind); with a list of epsilons, only
+    those do.
 
     :raises PerturbationError: for an epsilon outside [0, 1], an unknown mode or layers.
     """
@@ -38,10 +39,11 @@ def robustness_specs(controllers: Sequence[str], epsilons: Sequence[float], mode
     bad = [e for e in epsilons if not 0.0 <= float(e) <= 1.0]
     if bad:
         raise PerturbationError(f"epsilon {bad[0]} must be a probability in [0, 1]")
+    split = (lambda e: e > 0) if by_kind is True else (lambda e: e > 0 and any(abs(e - b) < 1e-12 for b in by_kind or ()))
     out = []
     for c in controllers:
         for eps in epsilons:
-            kinds = [ALL] + (list(KINDS) if by_kind and eps > 0 else [])
+            kinds = [ALL] + (list(KINDS) if split(float(eps)) else [])
             for k in kinds:
                 spec = c if eps == 0 else (f"perturbed({eps:g},{mode},{layers}):{c}" if k == ALL
                                            else f"perturbed({eps:g},{mode},{layers},{k}):{c}")
