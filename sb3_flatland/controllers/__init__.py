@@ -33,11 +33,15 @@ PARTNERS: dict[DecisionKind, dict[str, Callable[[], Controller]]] = {
         "greedy": GreedyDispatcher,
         "conflict_aware": ConflictAwareDispatcher,
         "pp_decisions": lambda: PPDecisionController(kinds={DecisionKind.DISPATCH}, name="pp_decisions_dispatcher"),
+        "pp_decisions_full_replan": lambda: PPDecisionController(kinds={DecisionKind.DISPATCH}, repair=False,
+                                                                 name="pp_decisions_full_replan_dispatcher"),
         "random": lambda: RandomController(seed=0, kinds={DecisionKind.DISPATCH}),
     },
     DecisionKind.ROUTING: {
         "greedy": GreedyRouter,
         "pp_decisions": lambda: PPDecisionController(kinds={DecisionKind.ROUTING}, name="pp_decisions_router"),
+        "pp_decisions_full_replan": lambda: PPDecisionController(kinds={DecisionKind.ROUTING}, repair=False,
+                                                                 name="pp_decisions_full_replan_router"),
         "random": lambda: RandomController(seed=0, kinds={DecisionKind.ROUTING}),
     },
 }
