@@ -107,7 +107,7 @@ def repair_plan(
         # A kept path through the cell of a train that holds it forever is not feasible: replan that train too.
         table = ReservationTable()
         table.add_paths((h, p) for h, p in enumerate(kept) if h not in group)
-        group |= crossing_cells(table, kept_parked, now)
+        group |= crossing_cells(table, kept_parked, now) - kept_parked.keys()
     rounds = 0
     while True:
         base = ReservationTable()
@@ -126,11 +126,11 @@ def repair_plan(
         held = {h: current[h] >> 2 for h in failed}
         # First the kept trains that would cross the cell of a train that cannot move on; if there are none left
         # to add, those holding cells of its way ahead.
-        grow = crossing_cells(base, held, now) - group
+        grow = crossing_cells(base, held, now) - group - kept_parked.keys()
         if not grow and rounds < max_rounds:
             for h in failed:
                 grow |= trains_in_the_way(problem, base, h, current[h], now)
-            grow -= group
+            grow -= group | kept_parked.keys()
         rounds += 1
         if not grow:
             break
