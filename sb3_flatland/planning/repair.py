@@ -7,7 +7,8 @@ left: an MCP order broken), or is held when the plan moved it (it is late, and s
 behind it). Replanning every train from where it stands (:func:`~sb3_flatland.planning.replanning.replan_from_state`)
 loses the optimised plan and cancels trains that would still fit. :func:`repair_plan` instead
 
-1. keeps every undisturbed train's path from its current state, with its planned times;
+1. keeps every undisturbed train's path from its current state (the controller passes the MCP projection of
+   the plan without the disturbed trains, which also re-times the trains that were waiting for them);
 2. replans the *disturbed* trains around them — those on the map first (by SIPP from where they stand, no
    deadline: they cannot be cancelled), then those still off the map (from their start, by T_max);
 3. when a disturbed train on the map finds no path, the kept trains that would cross its cell join the
@@ -15,7 +16,10 @@ loses the optimised plan and cancels trains that would still fit. :func:`repair_
    trains holding cells of its shortest route ahead join instead. A train still without a path holds its cell
    forever (no kept train crosses it).
 
-The result is conflict-free and consistent with where the trains stand now, so MCP can follow it at once.
+:func:`repair_by_precedence` is the other way round, for a train that cannot wait where it is (it ran when
+the plan held it, or took the other branch): it goes first and the kept trains in its way give way.
+:func:`best_repair` tries the least change first and the others only where a train is left without a path.
+Every result is conflict-free and consistent with where the trains stand now, so MCP can follow it at once.
 """
 
 from __future__ import annotations
@@ -81,8 +85,7 @@ def repair_plan(
     parked: Sequence[tuple[int, int]] = (),
     max_expansions: int = MAX_EXPANSIONS,
     max_rounds: int = 3,
-    grow: bool = True,
-) -> Optional[ReplanResult]:
+) -> ReplanResult:
     """Replan the disturbed trains around the kept ones, growing the set only where it must (module docstring).
 
     :param kept: per train its path from its current state, consistent with ``now`` (None: arrived, cancelled,
@@ -94,13 +97,12 @@ def repair_plan(
     :param now: current timestep.
     :param parked: ``(train, cell)`` of trains on the map without a path that are not disturbed: they hold their
         cell forever.
-    :param max_rounds: rounds that add the trains in the way of a train without a path.
-    :param grow: False: return None as soon as a disturbed train finds no path around the kept trains.
+    :param max_rounds: rounds that add the trains in the way of a train without a path (0: only those crossing
+        its cell, which consistency needs).
     :return: the repaired plan; ``affected`` the trains replanned, ``parked`` the trains on the map left without a
         path (they and the old parked trains hold their cells forever).
     """
     t0 = time.perf_counter()
-    n = len(current)
     group = {int(h) for h in disturbed}
     kept_parked = dict(parked)
     if kept_parked:
@@ -121,8 +123,6 @@ def repair_plan(
         res, planned, failed = plan_on_map(problem, on_map, current, free_at, now, max_expansions, base=base)
         if not failed:
             break
-        if not grow:
-            return None
         held = {h: current[h] >> 2 for h in failed}
         # First the kept trains that would cross the cell of a train that cannot move on; if there are none left
         # to add, those holding cells of its way ahead.
