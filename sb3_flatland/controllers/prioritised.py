@@ -149,7 +149,8 @@ class PrioritisedPlanningController(FlatlandController):
         self.parked: dict[int, int] = {}  # on-map trains without a path -> the cell they hold forever
         self.stats = {"planning_time_s": 0.0, "orders_tried": 0, "budget_exceeded": 0, "malfunction_events": 0,
                       "replans": 0, "replans_accepted": 0, "replan_time_s": 0.0, "full_replans": 0,
-                      "repairs": 0, "repaired_trains": 0, "repair_time_s": 0.0, "repair_cancelled": 0, "repair_full_replans": 0, "retimings": 0}
+                      "repairs": 0, "repaired_trains": 0, "repair_time_s": 0.0, "repair_cancelled": 0,
+                      "repair_full_replans": 0, "retimings": 0}
         self._cache_key: Optional[tuple] = None
         self._actions: dict[int, int] = {}
         self._moves_to: dict[int, int] = {}
