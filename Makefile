@@ -63,6 +63,11 @@ tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller maze $(MAZE)/dispatch.zip+$(MAZE)/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
 	  guarded:pp_decisions+greedy --levels 0-4 --seeds 50 --workers 2 --out results/maze_agent --no-progress
 	$(PY) scripts/ablation.py --workers 2 --out results/ablation --no-progress
+	# How the expert survives answers not its own: the repaired expert, the one before the repair, the heuristic.
+	$(PY) scripts/expert_robustness.py --controller pp_decisions pp_decisions_full_replan conflict_aware --levels 2-4 \
+	  --epsilons 0 0.02 0.05 --by-kind-at 0.02 --seeds 50 --workers 2 --out results/expert_robustness --no-progress
+	$(PY) scripts/evaluate.py --controller conflict_aware+pp_decisions conflict_aware+pp_decisions_full_replan conflict_aware \
+	  --levels 2-4 --seeds 50 --workers 2 --out results/expert_behind_dispatchers --no-progress
 	# Why the guard is off while collecting, and the two MAPF layouts compared (validation seeds 900+).
 	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --levels 1-4 --seeds 8 --seed-start 900 \
 	  --workers 2 --out results/guard_expert --no-progress

@@ -3,8 +3,8 @@
 
 Example::
 
-    python scripts/expert_robustness.py --controller pp_decisions conflict_aware --levels 2-4 \\
-        --epsilons 0 0.02 0.05 0.1 --seeds 50 --by-kind --workers 2 --out results/expert_robustness
+    python scripts/expert_robustness.py --controller pp_decisions pp_decisions_full_replan conflict_aware --levels 2-4 \\
+        --epsilons 0 0.02 0.05 --by-kind-at 0.02 --seeds 50 --workers 2 --out results/expert_robustness
 
 Every decision with a choice is, with probability EPSILON, answered by another allowed action (``--mode flip``)
 or by any allowed action (``--mode random``), on ``--layers`` both, dispatch or routing
