@@ -8,8 +8,8 @@ args:
   seed: 0
   n_envs: 2
   vec_env: dummy
-  conf: /work/fresh/zoo_configs/maskable_ppo.yml
-  log_root: /work/fresh/logs
+  conf: /tmp/fresh/zoo_configs/maskable_ppo.yml
+  log_root: /tmp/fresh/logs
   resume: null
   init: pp_decisions
   eval_seeds: 50
