@@ -45,7 +45,7 @@ from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
 from sb3_flatland.planning.prioritised import plan_with_search
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.repair import best_repair
-from sb3_flatland.planning.replanning import replan_after_malfunction, replan_from_state
+from sb3_flatland.planning.replanning import ReplanResult, replan_after_malfunction, replan_from_state
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
@@ -213,14 +213,15 @@ class PrioritisedPlanningController(FlatlandController):
                 out[h] = max(1, math.ceil((1 - float(sc.distance)) / float(sc.max_speed) - 1e-9))
         return out
 
+    def _replan_everyone(self, sim: Simulator, free_at: list[int]) -> ReplanResult:
+        """Every train not arrived planned from where it stands (:func:`~sb3_flatland.planning.replanning.replan_from_state`)."""
+        active = [t != _DONE for t in sim.train_states.tolist()]
+        return replan_from_state(self.problem, sim.positions.tolist(), active, free_at, self.rank.tolist(),
+                                 sim.elapsed_steps, self.max_expansions)
+
     def _full_replan(self, sim: Simulator) -> None:
-        now = sim.elapsed_steps
-        pos = sim.positions
-        tst = sim.train_states
-        active = [bool(tst[h] != _DONE) for h in range(sim.n_trains)]
-        result = replan_from_state(self.problem, pos.tolist(), active, self._free_at(sim, sim.malfunction_remaining()),
-                                   self.rank.tolist(), now, self.max_expansions)
-        self.parked = {h: int(pos[h]) >> 2 for h in result.parked}
+        result = self._replan_everyone(sim, self._free_at(sim, sim.malfunction_remaining()))
+        self.parked = {h: int(sim.positions[h]) >> 2 for h in result.parked}
         self._install(result.paths)
         self.stats["full_replans"] = self.stats.get("full_replans", 0) + 1
 
@@ -285,7 +286,8 @@ class PrioritisedPlanningController(FlatlandController):
             self._full_replan(sim)
             return
         if disturbed:
-            self._repair(sim, disturbed | self._overdue(sim, counters) if self.replan else disturbed, counters)
+            free_at = self._free_at(sim, counters)
+            self._repair(sim, disturbed | self._overdue(free_at) if self.replan else disturbed, free_at)
             return
         if new_broken and self.replan:
             if self.full_replan_on_malfunction:
@@ -295,29 +297,33 @@ class PrioritisedPlanningController(FlatlandController):
         if self.repair and self.replan:
             # Trains late for their plan (held when it moved them): re-time them like a breakdown, before the
             # trains ordered behind them wait for them.
-            overdue = self._overdue(sim, counters)
+            overdue = self._overdue(self._free_at(sim, counters))
             if overdue:
                 self._replan_after_malfunction(sim, sorted(overdue), counters)
                 self.stats["retimings"] += 1
 
-    def _overdue(self, sim: Simulator, counters: np.ndarray) -> set[int]:
+    def _overdue(self, free_at: list[int]) -> set[int]:
         """Trains that cannot make their next planned move in time: held when the plan moved them, or broken down.
+
+        :param free_at: earliest timestep each train can stand in its next cell (:meth:`_free_at`).
 
         A train ahead of its plan needs nothing: MCP holds it where it can, and where it cannot, it only matters
         once it enters a cell out of order, which the order check catches.
         """
         sched = self.schedule
-        free_at = self._free_at(sim, counters)
         return {h for h, p in enumerate(sched.paths)
                 if p is not None and not sched.done(h) and p.times[sched.progress[h] + 1] < free_at[h]}
 
-    def _repair(self, sim: Simulator, disturbed: set[int], counters: np.ndarray) -> None:
+    def _repair(self, sim: Simulator, disturbed: set[int], free_at: list[int]) -> None:
         """Put the disturbed trains back into the plan that still holds for the others.
 
         The others are re-timed by MCP projection without the disturbed trains (which also re-times the late ones),
         the disturbed trains (and the parked ones, which may have room again) are replanned around them
-        (:func:`~sb3_flatland.planning.repair.repair_plan`), and the trains that end up later than planned get the
+        (:func:`~sb3_flatland.planning.repair.best_repair`), and the trains that end up later than planned get the
         partial replanning of a breakdown (:func:`~sb3_flatland.planning.replanning.replan_after_malfunction`).
+        If a train is still left without a path, replanning everyone is kept instead where it delivers more.
+
+        :param free_at: earliest timestep each train can stand in its next cell (:meth:`_free_at`).
         """
         t0 = time.perf_counter()
         now = sim.elapsed_steps
@@ -325,7 +331,6 @@ class PrioritisedPlanningController(FlatlandController):
         # Deadlocked trains hold their cells forever; the other parked trains may have room again.
         stuck = {int(h) for h in np.flatnonzero(sim.deadlock_step >= 0)}
         group = (set(disturbed) | set(self.parked)) - stuck
-        free_at = self._free_at(sim, counters)
         planned = [p.arrival if p is not None and not sched.done(h) else None for h, p in enumerate(sched.paths)]
         rest = MCPSchedule([None if h in group else p for h, p in enumerate(sched.paths)], sched.progress)
         try:
@@ -346,8 +351,7 @@ class PrioritisedPlanningController(FlatlandController):
         st = self.stats
         if set(result.parked) - stuck:
             # A train the repair could not fit: replanning everyone from where they stand may fit it.
-            full = replan_from_state(self.problem, current, [bool(t != _DONE) for t in sim.train_states.tolist()],
-                                     free_at, self.rank.tolist(), now, self.max_expansions)
+            full = self._replan_everyone(sim, free_at)
             if plan_score(full.paths, self.problem.deadline) < plan_score(paths, self.problem.deadline):
                 paths, parked = full.paths, [(h, current[h] >> 2) for h in full.parked]
                 st["repair_full_replans"] += 1

@@ -15,22 +15,29 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from sb3_flatland.planning.paths import TimedPath, plan_score
+from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
 from sb3_flatland.planning.prioritised import off_map_start
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.reservations import ReservationTable
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS
 
 
-def shortest_route(problem: PlanningProblem, h: int) -> list[int]:
-    """States of train ``h``'s shortest route from its start to its target (greedy on the heuristic)."""
+def route_from(problem: PlanningProblem, h: int, state: int) -> list[int]:
+    """States of train ``h``'s shortest route from ``state`` to its target (greedy on the heuristic; [] if none)."""
     hs = problem.heuristics[h]
-    s = int(problem.start_state[h])
+    if hs[state] >= INF_TIME:
+        return []
+    s = int(state)
     route = [s]
     while hs[s] > 0:
         s = min(problem.successors[s], key=lambda x: hs[x])
         route.append(s)
     return route
+
+
+def shortest_route(problem: PlanningProblem, h: int) -> list[int]:
+    """States of train ``h``'s shortest route from its start to its target (greedy on the heuristic)."""
+    return route_from(problem, h, int(problem.start_state[h]))
 
 
 def blockers(problem: PlanningProblem, reservations: ReservationTable, c: int, now: int = 0) -> dict[int, int]:

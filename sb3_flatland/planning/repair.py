@@ -27,25 +27,13 @@ from __future__ import annotations
 import time
 from typing import Collection, Optional, Sequence
 
+from sb3_flatland.planning.lns import route_from
 from sb3_flatland.planning.paths import INF_TIME, TimedPath, find_conflicts, plan_score
 from sb3_flatland.planning.prioritised import off_map_start
 from sb3_flatland.planning.problem import PlanningProblem
 from sb3_flatland.planning.replanning import ReplanResult, plan_on_map, search_on_map
 from sb3_flatland.planning.reservations import ReservationTable
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start
-
-
-def route_from(problem: PlanningProblem, h: int, state: int) -> list[int]:
-    """States of train ``h``'s shortest route from ``state`` to its target (greedy on the heuristic; [] if none)."""
-    hs = problem.heuristics[h]
-    if hs[state] >= INF_TIME:
-        return []
-    route = [int(state)]
-    s = int(state)
-    while hs[s] > 0:
-        s = min(problem.successors[s], key=lambda x: hs[x])
-        route.append(s)
-    return route
 
 
 def trains_in_the_way(problem: PlanningProblem, res: ReservationTable, h: int, state: int, now: int) -> set[int]:
