@@ -11,6 +11,8 @@ ENV_IDS = {
     "sb3_flatland/Dispatch-v0": "sb3_flatland.envs.dispatch:DispatchView",
     "sb3_flatland/Routing-v0": "sb3_flatland.envs.routing:RoutingView",
     "sb3_flatland/Monolithic-v0": "sb3_flatland.envs.monolithic:MonolithicView",
+    # Both layers, one step per simulator timestep, the conflict graph as observation.
+    "sb3_flatland/Timestep-v0": "sb3_flatland.envs.timestep:TimestepView",
 }
 
 for _id, _entry in ENV_IDS.items():

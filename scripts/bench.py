@@ -9,6 +9,8 @@ On one level-4 instance (80 trains):
 2. snapshot + restore against one raw step. Target: <= 1x.
 3. building the observations of every pending train of a timestep (MAPF for routing, MADS for
    dispatch decisions) against one raw step. Target: <= 2x.
+3b. building the conflict graph of a timestep (every present train, its MAPF vector and its most urgent
+   neighbours: the joint student's observation) against one raw step. Target: <= 1.5x.
 4. prioritised planning time of the instance (default 0.3 s LNS, and without LNS).
 5. routing-view decisions per second with a random masked policy (absolute, for orientation).
 6. imitation data collection: expert-labelled decisions per second of the ``pp_decisions`` expert recording
@@ -154,6 +156,37 @@ def bench_observations(level: int, seed: int, decision_set: str) -> tuple[float,
         sim.restore(snap)
         sim.step(controller.act(sim, pending))
     return statistics.mean(obs_t), statistics.mean(step_t)
+
+
+def bench_conflict_graph(level: int, seed: int, decision_set: str) -> tuple[float, float]:
+    """(one timestep's conflict graph, one raw step) in s, averaged over the timesteps of a greedy episode; the
+    raw step is timed on the same state (snapshot, step, restore)."""
+    from sb3_flatland.observations.conflict_graph import ConflictGraph
+
+    controller = make_controller("greedy")
+    sim = Simulator(make_env(level, seed), decision_set=decision_set)
+    graph = ConflictGraph(sim)
+    controller.reset(sim)
+    graph_t, step_t = [], []
+    while not sim.done:
+        pending = sim.pending
+        t0 = time.perf_counter()
+        graph.build(pending)
+        graph_t.append(time.perf_counter() - t0)
+        snap = sim.snapshot()
+        actions = sim.auto_actions()
+        t0 = time.perf_counter()
+        sim.env.step(actions)
+        step_t.append(time.perf_counter() - t0)
+        sim.restore(snap)
+        sim.step(controller.act(sim, pending))
+    return statistics.mean(graph_t), statistics.mean(step_t)
+
+
+def print_conflict_graph(level: int, seed: int, ds: str) -> None:
+    graph_t, raw_t = bench_conflict_graph(level, seed, ds)
+    print(f"conflict graph of a timestep (level {level}) {graph_t * 1e3:.2f} ms, raw step {raw_t * 1e3:.2f} ms")
+    print(f"  ratio conflict graph / step     = {graph_t / raw_t:.2f}  (target <= 1.5)")
 
 
 def bench_pp_planning(level: int, seeds: range) -> tuple[float, float, float]:
@@ -328,12 +361,16 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3, help="episodes per side; the best is kept")
     parser.add_argument("--decision-set", default="signals", help="decision set of the simulator and observation timings")
     parser.add_argument("--only-mcts", action="store_true", help="only the MCTS lines (item 8)")
+    parser.add_argument("--only-graph", action="store_true", help="only the conflict-graph line (item 3b)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     print(f"machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
     ds = args.decision_set
     if args.only_mcts:
         print_mcts(args.seed, ds)
+        return 0
+    if args.only_graph:
+        print_conflict_graph(args.level, args.seed, ds)
         return 0
     sim_t, raw_t = bench_step(args.level, args.seed, args.repeats, ds)
     print(f"level {args.level} seed {args.seed}, decision set {ds}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
@@ -345,6 +382,7 @@ def main() -> int:
     obs_t, raw_t = bench_observations(args.level, args.seed, ds)
     print(f"observations of all pending trains {obs_t * 1e3:.2f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
     print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 2.0)")
+    print_conflict_graph(args.level, args.seed, ds)
     pp_t, pp0_t, step_t = bench_pp_planning(args.level, range(args.seed, args.seed + 5))
     print(f"prioritised planning of a level-{args.level} instance (5 seeds): {pp_t:.3f} s with LNS, {pp0_t:.3f} s without")
     rep_t, rep_n, full_t, full_n = bench_repair(args.level, range(args.seed, args.seed + 3))

@@ -110,5 +110,5 @@ def test_class_weights_split_and_config_errors():
     no_choice.mask[:, 2] = False
     with pytest.raises(BCConfigError, match="nothing to learn"):
         behaviour_clone(new_model("routing", "MlpPolicy", {"net_arch": [8]}), no_choice, progress=False)
-    with pytest.raises(BCConfigError, match="dispatch or routing"):
+    with pytest.raises(BCConfigError, match="dispatch, routing or timestep"):
         new_model("monolithic", "MlpPolicy")

@@ -69,8 +69,8 @@ def make_controller(name: str) -> Controller:
     MCTS online over the base controller SPEC); ``perturbed(EPS[,MODE[,LAYERS[,KINDS]]]):SPEC``
     (:mod:`sb3_flatland.controllers.perturbed`, SPEC's answers some replaced); ``DISPATCHER+ROUTER`` where each part is a partner name
     of :data:`PARTNERS` or the path of a trained model of that layer (e.g.
-    ``conflict_aware+logs/maskable_ppo/routing_1/best_model.zip``); or the path of a trained model of
-    the monolithic view.
+    ``conflict_aware+logs/maskable_ppo/routing_1/best_model.zip``; a joint model of the timestep view may stand
+    for either part); or the path of a trained model of the monolithic or the timestep view.
 
     :raises UnknownNameError: for an unknown name.
     :raises PartnerModelError: for a model file of the wrong view.
@@ -91,11 +91,11 @@ def make_controller(name: str) -> Controller:
             resolve_partner(dispatcher, DecisionKind.DISPATCH), resolve_partner(router, DecisionKind.ROUTING), name=name
         )
     if name.endswith(".zip"):
-        return PolicyController.load(name, view="monolithic", name=name)
+        return PolicyController.load(name, view=("monolithic", "timestep"), name=name)
     raise UnknownNameError(
         f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}, DISPATCHER+ROUTER, mcts(SIMS,DEPTH):SPEC, "
         "perturbed(EPS):SPEC, "
-        "or a monolithic model .zip"
+        "or a monolithic or timestep model .zip"
     )
 
 

@@ -19,7 +19,7 @@ from sb3_flatland.sim.decisions import Decision, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 
 #: The views a model can belong to.
-VIEWS = ("dispatch", "routing", "monolithic")
+VIEWS = ("dispatch", "routing", "monolithic", "timestep")
 
 
 def view_of_space(space: gym.Space) -> Optional[str]:
@@ -29,6 +29,8 @@ def view_of_space(space: gym.Space) -> Optional[str]:
 
     if isinstance(space, gym.spaces.Dict) and {"global", "conflicts", "active_mask"} <= set(space.spaces):
         return "dispatch"
+    if isinstance(space, gym.spaces.Dict) and {"nodes", "nbr_index", "nbr_attr"} <= set(space.spaces):
+        return "timestep"
     if isinstance(space, gym.spaces.Box) and space.shape == (N_ROWS, N_FEATURES):
         return "routing"
     if isinstance(space, gym.spaces.Box) and space.shape == (N_MONOLITHIC,):
@@ -56,7 +58,11 @@ def load_model(path: str | Path, device: str = "cpu"):
     except Exception as exc:  # SB3 raises several kinds for non-model files
         raise PartnerModelError(f"{str(path)!r} is not a Stable-Baselines3 model: {exc}") from exc
     policy_class = data.get("policy_class") if data else None
-    maskable = policy_class is not None and "Maskable" in getattr(policy_class, "__name__", str(policy_class))
+    from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+
+    maskable = policy_class is not None and (
+        (isinstance(policy_class, type) and issubclass(policy_class, MaskableActorCriticPolicy))
+        or "Maskable" in getattr(policy_class, "__name__", str(policy_class)))
     algo = MaskablePPO if maskable else PPO
     return algo.load(path, device=device)
 
@@ -64,12 +70,15 @@ def load_model(path: str | Path, device: str = "cpu"):
 class PolicyController(Controller):
     """A trained SB3 model deciding for every pending train of its view, in one batched pass.
 
-    :param model: a (Maskable)PPO model trained on the dispatch, routing or monolithic view.
+    :param model: a (Maskable)PPO model trained on the dispatch, routing, monolithic or timestep view.
     :param deterministic: take the most likely allowed action (True) or sample.
     :param name: label in result files.
+    :param kinds: the decision kinds it answers; a model of a view that decides both layers (monolithic, timestep)
+        may be restricted to one, to pair it with a heuristic for the other (the ablation).
     """
 
-    def __init__(self, model: Any, deterministic: bool = True, name: Optional[str] = None) -> None:
+    def __init__(self, model: Any, deterministic: bool = True, name: Optional[str] = None,
+                 kinds: Optional[frozenset] = None) -> None:
         view = view_of_space(model.observation_space)
         if view is None:
             raise PartnerModelError(f"the model's observation space {model.observation_space} belongs to no view of sb3_flatland")
@@ -81,14 +90,22 @@ class PolicyController(Controller):
             "dispatch": frozenset({DecisionKind.DISPATCH}),
             "routing": frozenset({DecisionKind.ROUTING}),
             "monolithic": frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING}),
+            "timestep": frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING}),
         }[view]
+        if kinds is not None:
+            if not frozenset(kinds) <= self.kinds:
+                raise PartnerModelError(f"a model of the {view} view cannot answer {sorted(k.name for k in kinds)} decisions")
+            self.kinds = frozenset(kinds)
         self.name = name or f"{view}_policy"
-        self._maskable = hasattr(model.policy, "action_dist") and "Maskable" in type(model.policy).__name__
+        from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+
+        self._maskable = isinstance(model.policy, MaskableActorCriticPolicy)
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
 
         #: The MAPF layout the model was trained on (models saved before layouts existed: the paper's).
         self.mapf_layout = str(getattr(model, MAPF_LAYOUT_ATTR, "paper"))
         self._builder = None
+        self._rng = np.random.default_rng(0)  # sampling (deterministic=False) of the timestep view
 
     @classmethod
     def load(cls, path: str | Path, view: Optional[str] = None, **kwargs) -> "PolicyController":
@@ -101,9 +118,14 @@ class PolicyController(Controller):
         if found is None:
             raise PartnerModelError(
                 f"{str(path)!r} observes {model.observation_space}, which is no view of this version (dispatch: the MADS "
-                "Dict, routing: Box (3, 53), monolithic: Box (66,)); a model saved by an older version must be retrained"
+                "Dict, routing: Box (3, 53), monolithic: Box (66,), timestep: the conflict-graph Dict); a model saved by "
+                "an older version must be retrained"
             )
-        if view is not None and found != view:
+        if view is not None and not isinstance(view, str):
+            views = tuple(view)
+            if found not in views:
+                raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {' or '.join(views)} view")
+        elif view is not None and found != view:
             raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {view} view")
         return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)
 
@@ -113,7 +135,11 @@ class PolicyController(Controller):
         self._builder = observation_for_view(self.view, sim, self.model.observation_space, mapf_layout=self.mapf_layout)
 
     def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
-        """bool ``[len(decisions), n_actions]``: the masks the view would give."""
+        """bool ``[len(decisions), n_actions]``: the masks the view would give (timestep: ``[1, n_slots * 3]``)."""
+        if self.view == "timestep":
+            from sb3_flatland.observations.conflict_graph import slot_masks
+
+            return slot_masks(decisions, self.model.observation_space["nodes"].shape[0]).reshape(1, -1)
         if self.view == "monolithic":
             from sb3_flatland.sim.monolithic_actions import flatland_mask
 
@@ -144,8 +170,12 @@ class PolicyController(Controller):
         priors of a tree search)."""
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
-        masks = self.masks(sim, decisions)
-        logits = np.where(masks, self.logits(self._builder.batch(decisions)).astype(np.float64), -np.inf)
+        if self.view == "timestep":
+            logits, masks = self._slot_logits(sim, decisions)
+        else:
+            masks = self.masks(sim, decisions)
+            logits = self.logits(self._builder.batch(decisions))
+        logits = np.where(masks, logits.astype(np.float64), -np.inf)
         p = np.exp(logits - logits.max(axis=1, keepdims=True))
         return p / p.sum(axis=1, keepdims=True)
 
@@ -162,11 +192,31 @@ class PolicyController(Controller):
             logits = policy.action_net(policy.mlp_extractor.forward_actor(features))
         return logits.cpu().numpy()
 
+    def _slot_logits(self, sim: Simulator, decisions: Sequence[Decision]) -> tuple[np.ndarray, np.ndarray]:
+        """Timestep view: (logits, masks) ``[len(decisions), 3]`` of the decisions' slots, from one forward pass over
+        the whole timestep's graph. A model restricted to one layer still sees the other layer's pending trains as
+        trains without a decision."""
+        from sb3_flatland.observations.conflict_graph import N_SLOT_ACTIONS
+
+        handles = np.array([d.handle for d in decisions], dtype=np.int64)
+        masks = self.masks(sim, decisions).reshape(-1, N_SLOT_ACTIONS)[handles]
+        logits = self.logits(self._builder.batch(decisions)).reshape(-1, N_SLOT_ACTIONS)[handles]
+        return logits, masks
+
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         if not decisions:
             return {}
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
+        if self.view == "timestep":
+            logits, masks = self._slot_logits(sim, decisions)
+            if self.deterministic:
+                actions = np.argmax(np.where(masks, logits, -np.inf), axis=1)
+            else:
+                p = np.exp(np.where(masks, logits - logits.max(axis=1, keepdims=True), -np.inf))
+                p /= p.sum(axis=1, keepdims=True)
+                actions = np.array([self._rng.choice(p.shape[1], p=row) for row in p])
+            return {d.handle: int(a) for d, a in zip(decisions, actions)}
         masks = self.masks(sim, decisions)
         # A decision with one allowed action needs no observation and no forward pass (e.g. a waiting train the
         # dispatch guard holds back): the answer is the same, and building observations is most of the cost.
@@ -204,7 +254,9 @@ def resolve_partner(partner: Any, kind: DecisionKind) -> Controller:
         if key in PARTNERS.get(kind, {}):
             controller = PARTNERS[kind][key]()
         elif Path(key).exists() or Path(key).with_suffix(".zip").exists() or key.endswith(".zip"):
-            controller = PolicyController.load(key, view="routing" if kind == DecisionKind.ROUTING else "dispatch")
+            layer = "routing" if kind == DecisionKind.ROUTING else "dispatch"
+            # A joint (timestep-view) model can serve as either layer alone, the other left to a heuristic.
+            controller = PolicyController.load(key, view=(layer, "timestep"), kinds=frozenset({kind}))
         else:
             known = ", ".join(PARTNERS.get(kind, {}))
             raise UnknownNameError(f"unknown {kind.name.lower()} partner {key!r}: not one of {known} and not a model file")

@@ -81,6 +81,31 @@ class MonolithicObservation(ViewObservation):
         return monolithic_vectors(self.builder.train_vectors(handles), self.sim.train_states[handles], planned, alt)
 
 
+class TimestepObservation(ViewObservation):
+    """The conflict graph of a timestep (:mod:`sb3_flatland.observations.conflict_graph`): one observation for all
+    of the timestep's decisions, a dict of arrays with a leading batch axis of 1."""
+
+    def __init__(self, sim: Simulator, n_slots: int | None = None, k: int | None = None, horizon: int | None = None,
+                 mapf_layout: str = "look_through") -> None:
+        from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, ConflictGraph
+
+        super().__init__(sim)
+        n_slots, k = n_slots or DEFAULT_SLOTS, k or DEFAULT_K
+        horizon = horizon or DEFAULT_HORIZON
+        self.builder = ConflictGraph(sim, n_slots=n_slots, k=k, horizon=horizon, mapf_layout=mapf_layout)
+        self.space = self.builder.space
+
+    def one(self, decisions):
+        """The graph of the timestep whose pending decisions are ``decisions`` (no batch axis)."""
+        return self.builder.build(decisions)
+
+    def batch(self, decisions):
+        return {key: v[None] for key, v in self.one(decisions).items()}
+
+    def each(self, decisions):
+        raise TypeError("the timestep view has one observation per timestep, not one per decision: use batch()")
+
+
 def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None, mapf_layout: str = "paper") -> ViewObservation:
     """The builder of ``view`` (``dispatch``, ``routing`` or ``monolithic``); ``space`` fixes MADS slots and k,
     ``mapf_layout`` the routing view's layout (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`)."""
@@ -93,4 +118,9 @@ def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = No
         return RoutingObservation(sim, layout=mapf_layout)
     if view == "monolithic":
         return MonolithicObservation(sim)
-    raise ValueError(f"unknown view {view!r}; known: dispatch, routing, monolithic")
+    if view == "timestep":
+        if space is not None:
+            n_slots, k = space.spaces["nbr_index"].shape
+            return TimestepObservation(sim, n_slots=n_slots, k=k, mapf_layout=mapf_layout)
+        return TimestepObservation(sim, mapf_layout=mapf_layout)
+    raise ValueError(f"unknown view {view!r}; known: dispatch, routing, monolithic, timestep")

@@ -19,7 +19,7 @@ from typing import Any, Optional
 import numpy as np
 
 from sb3_flatland.errors import Sb3FlatlandError
-from sb3_flatland.training.trajectories import Dataset
+from sb3_flatland.training.trajectories import Dataset, TimestepDataset
 
 CLASS_WEIGHTINGS = ("balanced", "none")
 
@@ -142,6 +142,8 @@ def behaviour_clone(model: Any, dataset: Dataset, config: BCConfig = BCConfig(),
 
     :raises BCConfigError: for a dataset with no decision that has a choice, or a model of another action count.
     """
+    if isinstance(dataset, TimestepDataset):
+        return _clone_timesteps(model, dataset, config, progress)
     import torch
 
     policy = model.policy
@@ -212,6 +214,109 @@ def behaviour_clone(model: Any, dataset: Dataset, config: BCConfig = BCConfig(),
     return result
 
 
+#: Classes of the timestep view's labels: (kind, action) as ``3 * kind + action`` (dispatch 0-1, routing 3-5).
+TIMESTEP_CLASSES = {"dispatch": 0, "wait": 1, "planned": 3, "deviate": 4, "stop": 5}
+
+
+def _clone_timesteps(model: Any, dataset: TimestepDataset, config: BCConfig, progress: bool) -> BCResult:
+    """:func:`behaviour_clone` of a joint (timestep-view) model: the masked cross-entropy of every informative
+    pending decision of a timestep, from the one forward pass over the timestep's graph, weighted per (kind, action)
+    class. ``val_recall_C`` is reported per class of :data:`TIMESTEP_CLASSES`."""
+    import torch
+
+    policy = model.policy
+    n_slots = int(model.observation_space["nodes"].shape[0])
+    if dataset.n_slots != n_slots:
+        raise BCConfigError(f"the dataset has {dataset.n_slots} train slots, the model {n_slots}")
+    info = dataset.informative()
+    if not info.any():
+        raise BCConfigError("the dataset holds no decision with more than one allowed action: nothing to learn")
+    train_idx, val_idx = split_by_episode(dataset, config.val_fraction, config.seed)
+    cls = 3 * np.minimum(dataset.kind, 1) + dataset.expert_action
+    weights_np = class_weights(cls[train_idx][info[train_idx]], 6, config.class_weight, config.max_class_weight)
+    weights = torch.as_tensor(weights_np, device=policy.device)
+
+    def tensors(index):
+        obs_t, _ = policy.obs_to_tensor({k: v[index] for k, v in dataset.obs.items()})
+        return (obs_t, torch.as_tensor(cls[index], device=policy.device), torch.as_tensor(dataset.mask[index], device=policy.device),
+                torch.as_tensor(info[index], device=policy.device), torch.as_tensor(dataset.expert_action[index], device=policy.device))
+
+    tr = tensors(train_idx)
+    va = tensors(val_idx) if len(val_idx) else None
+
+    def loss_of(batch):
+        obs, c, mask, inf, label = batch
+        logits = policy.slot_logits(obs).masked_fill(~mask, -1e8)
+        nll = -torch.log_softmax(logits, dim=-1).gather(-1, label[..., None])[..., 0]
+        w = weights[c] * inf
+        return (w * nll).sum() / w.sum().clamp(min=1e-8), logits
+
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    gen = torch.Generator().manual_seed(config.seed)
+    result = BCResult(n_train=int(info[train_idx].sum()), n_val=int(info[val_idx].sum()))
+    best_loss, best_state, bad_epochs = math.inf, None, 0
+    start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=config.epochs, desc="BC timestep", unit="epoch")
+    sl = lambda batch, idx: (_slice(batch[0], idx), *(t[idx] for t in batch[1:]))  # noqa: E731
+    try:
+        for epoch in range(1, config.epochs + 1):
+            policy.set_training_mode(True)
+            order = torch.randperm(len(train_idx), generator=gen)
+            total, n_batches = 0.0, 0
+            for lo in range(0, len(order), config.batch_size):
+                loss, _ = loss_of(sl(tr, order[lo: lo + config.batch_size]))
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                total += float(loss.detach())
+                n_batches += 1
+            row = {"epoch": epoch, "train_loss": total / max(n_batches, 1), "val_loss": float("nan"), "val_accuracy": float("nan")}
+            row.update({f"val_recall_{name}": float("nan") for name in TIMESTEP_CLASSES})
+            if va is not None:
+                policy.set_training_mode(False)
+                losses, hits, weights_sum = 0.0, [], 0.0
+                with torch.no_grad():
+                    for lo in range(0, len(val_idx), 256):
+                        b = sl(va, slice(lo, lo + 256))
+                        loss, logits = loss_of(b)
+                        w = float((weights[b[1]] * b[3]).sum())
+                        losses += float(loss) * w
+                        weights_sum += w
+                        sel = b[3]
+                        hits.append(torch.stack([b[1][sel], (logits.argmax(-1) == b[4])[sel].long()], dim=1))
+                h = torch.cat(hits).cpu().numpy()
+                row["val_loss"] = losses / max(weights_sum, 1e-8)
+                row["val_accuracy"] = float(h[:, 1].mean())
+                for name, c in TIMESTEP_CLASSES.items():
+                    sel = h[:, 0] == c
+                    row[f"val_recall_{name}"] = float(h[sel, 1].mean()) if sel.any() else float("nan")
+            result.history.append(row)
+            if bar is not None:
+                bar.set_postfix_str(f"train {row['train_loss']:.4f} val {row['val_loss']:.4f} acc {row['val_accuracy']:.3f}")
+                bar.update(1)
+            score = row["val_loss"] if va is not None else row["train_loss"]
+            if score < best_loss - 1e-6:
+                best_loss, bad_epochs, result.best_epoch = score, 0, epoch
+                best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+            else:
+                bad_epochs += 1
+                if va is not None and bad_epochs >= config.patience:
+                    result.stopped_early = epoch < config.epochs
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+    if best_state is not None:
+        policy.load_state_dict(best_state)
+    policy.set_training_mode(False)
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
 def _validate(policy, va, n_actions: int, loss_of) -> dict:
     import torch
 
@@ -251,13 +356,22 @@ def new_model(view: str, policy: str, policy_kwargs: Optional[dict] = None, deci
     from sb3_flatland.envs import VIEW_CLASSES
     from sb3_flatland.training.sb3 import resolve_policy_kwargs, tag_decision_set
 
-    if view not in ("dispatch", "routing"):
-        raise BCConfigError(f"behavioural cloning trains the dispatch or routing view, not {view!r}")
-    extra = {"mapf_layout": mapf_layout} if view == "routing" else {}
+    if view not in ("dispatch", "routing", "timestep"):
+        raise BCConfigError(f"behavioural cloning trains the dispatch, routing or timestep view, not {view!r}")
+    extra = {"mapf_layout": mapf_layout} if view in ("routing", "timestep") else {}
+    pk = resolve_policy_kwargs(policy_kwargs)
+    if view == "timestep":
+        from sb3_flatland.observations.conflict_graph import DEFAULT_SLOTS
+
+        extra["n_slots"] = int(pk.pop("n_slots", DEFAULT_SLOTS))
+        if policy == "JointPolicy":
+            from sb3_flatland.nets.joint import JointPolicy
+
+            policy = JointPolicy
     env = VIEW_CLASSES[view](level=0, decision_set=decision_set, **extra)
-    model = MaskablePPO(policy, env, policy_kwargs=resolve_policy_kwargs(policy_kwargs), seed=seed, device=device, verbose=0)
+    model = MaskablePPO(policy, env, policy_kwargs=pk, seed=seed, device=device, verbose=0)
     tag_decision_set(model, decision_set)
-    if view == "routing":
+    if view in ("routing", "timestep"):
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
 
         setattr(model, MAPF_LAYOUT_ATTR, mapf_layout)

@@ -30,7 +30,8 @@ from sb3_flatland.levels import Level, get_level
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
-from sb3_flatland.training.trajectories import EXPERT, EXPERTS, LAYERS, collect, episode_tasks, load_dataset
+from sb3_flatland.training.trajectories import (EXPERT, EXPERTS, LAYERS, TIMESTEP, collect, episode_tasks, load_dataset,
+                                                load_timestep_dataset)
 
 #: Default networks per layer: MAPF an MLP over the flattened [3, 53] observation, MADS the MADS extractor.
 DEFAULT_NETWORKS = {
@@ -38,6 +39,9 @@ DEFAULT_NETWORKS = {
     "dispatch": {"policy": "MultiInputPolicy", "policy_kwargs": {
         "features_extractor": "mads", "features_extractor_kwargs": {"embed_dim": 64, "net_arch": [128, 64], "activation": "tanh"},
         "net_arch": [64]}},
+    # The joint student (both layers, one pass per timestep); n_slots: train slots of the model (>= every level's trains).
+    TIMESTEP: {"policy": "JointPolicy", "policy_kwargs": {"embed_dim": 64, "n_heads": 4, "n_rounds": 2, "use_edges": True,
+                                                          "n_slots": 80}},
 }
 SECTION_KEYS = {"expert", "decision_set", "mapf_layout", "dispatch_guard", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
                 "only_arrived", "seed_start", "networks", "bc", "validation", "until"}
@@ -117,7 +121,20 @@ class DaggerConfig:
         cfg._check(name)
         return cfg
 
+    @property
+    def joint(self) -> bool:
+        """Whether the stage trains the joint student (``learn: [timestep]``): both layers, one pass per timestep."""
+        return list(self.learn) == [TIMESTEP]
+
     def _check(self, name: str) -> None:
+        if TIMESTEP in self.learn or TIMESTEP in self.init:
+            if not self.joint or self.drivers or set(self.init) - {TIMESTEP}:
+                raise DaggerConfigError(f"[{name}]: the {TIMESTEP} layer is learned alone and decides both layers: no "
+                                        f"driver, no other layer (got learn={self.learn}, drivers={list(self.drivers)})")
+            if self.dispatch_guard or self.validation.get("dispatch_guard"):
+                raise DaggerConfigError(f"[{name}]: the joint student runs without the dispatch guard")
+            self._check_common(name)
+            return
         bad = [x for x in self.learn if x not in LAYERS] + [x for x in {**self.drivers, **self.init} if x not in LAYERS]
         if bad or not self.learn:
             raise DaggerConfigError(f"[{name}]: layers must be among {', '.join(LAYERS)} (got learn={self.learn}, "
@@ -129,6 +146,9 @@ class DaggerConfig:
         if missing:
             raise DaggerConfigError(f"[{name}]: layer(s) {missing} are neither learned nor given a driver "
                                     f"(expert, a partner name or a model path)")
+        self._check_common(name)
+
+    def _check_common(self, name: str) -> None:
         from sb3_flatland.observations.mapf import MAPF_LAYOUTS
 
         if self.mapf_layout not in MAPF_LAYOUTS:
@@ -188,7 +208,15 @@ class DaggerConfig:
         return float(self.beta[min(iteration, len(self.beta) - 1)])
 
     def network(self, layer: str) -> dict:
-        return {**DEFAULT_NETWORKS[layer], **(self.networks.get(layer) or {})}
+        net = {**DEFAULT_NETWORKS[layer], **(self.networks.get(layer) or {})}
+        if layer == TIMESTEP:  # the configured policy_kwargs complete the default ones
+            net["policy_kwargs"] = {**DEFAULT_NETWORKS[layer]["policy_kwargs"], **(net.get("policy_kwargs") or {})}
+        return net
+
+    @property
+    def n_slots(self) -> int:
+        """Train slots of the joint student's model."""
+        return int(self.network(TIMESTEP)["policy_kwargs"]["n_slots"])
 
     def driver_spec(self, layer: str) -> str:
         """The partner spec of a non-learned layer as the evaluator names it (the expert by its own name)."""
@@ -251,8 +279,11 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         it_dir = run_dir / f"iter_{k}"
         beta = cfg.beta_at(k)
         students = _students(run_dir, cfg, k)
-        drivers = tuple((layer, students.get(layer, EXPERT) if layer in cfg.learn else str(cfg.drivers[layer]))
-                        for layer in LAYERS)
+        if cfg.joint:
+            drivers = ((TIMESTEP, students.get(TIMESTEP, EXPERT)),)
+        else:
+            drivers = tuple((layer, students.get(layer, EXPERT) if layer in cfg.learn else str(cfg.drivers[layer]))
+                            for layer in LAYERS)
         tasks = episode_tasks(cfg.levels, range(cfg.seed_start + 1000 * k, cfg.seed_start + 1000 * k + cfg.episodes_per_level),
                               expert=cfg.expert_at(students), record=tuple(cfg.learn), drivers=drivers, beta=beta, decision_set=cfg.decision_set,
                               mapf_layout=cfg.mapf_layout, dispatch_guard=bool(cfg.dispatch_guard))
@@ -262,8 +293,12 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         collect_s = time.perf_counter() - t0
         decisions_new, decisions_total, epochs, bc_s = 0, 0, 0, 0.0
         for layer in cfg.learn:
-            data = load_dataset([run_dir / f"iter_{j}" / "data" for j in range(k + 1)], layer,
-                                only_arrived=cfg.only_arrived, decision_set=cfg.decision_set, mapf_layout=cfg.mapf_layout)
+            shards = [run_dir / f"iter_{j}" / "data" for j in range(k + 1)]
+            if layer == TIMESTEP:
+                data = load_timestep_dataset(shards, cfg.n_slots, decision_set=cfg.decision_set, mapf_layout=cfg.mapf_layout)
+            else:
+                data = load_dataset(shards, layer, only_arrived=cfg.only_arrived, decision_set=cfg.decision_set,
+                                    mapf_layout=cfg.mapf_layout)
             this_iter = np.array([Path(f).parent == it_dir / "data" for f in data.shards])
             decisions_new += int(this_iter[data.episode].sum())
             decisions_total += len(data)
@@ -350,7 +385,10 @@ def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, p
 
 
 def controller_spec(cfg: DaggerConfig, models: dict) -> str:
-    """``DISPATCHER+ROUTER`` of the students ``models`` (layer -> path) and the configured drivers."""
+    """``DISPATCHER+ROUTER`` of the students ``models`` (layer -> path) and the configured drivers; the joint
+    student's model path alone."""
+    if cfg.joint:
+        return str(models.get(TIMESTEP, cfg.expert))
     parts = [str(models[layer]) if layer in models else cfg.driver_spec(layer) for layer in ("dispatch", "routing")]
     if cfg.validation_guard:
         from sb3_flatland.controllers.guarded import GUARD_PREFIX

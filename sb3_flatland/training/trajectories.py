@@ -17,6 +17,20 @@ key                         dtype, shape              meaning
 ``L__arrived``              bool ``[n]``              the train reached its target by the episode's end
 =========================== ========================= =====================================================
 
+The ``timestep`` layer (the joint student's, :class:`~sb3_flatland.envs.timestep.TimestepView`) is recorded alone
+and holds one row per simulator timestep with a decision, ``S`` = the level's trains:
+
+=========================== ========================= =====================================================
+``timestep__obs__K``        per graph key ``K``       the conflict graph (``nodes`` ``[n, S, F]``, ...)
+``timestep__mask``          bool ``[n, S, 3]``        allowed actions per train slot (only 0 without a decision)
+``timestep__pending``       bool ``[n, S]``           the train has a decision at this timestep
+``timestep__kind``          int64 ``[n, S]``          its kind (0 dispatch, 1 routing; 2 none)
+``timestep__expert_action`` int64 ``[n, S]``          the expert's answers (0 where no decision)
+``timestep__action``        int64 ``[n, S]``          the answers carried out
+``timestep__timestep``      int64 ``[n]``             simulator timestep
+``timestep__arrived``       bool ``[n, S]``           the train reached its target by the episode's end
+=========================== ========================= =====================================================
+
 and ``meta``, a 0-d string array holding JSON: format version, level, seed, decision set, expert, the drivers
 of both layers, the expert share ``beta`` and the episode's metrics. Shards are written atomically
 (temporary file, then rename), so an interrupted collection keeps every finished episode and a rerun
@@ -50,10 +64,17 @@ from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 
-#: Version of the shard layout; shards of another version are refused.
-FORMAT_VERSION = 1
-#: The two recordable layers and their decision kinds.
+#: Version of the shard layout written (2: the ``timestep`` layer); shards of a version not in
+#: :data:`READABLE_VERSIONS` are refused.
+FORMAT_VERSION = 2
+#: Versions read: version 1 shards are version 2 shards without the ``timestep`` layer.
+READABLE_VERSIONS = (1, 2)
+#: The two decision layers and their kinds.
 LAYERS = {"dispatch": DecisionKind.DISPATCH, "routing": DecisionKind.ROUTING}
+#: The joint student's layer: every decision of a timestep in one row (recorded alone).
+TIMESTEP = "timestep"
+#: Every recordable layer.
+RECORDABLE = (*LAYERS, TIMESTEP)
 #: A driver spec meaning "the expert answers this layer".
 EXPERT = "expert"
 
@@ -80,6 +101,8 @@ def _expert_named(name: str) -> Callable[[], Controller]:
 #: Experts by name: factories of controllers that answer both layers. Add one with :func:`register_expert`.
 EXPERTS: dict[str, Callable[[], Controller]] = {
     "pp_decisions": _expert_pp,
+    # The expert before plan repair (it replans everyone when trains leave its plan): the probe's other labels.
+    "pp_decisions_full_replan": _expert_named("pp_decisions_full_replan"),
     "conflict_aware": _expert_named("conflict_aware"),
     "greedy": _expert_named("greedy"),
 }
@@ -156,20 +179,26 @@ def check_task(task: EpisodeTask, build: bool = True) -> None:
     if task.mapf_layout not in MAPF_LAYOUTS:
         raise UnknownNameError(f"unknown MAPF layout {task.mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
     for layer in task.record:
-        if layer not in LAYERS:
-            raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(LAYERS)}")
+        if layer not in RECORDABLE:
+            raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(RECORDABLE)}")
+    if TIMESTEP in task.record and (tuple(task.record) != (TIMESTEP,) or [lay for lay, _ in task.drivers] != [TIMESTEP]):
+        raise ValueError(f"the {TIMESTEP} layer is recorded alone, with one driver for both layers "
+                         f"(got record={task.record}, drivers={task.drivers})")
     if not 0.0 <= task.beta <= 1.0:
         raise ValueError(f"beta={task.beta} must lie in [0, 1]")
     if build:
         make_expert(task.expert)
         for layer, spec in task.drivers:
             if spec != EXPERT:
-                _driver(spec, LAYERS[layer])
+                _driver(spec, LAYERS.get(layer))
 
 
-def _driver(spec: str, kind: DecisionKind) -> Controller:
-    from sb3_flatland.controllers.policy import resolve_partner
+def _driver(spec: str, kind: Optional[DecisionKind]) -> Controller:
+    """The controller of a layer's driver spec (``kind`` None: the timestep layer, a joint model for both)."""
+    from sb3_flatland.controllers.policy import PolicyController, resolve_partner
 
+    if kind is None:
+        return PolicyController.load(spec, view=TIMESTEP)
     return resolve_partner(spec, kind)
 
 
@@ -222,6 +251,8 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     from sb3_flatland.controllers.policy import PolicyController
 
     check_task(task, build=False)  # the expert and the drivers are built below
+    if task.record == (TIMESTEP,):
+        return _collect_timestep_episode(task)
     rng = np.random.default_rng(task.rng_seed)
     start = time.perf_counter()
     with warnings.catch_warnings():
@@ -292,6 +323,69 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, meta
 
 
+def _collect_timestep_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
+    """:func:`collect_episode` of the ``timestep`` layer: one row per timestep, the expert labelling every pending
+    decision and the student (a timestep-view model) answering all of them in one pass, each replaced by the
+    expert's with probability ``beta``."""
+    from flatland.envs.step_utils.states import TrainState
+
+    from sb3_flatland.observations.conflict_graph import ConflictGraph, slot_masks
+
+    rng = np.random.default_rng(task.rng_seed)
+    start = time.perf_counter()
+    spec = dict(task.drivers)[TIMESTEP]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulator(make_env(task.level, task.seed), decision_set=task.decision_set)
+        expert = make_expert(task.expert)
+        expert.reset(sim)
+        student = None if spec == EXPERT else _driver(spec, None)
+        if student is not None:
+            student.reset(sim)
+        n = sim.n_trains
+        graph = ConflictGraph(sim, n_slots=n, mapf_layout=task.mapf_layout)
+        rows: dict[str, list] = {k: [] for k in ("mask", "pending", "kind", "expert_action", "action", "timestep")}
+        obs: list[dict] = []
+        while not sim.done:
+            pending = sim.pending
+            handles = np.array([d.handle for d in pending], dtype=np.int64)
+            obs.append(graph.build(pending))
+            labels = expert.act(sim, pending)
+            expert_a = np.array([_allowed(labels[d.handle], d.mask) for d in pending], dtype=np.int64)
+            taken = expert_a
+            if student is not None:
+                chosen = student.act(sim, pending)
+                taken = np.where(rng.random(len(pending)) < task.beta, expert_a, [chosen[h] for h in handles.tolist()])
+            full = {"expert_action": np.zeros(n, np.int64), "action": np.zeros(n, np.int64)}
+            full["expert_action"][handles], full["action"][handles] = expert_a, taken
+            kind = np.full(n, 2, dtype=np.int64)
+            kind[handles] = [int(d.kind) for d in pending]
+            for key, value in (("mask", slot_masks(pending, n)), ("pending", kind < 2), ("kind", kind),
+                               ("expert_action", full["expert_action"]), ("action", full["action"]),
+                               ("timestep", sim.elapsed_steps)):
+                rows[key].append(value)
+            sim.step(dict(zip(handles.tolist(), np.asarray(taken).tolist())))
+        metrics = sim.metrics()
+    arrived = sim.train_states == int(TrainState.DONE)
+    p = f"{TIMESTEP}__"
+    arrays = {f"{p}obs__{key}": np.stack([o[key] for o in obs]) if obs else np.zeros((0, *space.shape), space.dtype)
+              for key, space in graph.space.spaces.items()}
+    dtypes = {"mask": bool, "pending": bool, "kind": np.int64, "expert_action": np.int64, "action": np.int64, "timestep": np.int64}
+    empty = {"mask": (0, n, 3), "timestep": (0,)}
+    for key, parts in rows.items():
+        arrays[p + key] = np.stack(parts).astype(dtypes[key]) if parts else np.zeros(empty.get(key, (0, n)), dtypes[key])
+    arrays[p + "arrived"] = np.repeat(arrived[None], arrays[p + "mask"].shape[0], axis=0)
+    meta = {
+        "format_version": FORMAT_VERSION, "level": task.level.name, "level_params": _level_params(task.level),
+        "seed": int(task.seed), "decision_set": task.decision_set, "expert": task.expert, "record": [TIMESTEP],
+        "drivers": {TIMESTEP: spec}, "beta": float(task.beta), "rng_seed": int(task.rng_seed),
+        "mapf_layout": task.mapf_layout, "dispatch_guard": False,
+        "metrics": {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.as_dict().items()},
+        "wall_time_s": round(time.perf_counter() - start, 4),
+    }
+    return arrays, meta
+
+
 def _allowed(action: int, mask: np.ndarray) -> int:
     """``action`` if ``mask`` allows it, else the first allowed action."""
     return int(action) if mask[int(action)] else int(np.flatnonzero(mask)[0])
@@ -329,10 +423,10 @@ def read_shard(path: Path | str) -> tuple[dict[str, np.ndarray], dict]:
         meta = json.loads(str(arrays.pop("meta")))
     except (KeyError, json.JSONDecodeError):
         raise DatasetError(f"dataset shard {str(path)!r} has no readable meta record: not a shard of sb3_flatland") from None
-    if meta.get("format_version") != FORMAT_VERSION:
+    if meta.get("format_version") not in READABLE_VERSIONS:
         raise DatasetError(
             f"dataset shard {str(path)!r} has format version {meta.get('format_version')!r}; this version reads "
-            f"{FORMAT_VERSION}: collect it again"
+            f"{', '.join(map(str, READABLE_VERSIONS))}: collect it again"
         )
     return arrays, meta
 
@@ -373,6 +467,109 @@ class Dataset:
         return Dataset(self.layer, self.decision_set, obs, shards=list(self.shards), **cols)
 
 
+@dataclass
+class TimestepDataset:
+    """The timesteps of many ``timestep``-layer shards, padded to ``n_slots`` train slots.
+
+    :ivar obs: dict of graph arrays ``[n, n_slots, ...]`` (:func:`~sb3_flatland.observations.conflict_graph.conflict_graph_space`).
+    :ivar mask: bool ``[n, n_slots, 3]``; ``pending``: bool ``[n, n_slots]``; ``kind``, ``expert_action``, ``action``:
+        int64 ``[n, n_slots]``; ``timestep``, ``seed``, ``episode``: int64 ``[n]``; ``level``: str ``[n]``.
+    """
+
+    decision_set: str
+    obs: dict
+    mask: np.ndarray
+    pending: np.ndarray
+    kind: np.ndarray
+    expert_action: np.ndarray
+    action: np.ndarray
+    timestep: np.ndarray
+    level: np.ndarray
+    seed: np.ndarray
+    episode: np.ndarray
+    shards: list = field(default_factory=list)
+    layer: str = TIMESTEP
+
+    def __len__(self) -> int:
+        return int(self.mask.shape[0])
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.mask.shape[1])
+
+    def informative(self) -> np.ndarray:
+        """bool ``[n, n_slots]``: pending decisions with more than one allowed action (the others teach nothing)."""
+        return self.pending & (self.mask.sum(axis=2) > 1)
+
+    def subset(self, index: np.ndarray) -> "TimestepDataset":
+        cols = {k: getattr(self, k)[index] for k in ("mask", "pending", "kind", "expert_action", "action", "timestep",
+                                                       "level", "seed", "episode")}
+        return TimestepDataset(self.decision_set, {k: v[index] for k, v in self.obs.items()}, shards=list(self.shards), **cols)
+
+
+def _pad_slots(a: np.ndarray, n_slots: int, fill=0) -> np.ndarray:
+    """``a`` ``[n, S, ...]`` padded with ``fill`` to ``[n, n_slots, ...]``."""
+    pad = [(0, 0), (0, n_slots - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
+    return np.pad(a, pad, constant_values=fill)
+
+
+def load_timestep_dataset(paths: Iterable[Path | str], n_slots: int, decision_set: Optional[str] = None,
+                          mapf_layout: Optional[str] = None) -> TimestepDataset:
+    """Load ``timestep``-layer shards, padding every level's slots to ``n_slots``; timesteps with no informative
+    decision are dropped.
+
+    :raises DatasetError: for a bad shard, one without the layer, a level with more trains than ``n_slots``, mixed
+        decision sets or MAPF layouts, or no shard at all.
+    """
+    files = _shard_files(paths)
+    parts, sets, layouts = [], set(), set()
+    p = f"{TIMESTEP}__"
+    for i, f in enumerate(files):
+        arrays, meta = read_shard(f)
+        if TIMESTEP not in meta.get("record", []):
+            raise DatasetError(f"dataset shard {str(f)!r} holds no {TIMESTEP} rows (it records {meta.get('record')})")
+        sets.add(meta["decision_set"])
+        layouts.add(meta.get("mapf_layout", "paper"))
+        cols = {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)}
+        S = cols["mask"].shape[1]
+        if S > n_slots:
+            raise DatasetError(f"dataset shard {str(f)!r} has {S} trains, more than the model's {n_slots} slots")
+        keep = (cols["pending"] & (cols["mask"].sum(axis=2) > 1)).any(axis=1)
+        cols = {k: v[keep] for k, v in cols.items()}
+        for k, v in list(cols.items()):
+            if k != "timestep" and v.ndim >= 2:
+                cols[k] = _pad_slots(v, n_slots, fill=2 if k == "kind" else 0)
+        cols["mask"][:, S:, 0] = True  # padded slots allow the placeholder only
+        n = cols["timestep"].shape[0]
+        cols["level"] = np.full(n, meta["level"])
+        cols["seed"] = np.full(n, meta["seed"], dtype=np.int64)
+        cols["episode"] = np.full(n, i, dtype=np.int64)
+        cols.pop("arrived", None)
+        parts.append(cols)
+    _check_one(sets, decision_set, "decision sets")
+    _check_one(layouts, mapf_layout, "MAPF layouts")
+    merged = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+    obs = {k[len("obs__"):]: merged.pop(k) for k in [k for k in merged if k.startswith("obs__")]}
+    return TimestepDataset(sets.pop(), obs, shards=[str(f) for f in files], **merged)
+
+
+def _shard_files(paths: Iterable[Path | str]) -> list[Path]:
+    paths = list(paths)
+    files: list[Path] = []
+    for p in paths:
+        p = Path(p)
+        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
+    if not files:
+        raise DatasetError(f"no dataset shards in {', '.join(map(str, paths)) or 'nothing'}")
+    return files
+
+
+def _check_one(found: set, wanted: Optional[str], what: str) -> None:
+    if len(found) > 1 or (wanted is not None and found != {wanted}):
+        want = f" (wanted {wanted!r})" if wanted is not None else ""
+        raise DatasetError(f"the shards were collected under {what} {sorted(found)}{want}; use one per dataset")
+
+
 def load_dataset(
     paths: Iterable[Path | str], layer: str, only_arrived: bool = False, decision_set: Optional[str] = None,
     mapf_layout: Optional[str] = None,
@@ -384,14 +581,11 @@ def load_dataset(
     :param mapf_layout: if given (routing), every shard must hold observations of this MAPF layout.
     :raises DatasetError: for a bad shard, a shard without the layer, mixed decision sets, or no shard at all.
     """
+    if layer == TIMESTEP:
+        raise UnknownNameError(f"the {TIMESTEP} layer loads with load_timestep_dataset (it needs the model's slot count)")
     if layer not in LAYERS:
         raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(LAYERS)}")
-    files: list[Path] = []
-    for p in paths:
-        p = Path(p)
-        files.extend(sorted(p.glob("*.npz")) if p.is_dir() else [p])
-    if not files:
-        raise DatasetError(f"no dataset shards in {', '.join(map(str, paths)) or 'nothing'}")
+    files = _shard_files(paths)
     parts, sets, layouts = [], set(), set()
     prefix = f"{layer}__"
     for i, f in enumerate(files):
