@@ -31,9 +31,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def build_parser() -> ArgumentParser:
-    p = ArgumentParser(prog="train_sb3.py", description="Train a dispatch, routing or monolithic view with SB3.")
+    p = ArgumentParser(prog="train_sb3.py", description="Train a dispatch, routing, monolithic or timestep view with SB3.")
     p.add_argument("--algo", default="maskable_ppo", help="maskable_ppo (default) or ppo (no masks, for comparison)")
-    p.add_argument("--view", default="routing", help="routing (default), dispatch or monolithic")
+    p.add_argument("--view", default="routing", help="routing (default), dispatch, monolithic or timestep (the joint student)")
     p.add_argument("--level", type=non_negative_int, default=1, help="training level 0-4 (default 1)")
     p.add_argument("--timesteps", type=positive_int, help="total decisions to train on (default: the config's n_timesteps)")
     p.add_argument("--partner", help="the other layer: a heuristic name or a trained model path (default: greedy)")
@@ -93,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
                 setattr(args, key, saved[key])
     if args.algo not in ALGOS:
         fail(parser.prog, f"unknown algo {args.algo!r}; known: {', '.join(ALGOS)}")
-    if args.view not in ("routing", "dispatch", "monolithic"):
-        fail(parser.prog, f"unknown view {args.view!r}; known: routing, dispatch, monolithic")
+    if args.view not in ("routing", "dispatch", "monolithic", "timestep"):
+        fail(parser.prog, f"unknown view {args.view!r}; known: routing, dispatch, monolithic, timestep")
     if args.vec_env not in ("dummy", "subproc"):
         fail(parser.prog, f"unknown --vec-env {args.vec_env!r}; use dummy or subproc")
     try:
@@ -201,8 +201,8 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
     from sb3_flatland.training.sb3 import (
         ConfigError, algo_class, apply_action_prior, check_checkpoint_decision_set, checkpoint_attribute,
-        critic_warmup_callback, dump_config, load_hyperparams, next_run_dir, restore_eval_history, tag_decision_set,
-        validation_seeds,
+        critic_warmup_callback, dump_config, load_hyperparams, next_run_dir, resolve_policy, restore_eval_history,
+        tag_decision_set, validation_seeds,
     )
     from sb3_flatland.training.warm_start import is_expert, warm_start, warm_start_section
 
@@ -212,9 +212,10 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     n_envs = args.n_envs or hp.n_envs
     total = args.timesteps or hp.n_timesteps
     view_cls = VIEW_CLASSES[args.view]
-    partner = args.partner if args.view != "monolithic" else None
-    if args.view == "monolithic" and args.partner:
-        raise ConfigError(f"the monolithic view decides for both layers and takes no --partner (got {args.partner!r})")
+    both_layers = args.view in ("monolithic", "timestep")
+    partner = args.partner if not both_layers else None
+    if both_layers and args.partner:
+        raise ConfigError(f"the {args.view} view decides for both layers and takes no --partner (got {args.partner!r})")
     env_kwargs = dict(hp.env_kwargs, level=level.name if level.name.isdigit() else level, partner=partner)
     if args.decision_set is not None:
         env_kwargs["decision_set"] = args.decision_set
@@ -230,7 +231,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
                                           hp.warm_start, mapf_layout=env_kwargs.get("mapf_layout", "paper"))
     init_policy = (read_init_policy(args.init, args.view, decision_set)
                    if args.init and resume_ckpt is None and warm_section is None else None)
-    if args.view == "routing":
+    if args.view in ("routing", "timestep"):
         # The routing view builds the MAPF layout the policy was trained on (a clone's or the checkpoint's own).
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
 
@@ -263,7 +264,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     if resume_ckpt is not None:
         model = cls.load(resume_ckpt, env=venv, device=args.device)
     else:
-        model = cls(hp.policy, venv, seed=args.seed, device=args.device, verbose=0, **hp.algo_kwargs)
+        model = cls(resolve_policy(hp.policy), venv, seed=args.seed, device=args.device, verbose=0, **hp.algo_kwargs)
         # No action_prior on an --init policy: a cloned policy already has the expert's preferences.
         if init_policy is not None:
             try:
@@ -274,7 +275,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
         else:
             apply_action_prior(model, hp.action_prior)
     tag_decision_set(model, decision_set)
-    if args.view == "routing":
+    if args.view in ("routing", "timestep"):
         setattr(model, MAPF_LAYOUT_ATTR, env_kwargs.get("mapf_layout", "paper"))
 
     # The folder is made only once nothing can refuse the run (an --init of another network refuses it above).

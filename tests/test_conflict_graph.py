@@ -86,6 +86,7 @@ def test_nodes_hold_the_mapf_vector_and_the_pending_decision():
     assert [d.kind for d in pending] == [DecisionKind.DISPATCH, DecisionKind.DISPATCH]
     obs = g.build(pending)
     np.testing.assert_array_equal(obs["nodes"][:2, :N_FEATURES], g.mapf.train_vectors(np.arange(2)))
+    np.testing.assert_array_equal(obs["nodes"][:2, :3 * N_FEATURES], g.mapf.build(np.arange(2)).reshape(2, -1))
     assert obs["nodes"][:2, NODE["pending_dispatch"]].tolist() == [1, 1]
     assert obs["nodes"][:2, NODE["on_map"]].tolist() == [0, 0]
     assert not obs["nodes"][2:].any()
@@ -123,9 +124,14 @@ def test_slot_masks_allow_exactly_the_pending_decisions():
 def test_space_shapes_and_the_feature_tables():
     space = conflict_graph_space(5, 3)
     assert space["nodes"].shape == (5, N_NODE_FEATURES) and space["nbr_attr"].shape == (5, 3, N_EDGE_FEATURES)
-    assert N_NODE_FEATURES == N_FEATURES + 6
+    assert N_NODE_FEATURES == 3 * N_FEATURES + 6
+    names = [n for n, _ in NODE_FEATURES]
+    assert names[53] == "met_planned_present" and names[106] == "met_alt_present" and names[159] == "pending_dispatch"
     table = feature_tables()
-    assert all(f"`{name}`" in table for name, _ in NODE_FEATURES + EDGE_FEATURES)
+    # The MAPF rows as blocks (their features are the MAPF table's), every other feature on its own row.
+    assert "| 53-105 | `met_planned_present` ... `met_planned_alt_alt_travel_cost` |" in table
+    assert all(f"| {i} | `{n}` |" in table for i, n in enumerate(names) if i >= 159)
+    assert all(f"| {i} | `{n}` |" in table for i, (n, _) in enumerate(EDGE_FEATURES))
 
 
 def test_a_graph_fits_its_space_on_a_level():
@@ -155,3 +161,12 @@ def test_bad_arguments_raise():
         ConflictGraph(sim, n_slots=2, k=0)
     with pytest.raises(ConflictGraphError, match=">= 1"):
         ConflictGraph(sim, n_slots=2, horizon=0)
+
+
+def test_the_feature_tables_are_documented_in_the_module_and_the_views_page():
+    from pathlib import Path
+
+    from sb3_flatland.observations import conflict_graph
+
+    assert feature_tables() in conflict_graph.__doc__
+    assert feature_tables() in (Path(__file__).resolve().parents[1] / "docs" / "views.md").read_text()

@@ -74,3 +74,15 @@ joint_smoke:
     timestep: {policy: JointPolicy, policy_kwargs: {embed_dim: 16, n_heads: 2, n_rounds: 1, n_slots: 10}}
   bc: {epochs: 2, batch_size: 32}
   validation: {levels: [1], seeds: 2}
+
+# After the gate: the joint arm with the dispatch layer's class-weight cap (10, as the per-train dispatch stage;
+# the cap of 3 left the clone's Dispatch recall at 0.56) and more patience (the validation split is 2 episodes).
+joint_rows_recovering_w10:
+  <<: *joint
+  bc: {epochs: 40, batch_size: 32, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 8, class_weight: balanced,
+       max_class_weight: 10.0}
+
+# The joint arm with the per-train router's whole observation in every node (the three MAPF rows, 165 node features;
+# the gate's joint arms ran at eeecb7b with the own row only, 59 features), then with the cap of 10 as well.
+joint_rows_recovering:
+  <<: *joint

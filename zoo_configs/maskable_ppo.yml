@@ -105,3 +105,28 @@ monolithic:
   checkpoint_freq: 10000
   policy_kwargs:
     net_arch: [256, 128]
+
+timestep:
+  # The joint student (sb3_flatland/nets/joint.py): one step answers every pending decision of a simulator timestep.
+  # Start it from a behavioural clone (scripts/train_bc.py --conf zoo_configs/joint_probe.yml --view joint_...,
+  # then --init RUN/timestep.zip); policy_kwargs must be the clone's. n_slots 50 holds levels 0-3 (80 for level 4).
+  n_timesteps: 20000
+  n_envs: 2
+  policy: JointPolicy
+  env_kwargs: {reward: {arrival: 2.0}, mapf_layout: look_through, n_slots: 50}
+  # The clone's value head is untrained: fit it first (the graph extractor and the heads frozen).
+  critic_warmup: 4000
+  n_steps: 512
+  batch_size: 64
+  n_epochs: 4
+  gamma: 0.99
+  gae_lambda: 0.95
+  # As for the routing clone: small, KL-stopped steps, so that PPO starts where the clone is.
+  learning_rate: 3.0e-5
+  ent_coef: 0.0
+  clip_range: 0.1
+  target_kl: 0.01
+  eval_freq: 5000
+  eval_episodes: 20
+  checkpoint_freq: 5000
+  policy_kwargs: {embed_dim: 64, n_heads: 4, n_rounds: 2, use_edges: true}

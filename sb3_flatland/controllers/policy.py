@@ -124,7 +124,7 @@ class PolicyController(Controller):
         if view is not None and not isinstance(view, str):
             views = tuple(view)
             if found not in views:
-                raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {' or '.join(views)} view")
+                raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {' view or the '.join(views)} view")
         elif view is not None and found != view:
             raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {view} view")
         return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)

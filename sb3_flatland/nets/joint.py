@@ -229,6 +229,11 @@ class JointPolicy(_policy_base()):
         data.update(self._joint)
         return data
 
+    def actor_modules(self) -> list:
+        """What the action distribution depends on: the shared graph extractor and the per-train heads (a critic
+        warm-up freezes them; the pooled value MLP and head train alone)."""
+        return [self.features_extractor, self.action_net]
+
     def slot_logits(self, obs: dict) -> torch.Tensor:
         """float ``[B, S, 3]``: each slot's unmasked logits (one forward pass)."""
         features = self.extract_features(obs, self.pi_features_extractor)

@@ -19,11 +19,37 @@ a passing place (a switch cell) lies strictly inside the shared stretch of ``i``
 difference. Each node keeps its ``k`` most urgent neighbours: opposing ones first, then by the nearer of the two
 distances (:data:`EDGE_FEATURES`).
 
-Node features (:data:`NODE_FEATURES`) are the train's own MAPF vector (row 0 of
-:class:`~sb3_flatland.observations.mapf.MapfObservation`, 53 features: the own-train block and its branches; off
-the map it describes the track from the start state) followed by the decision the train has pending this
-timestep (dispatch, routing or none) and its allowed actions. A dispatching train's view of the trains it would
+Node features (:data:`NODE_FEATURES`) are the train's MAPF observation
+(:class:`~sb3_flatland.observations.mapf.MapfObservation`, 3 rows of 53 features: its own vector, with its branches,
+and the own vectors of the first trains met on either branch; off the map from the start state), so a node holds
+what the per-train router sees, followed by the decision the train has pending this timestep (dispatch, routing or
+none) and its allowed actions. A dispatching train's view of the trains it would
 meet, which the MADS observation gives as a list of every train, is here its edges.
+
+## Features
+
+| idx | node feature | meaning |
+|---|---|---|
+| 0-52 | `present` ... `alt_alt_travel_cost` | the train's own MAPF vector (row 0 of the MAPF observation, whose table is in the MAPF module and docs/views.md) |
+| 53-105 | `met_planned_present` ... `met_planned_alt_alt_travel_cost` | row 1 of the MAPF observation: the own vector of the first train met on the planned branch (zeros if none) |
+| 106-158 | `met_alt_present` ... `met_alt_alt_alt_travel_cost` | row 2 of the MAPF observation: the own vector of the first train met on the alternative branch (look_through layout without an alternative: on the planned track beyond the junction; zeros if none) |
+| 159 | `pending_dispatch` | the train has a dispatch decision this timestep [{0, 1}] |
+| 160 | `pending_routing` | the train has a routing decision this timestep [{0, 1}] |
+| 161 | `no_decision` | the train has no decision this timestep [{0, 1}] |
+| 162 | `on_map` | the train stands on the map [{0, 1}] |
+| 163 | `may_deviate` | routing decision: Deviate is allowed [{0, 1}] |
+| 164 | `may_stop` | routing decision: Stop is allowed [{0, 1}] |
+
+| idx | edge feature | meaning |
+|---|---|---|
+| 0 | `opposing` | the two trains run against each other on a shared cell [{0, 1}] |
+| 1 | `same_direction` | they are in the same state on a shared cell (one follows the other) [{0, 1}] |
+| 2 | `crossing` | neither: they only cross (diamond) or merge [{0, 1}] |
+| 3 | `dist_self` | cells along this train's look-ahead path to the first shared cell [/ horizon, clip [0, 1]] |
+| 4 | `dist_other` | cells along the other train's look-ahead path to that same cell [/ horizon, clip [0, 1]] |
+| 5 | `shared_len` | shared cells (of this train's look-ahead path) [/ horizon, clip [0, 1]] |
+| 6 | `passing_place` | a switch cell lies strictly inside the shared stretch of this train's path [{0, 1}] |
+| 7 | `slack_diff` | this train's slack minus the other's (MAPF feature 3, latest arrival - now - travel time) [/ T_max, clip [-1, 1]] |
 
 Static parts (section ends per state, the MAPF tables) are built once per map; one :meth:`ConflictGraph.build`
 per timestep costs a few vectorised passes over ``n_trains x horizon`` path cells.
@@ -60,10 +86,20 @@ _PENDING_FEATURES = [
     ("may_deviate", "routing decision: Deviate is allowed", "{0, 1}"),
     ("may_stop", "routing decision: Stop is allowed", "{0, 1}"),
 ]
-_NODE_SPEC = [(n, d, "see the MAPF table") for n, d in MAPF_FEATURES] + _PENDING_FEATURES
-#: ``(name, description)`` of the node features, in order.
-NODE_FEATURES: list[tuple[str, str]] = [(n, f"{m} [{z}]") for n, m, z in _NODE_SPEC]
+#: The three MAPF rows a node holds: ``(name prefix, what the row describes)``.
+_MAPF_ROWS = [
+    ("", "the train's own MAPF vector (row 0 of the MAPF observation, whose table is in the MAPF module and docs/views.md)"),
+    ("met_planned_", "row 1 of the MAPF observation: the own vector of the first train met on the planned branch (zeros if none)"),
+    ("met_alt_", "row 2 of the MAPF observation: the own vector of the first train met on the alternative branch (look_through "
+                 "layout without an alternative: on the planned track beyond the junction; zeros if none)"),
+]
+#: ``(name, description)`` of the node features, in order: the three MAPF rows (53 each), then the pending decision.
+NODE_FEATURES: list[tuple[str, str]] = (
+    [(prefix + n, f"{what}: {d}") for prefix, what in _MAPF_ROWS for n, d in MAPF_FEATURES]
+    + [(n, f"{m} [{z}]") for n, m, z in _PENDING_FEATURES]
+)
 N_NODE_FEATURES = len(NODE_FEATURES)
+_N_MAPF = len(_MAPF_ROWS) * len(MAPF_FEATURES)
 
 _EDGE_SPEC = [
     ("opposing", "the two trains run against each other on a shared cell", "{0, 1}"),
@@ -86,9 +122,13 @@ class ConflictGraphError(Sb3FlatlandError, ValueError):
 
 
 def feature_tables() -> str:
-    """The node and edge feature tables as Markdown (the same as in ``docs/observations.md``)."""
+    """The node and edge feature tables as Markdown (the same as in this module's docstring and ``docs/views.md``)."""
     lines = ["| idx | node feature | meaning |", "|---|---|---|"]
-    lines += [f"| {i} | `{n}` | {d} |" for i, (n, d) in enumerate(NODE_FEATURES)]
+    n_mapf = len(MAPF_FEATURES)
+    for r, (prefix, what) in enumerate(_MAPF_ROWS):
+        first, last = MAPF_FEATURES[0][0], MAPF_FEATURES[-1][0]
+        lines.append(f"| {r * n_mapf}-{(r + 1) * n_mapf - 1} | `{prefix}{first}` ... `{prefix}{last}` | {what} |")
+    lines += [f"| {_N_MAPF + i} | `{n}` | {m} [{z}] |" for i, (n, m, z) in enumerate(_PENDING_FEATURES)]
     lines += ["", "| idx | edge feature | meaning |", "|---|---|---|"]
     lines += [f"| {i} | `{n}` | {d} |" for i, (n, d) in enumerate(EDGE_FEATURES)]
     return "\n".join(lines)
@@ -252,10 +292,11 @@ class ConflictGraph:
         trains = np.flatnonzero(self.present()).astype(np.int64)
         if trains.size == 0:
             return out
-        vec = self.mapf.train_vectors(trains)
+        rows = self.mapf.build(trains)  # [m, 3, 53]: own vector, first trains met on either branch
+        vec = rows[:, 0]
         nodes = out["nodes"]
-        n_mapf = vec.shape[1]
-        nodes[trains, :n_mapf] = vec
+        n_mapf = _N_MAPF
+        nodes[trains, :n_mapf] = rows.reshape(trains.size, -1)
         pending = np.zeros(S, dtype=np.int64) + 2
         for d in decisions:
             pending[d.handle] = int(d.kind)

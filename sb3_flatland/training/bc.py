@@ -354,7 +354,7 @@ def new_model(view: str, policy: str, policy_kwargs: Optional[dict] = None, deci
     from sb3_contrib import MaskablePPO
 
     from sb3_flatland.envs import VIEW_CLASSES
-    from sb3_flatland.training.sb3 import resolve_policy_kwargs, tag_decision_set
+    from sb3_flatland.training.sb3 import resolve_policy, resolve_policy_kwargs, tag_decision_set
 
     if view not in ("dispatch", "routing", "timestep"):
         raise BCConfigError(f"behavioural cloning trains the dispatch, routing or timestep view, not {view!r}")
@@ -364,12 +364,8 @@ def new_model(view: str, policy: str, policy_kwargs: Optional[dict] = None, deci
         from sb3_flatland.observations.conflict_graph import DEFAULT_SLOTS
 
         extra["n_slots"] = int(pk.pop("n_slots", DEFAULT_SLOTS))
-        if policy == "JointPolicy":
-            from sb3_flatland.nets.joint import JointPolicy
-
-            policy = JointPolicy
     env = VIEW_CLASSES[view](level=0, decision_set=decision_set, **extra)
-    model = MaskablePPO(policy, env, policy_kwargs=pk, seed=seed, device=device, verbose=0)
+    model = MaskablePPO(resolve_policy(policy), env, policy_kwargs=pk, seed=seed, device=device, verbose=0)
     tag_decision_set(model, decision_set)
     if view in ("routing", "timestep"):
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR

@@ -184,9 +184,22 @@ def apply_action_prior(model, prior: Optional[list]) -> None:
         bias += torch.as_tensor(prior, dtype=bias.dtype, device=bias.device)
 
 
+def resolve_policy(policy):
+    """A policy name of a YAML file as SB3 takes it: ``JointPolicy`` (:mod:`sb3_flatland.nets.joint`) becomes its
+    class; SB3's own names (``MlpPolicy``, ``MultiInputPolicy``) and classes pass through."""
+    if policy == "JointPolicy":
+        from sb3_flatland.nets.joint import JointPolicy
+
+        return JointPolicy
+    return policy
+
+
 def actor_parameters(policy) -> list:
     """The parameters of an SB3 actor-critic policy that only the action distribution depends on (the policy
-    branch of the MLP extractor, the action head and, when the extractor is not shared, the actor's extractor)."""
+    branch of the MLP extractor, the action head and, when the extractor is not shared, the actor's extractor);
+    a policy with ``actor_modules()`` (the joint policy) names its own."""
+    if hasattr(policy, "actor_modules"):
+        return [p for part in policy.actor_modules() for p in part.parameters()]
     parts = [policy.mlp_extractor.policy_net, policy.action_net]
     if not getattr(policy, "share_features_extractor", True):
         parts.append(policy.pi_features_extractor)
