@@ -16,6 +16,10 @@ ROOT = Path(__file__).resolve().parent.parent
 TRAIN = ROOT / "scripts" / "train_sb3.py"
 
 
+#: A tiny joint network (the timestep view's clones in these tests).
+JOINT_TINY = {"embed_dim": 8, "n_heads": 2, "n_rounds": 1, "use_edges": True}
+
+
 def run(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(TRAIN), *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
 
@@ -26,6 +30,8 @@ def tiny_conf(tmp_path_factory) -> Path:
     for section in conf.values():
         section.update(n_steps=64, batch_size=32, n_epochs=1, eval_freq=128, checkpoint_freq=128, critic_warmup=0)
     conf["routing"]["policy_kwargs"] = {"net_arch": [8]}
+    conf["timestep"]["policy_kwargs"] = JOINT_TINY
+    conf["timestep"]["env_kwargs"]["n_slots"] = 7
     conf["routing"]["warm_start"] = {"episodes": 2, "iterations": 1, "validation_seeds": 1,
                                      "bc": {"epochs": 2, "batch_size": 64, "class_weight": "none"}}
     path = tmp_path_factory.mktemp("conf") / "tiny.yml"
@@ -117,7 +123,8 @@ def test_shipped_configs_load_for_every_view(conf):
     from sb3_flatland.training.sb3 import load_hyperparams
 
     algo = "ppo" if conf == "ppo.yml" else "maskable_ppo"
-    for view in ("routing", "dispatch", "monolithic"):
+    views = ("routing", "dispatch", "monolithic") + (("timestep",) if conf == "maskable_ppo.yml" else ())
+    for view in views:
         hp = load_hyperparams(ROOT / "zoo_configs" / conf, view, algo)
         assert hp.n_timesteps > 0 and hp.n_envs >= 1
 
@@ -346,3 +353,42 @@ def test_schedules_and_validation_episodes_in_a_config(tmp_path, tiny_conf):
         with pytest.raises(ConfigError, match=needle):
             load_hyperparams(path, "routing", "maskable_ppo")
         conf["routing"].update(learning_rate=1e-3, eval_episodes=10)
+
+
+def test_a_timestep_run_fine_tunes_a_joint_clone(tmp_path, tiny_conf):
+    import torch
+
+    from sb3_flatland.training.bc import new_model, save_model
+
+    init = save_model(new_model("timestep", "JointPolicy", {**JOINT_TINY, "n_slots": 7}, mapf_layout="look_through"),
+                      tmp_path / "clone.zip")
+    res = run("--view", "timestep", "--level", "0", "--timesteps", "256", "--init", str(init), "--conf", str(tiny_conf),
+              "--log-root", str(tmp_path), "--eval-seeds", "1", "--eval-workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    run_dir = tmp_path / "maskable_ppo" / "timestep_1"
+    assert f"starting from the policy of {init}" in res.stdout
+    want = _policy_weights(init)
+    first = _policy_weights(run_dir / "checkpoints" / "model_128_steps.zip")
+    assert [k for k in want if not torch.equal(first[k], want[k])] == []
+    final = _policy_weights(run_dir / "model.zip")
+    assert any(not torch.equal(final[k], want[k]) for k in want)
+    # The final evaluation compares the fine-tuned model, its clone and greedy (the timestep view has no partner).
+    assert {r["controller"] for r in read_records(run_dir / "evaluation.csv")} >= {"greedy"}
+    res = run("--view", "timestep", "--level", "0", "--partner", "greedy", "--conf", str(tiny_conf), "--log-root", str(tmp_path))
+    assert res.returncode == 2 and "takes no --partner" in res.stderr
+
+
+def test_critic_warmup_of_the_joint_policy_freezes_the_graph_extractor_and_the_heads():
+    import torch
+    from sb3_contrib import MaskablePPO
+
+    from sb3_flatland.envs import TimestepView
+    from sb3_flatland.nets.joint import JointPolicy
+    from sb3_flatland.training.sb3 import critic_warmup_callback
+
+    model = MaskablePPO(JointPolicy, TimestepView(level="0", n_slots=7), n_steps=32, batch_size=16, n_epochs=1, seed=0,
+                        device="cpu", policy_kwargs=JOINT_TINY)
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    model.learn(32, callback=critic_warmup_callback(64))
+    changed = {k for k, v in model.policy.state_dict().items() if not torch.equal(v, before[k])}
+    assert changed and all(k.startswith(("mlp_extractor.value", "value_net")) for k in changed), sorted(changed)

@@ -57,8 +57,7 @@ per timestep costs a few vectorised passes over ``n_trains x horizon`` path cell
 
 from __future__ import annotations
 
-import time
-from typing import Optional, Sequence
+from typing import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -297,12 +296,14 @@ class ConflictGraph:
         nodes = out["nodes"]
         n_mapf = _N_MAPF
         nodes[trains, :n_mapf] = rows.reshape(trains.size, -1)
-        pending = np.zeros(S, dtype=np.int64) + 2
-        for d in decisions:
-            pending[d.handle] = int(d.kind)
-            if d.kind == DecisionKind.ROUTING:
-                nodes[d.handle, n_mapf + 4] = d.mask[1]
-                nodes[d.handle, n_mapf + 5] = d.mask[2]
+        pending = np.full(S, 2, dtype=np.int64)
+        if decisions:
+            handles = np.fromiter((d.handle for d in decisions), np.int64, len(decisions))
+            pending[handles] = np.fromiter((int(d.kind) for d in decisions), np.int64, len(decisions))
+            route = [d for d in decisions if d.kind == DecisionKind.ROUTING]
+            if route:
+                masks = np.stack([d.mask for d in route])
+                nodes[[d.handle for d in route], n_mapf + 4: n_mapf + 6] = masks[:, 1:3]
         nodes[trains, n_mapf + pending[trains]] = 1.0
         nodes[trains, n_mapf + 3] = np.asarray(self.sim.positions)[trains] >= 0
         out["node_mask"][trains] = 1.0
@@ -331,25 +332,3 @@ class ConflictGraph:
         out["nbr_attr"][s, slot] = attr
         return out
 
-
-def bench(level=4, seed=0, max_timesteps: Optional[int] = None) -> dict:
-    """Time :meth:`ConflictGraph.build` along an episode driven by the greedy controller, against raw steps.
-
-    :return: ``graph_s`` (mean seconds per timestep's graph), ``timesteps``.
-    """
-    from sb3_flatland.controllers import make_controller
-    from sb3_flatland.sim.simulator import Simulator
-
-    sim = Simulator.from_level(level, seed)
-    graph = ConflictGraph(sim)
-    ctrl = make_controller("greedy")
-    ctrl.reset(sim)
-    total, n = 0.0, 0
-    while not sim.done and (max_timesteps is None or n < max_timesteps):
-        pending = sim.pending
-        t0 = time.perf_counter()
-        graph.build(pending)
-        total += time.perf_counter() - t0
-        n += 1
-        sim.step(ctrl.act(sim, pending))
-    return {"graph_s": total / max(n, 1), "timesteps": n}
