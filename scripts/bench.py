@@ -299,7 +299,7 @@ def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, 
     routing decisions with a choice of a ``maze``-driven episode, the shipped policies as priors and roll-out policy
     (their inference included)."""
     from sb3_flatland.sim.decisions import DecisionKind
-    from sb3_flatland.training.mcts import MCTSConfig, MCTSPlanner
+    from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSPlanner
 
     base = make_controller("maze")
     sim = Simulator(make_env(level, seed), decision_set=decision_set)

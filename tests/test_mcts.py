@@ -1,4 +1,4 @@
-"""MCTS over one train's decisions (sb3_flatland.training.mcts) on the hand-made passing loop."""
+"""MCTS over one train's decisions (sb3_flatland.controllers.tree_search) on the hand-made passing loop."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.evaluation import run_episode
 from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
-from sb3_flatland.training.mcts import MCTSConfig, MCTSConfigError, MCTSPlanner
+from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError, MCTSPlanner
 
 # Train 0 heads east for (1, 7), train 1 west for (1, 0): both reach the passing loop's switches at step 3.
 TRAINS = [Train((1, 1), E, (1, 7), latest_arrival=30), Train((1, 6), W, (1, 0), earliest_departure=1, latest_arrival=30)]

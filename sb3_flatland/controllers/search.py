@@ -1,7 +1,7 @@
 """``mcts(SIMS,DEPTH[,CONFIDENT]):SPEC``: the MCTS planner used online, searching the decisions of a base controller.
 
 Every pending decision with a choice is searched, one after the other (each search sees the choices made
-before it in the same timestep), by :class:`~sb3_flatland.training.mcts.MCTSPlanner` with the
+before it in the same timestep), by :class:`~sb3_flatland.controllers.tree_search.MCTSPlanner` with the
 base controller ``SPEC`` (e.g. ``maze``, or ``DISPATCHER+ROUTER`` of learned models) as the prior and as the
 policy of every train outside the tree; decisions with a single allowed action take it. ``mcts:SPEC`` uses the
 default budget (16 simulations, depth 20 timesteps).
@@ -41,7 +41,7 @@ class MCTSController(Controller):
 
     def __init__(self, base: Controller, n_simulations: int = DEFAULT_SIMULATIONS, depth: int = DEFAULT_DEPTH,
                  name: str | None = None, confident: float = DEFAULT_CONFIDENT) -> None:
-        from sb3_flatland.training.mcts import MCTSConfig, MCTSConfigError, MCTSPlanner
+        from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError, MCTSPlanner
 
         if isinstance(base, FlatlandController):
             raise TypeError(f"{base!r} acts on Flatland actions; MCTS needs a decision-level base controller")
@@ -60,7 +60,7 @@ class MCTSController(Controller):
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         from sb3_flatland.controllers.guarded import GuardedDispatcher
-        from sb3_flatland.training.mcts import admissible, part_for, policy_priors
+        from sb3_flatland.controllers.tree_search import admissible, part_for, policy_priors
 
         out: dict[int, int] = {}
         narrowed: list[Decision] = []
@@ -100,7 +100,7 @@ def check_priors(base: Controller, decision_set: str) -> None:
     from sb3_flatland.controllers.guarded import GuardedDispatcher
     from sb3_flatland.controllers.policy import PolicyController
     from sb3_flatland.errors import PartnerModelError
-    from sb3_flatland.training.sb3 import DECISION_SET_ATTR, LEGACY_DECISION_SET
+    from sb3_flatland.sim.decision_sets import DECISION_SET_ATTR, LEGACY_DECISION_SET
 
     parts = [base]
     while parts:
@@ -135,7 +135,7 @@ def mcts_controller(name: str) -> MCTSController:
     sims = int(m.group(1)) if m.group(1) is not None else DEFAULT_SIMULATIONS
     depth = int(m.group(2)) if m.group(2) is not None else DEFAULT_DEPTH
     confident = float(m.group(3)) if m.group(3) is not None else DEFAULT_CONFIDENT
-    from sb3_flatland.training.mcts import MCTSConfig, MCTSConfigError
+    from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError
 
     MCTSConfig(n_simulations=sims, depth=depth)  # a bad budget fails before the base is loaded
     if not 0.0 < confident <= 1.0:

@@ -86,3 +86,9 @@ def holding_states(graph: RailGraph, cells: int) -> np.ndarray:
     for _ in range(cells - 1):
         out = out | ((succ >= 0) & out[np.maximum(succ, 0)])
     return out
+
+
+#: Attribute of a model that names the decision set it was trained under (saved in the model's zip by SB3).
+DECISION_SET_ATTR = "sb3_flatland_decision_set"
+#: The decision set of models saved before decision sets existed.
+LEGACY_DECISION_SET = "decision_points"

@@ -16,6 +16,8 @@ from typing import Any, Optional
 import yaml
 
 from sb3_flatland.errors import Sb3FlatlandError
+# The decision-set tag of a model lives beside the decision sets: controllers read it too, and never import training.
+from sb3_flatland.sim.decision_sets import DECISION_SET_ATTR, LEGACY_DECISION_SET  # noqa: F401
 
 ALGOS = ("maskable_ppo", "ppo")
 #: Validation seeds for the eval callback: disjoint from the test seeds 0-49 and the training stream (>= 1000).
@@ -238,10 +240,6 @@ def critic_warmup_callback(timesteps: int):
     return CriticWarmup()
 
 
-#: Attribute of a model that names the decision set it was trained under (saved in the model's zip by SB3).
-DECISION_SET_ATTR = "sb3_flatland_decision_set"
-#: The decision set of models saved before decision sets existed.
-LEGACY_DECISION_SET = "decision_points"
 
 
 def tag_decision_set(model, decision_set: str) -> None:
