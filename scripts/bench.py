@@ -124,63 +124,51 @@ def bench_routing_view(level: int, seed: int, decisions: int) -> float:
     return decisions / (time.perf_counter() - t0)
 
 
-def bench_observations(level: int, seed: int, decision_set: str) -> tuple[float, float]:
-    """(building every pending train's routing and dispatch observations, one raw step) per timestep, in s.
+def _timed_per_timestep(level: int, seed: int, decision_set: str, make_builder, build) -> tuple[float, float]:
+    """(``build(builder, pending)``, one raw step) per timestep in s, averaged over the timesteps of a greedy episode
+    that have pending decisions; the raw step is timed on the same state (snapshot, step, restore)."""
+    controller = make_controller("greedy")
+    sim = Simulator(make_env(level, seed), decision_set=decision_set)
+    builder = make_builder(sim)
+    controller.reset(sim)
+    build_t, step_t = [], []
+    while not sim.done:
+        pending = sim.pending
+        t0 = time.perf_counter()
+        build(builder, pending)
+        build_t.append(time.perf_counter() - t0)
+        snap = sim.snapshot()
+        actions = sim.auto_actions()
+        t0 = time.perf_counter()
+        sim.env.step(actions)
+        step_t.append(time.perf_counter() - t0)
+        sim.restore(snap)
+        sim.step(controller.act(sim, pending))
+    return statistics.mean(build_t), statistics.mean(step_t)
 
-    Averaged over the timesteps of a greedy episode that have pending decisions; the raw step is
-    timed on the same state (snapshot, step, restore).
-    """
+
+def bench_observations(level: int, seed: int, decision_set: str) -> tuple[float, float]:
+    """(building every pending train's routing and dispatch observations, one raw step) per timestep, in s."""
     from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
     from sb3_flatland.sim.decisions import DecisionKind
 
-    controller = make_controller("greedy")
-    sim = Simulator(make_env(level, seed), decision_set=decision_set)
-    routing, dispatch = RoutingObservation(sim), DispatchObservation(sim)
-    controller.reset(sim)
-    obs_t, step_t = [], []
-    while not sim.done:
-        pending = sim.pending
+    def build(builders, pending):
+        routing, dispatch = builders
         route = [d for d in pending if d.kind == DecisionKind.ROUTING]
         disp = [d for d in pending if d.kind == DecisionKind.DISPATCH]
-        t0 = time.perf_counter()
         if route:
             routing.batch(route)
         if disp:
             dispatch.batch(disp)
-        obs_t.append(time.perf_counter() - t0)
-        snap = sim.snapshot()
-        actions = sim.auto_actions()
-        t0 = time.perf_counter()
-        sim.env.step(actions)
-        step_t.append(time.perf_counter() - t0)
-        sim.restore(snap)
-        sim.step(controller.act(sim, pending))
-    return statistics.mean(obs_t), statistics.mean(step_t)
+
+    return _timed_per_timestep(level, seed, decision_set, lambda sim: (RoutingObservation(sim), DispatchObservation(sim)), build)
 
 
 def bench_conflict_graph(level: int, seed: int, decision_set: str) -> tuple[float, float]:
-    """(one timestep's conflict graph, one raw step) in s, averaged over the timesteps of a greedy episode; the
-    raw step is timed on the same state (snapshot, step, restore)."""
+    """(one timestep's conflict graph, one raw step) in s, per timestep."""
     from sb3_flatland.observations.conflict_graph import ConflictGraph
 
-    controller = make_controller("greedy")
-    sim = Simulator(make_env(level, seed), decision_set=decision_set)
-    graph = ConflictGraph(sim)
-    controller.reset(sim)
-    graph_t, step_t = [], []
-    while not sim.done:
-        pending = sim.pending
-        t0 = time.perf_counter()
-        graph.build(pending)
-        graph_t.append(time.perf_counter() - t0)
-        snap = sim.snapshot()
-        actions = sim.auto_actions()
-        t0 = time.perf_counter()
-        sim.env.step(actions)
-        step_t.append(time.perf_counter() - t0)
-        sim.restore(snap)
-        sim.step(controller.act(sim, pending))
-    return statistics.mean(graph_t), statistics.mean(step_t)
+    return _timed_per_timestep(level, seed, decision_set, ConflictGraph, lambda graph, pending: graph.build(pending))
 
 
 def print_conflict_graph(level: int, seed: int, ds: str) -> None:

@@ -158,15 +158,23 @@ class DecisionView(gym.Env):
         reward = self._carry
         self._carry = 0.0
         if not self._queue:
-            sim.step(self._answers)
-            self._answers = {}
-            reward += self._advance()
+            reward += self._finish_timestep()
+        return self._step_result(reward)
+
+    def _finish_timestep(self) -> float:
+        """Every pending decision is answered: step the simulator and advance to the next decision of this view."""
+        self.sim.step(self._answers)
+        self._answers = {}
+        return self._advance()
+
+    def _step_result(self, reward: float):
+        """The ``(obs, reward, terminated, truncated, info)`` of a step that accrued ``reward``."""
         self._return += reward
         terminated = not self._queue
         obs = self._current_obs() if not terminated else self._terminal_obs()
         info = self._info()
         if terminated:
-            info["metrics"] = sim.metrics().as_dict()
+            info["metrics"] = self.sim.metrics().as_dict()
             info["episode_return"] = self._return
             # SB3's eval callbacks log this at the episode's end (``successes`` in evaluations.npz).
             info["is_success"] = info["metrics"]["success_rate"]

@@ -52,7 +52,6 @@ class TimestepView(DecisionView):
     def step(self, action):
         if not self._queue:
             raise EpisodeFinishedError("the episode is over; call reset()")
-        sim = self.sim
         a = np.asarray(action)
         if a.shape != (self.n_slots,) or not np.issubdtype(a.dtype, np.integer):
             raise InvalidActionError(f"the action must be {self.n_slots} integers, one per train slot; got {action!r}")
@@ -65,20 +64,9 @@ class TimestepView(DecisionView):
                 choice = int(np.flatnonzero(d.mask)[0])
             self._answers[d.handle] = choice
         self._queue, self._obs_queue = [], []
-        reward = self._carry
+        reward = self._carry + self._finish_timestep()
         self._carry = 0.0
-        sim.step(self._answers)
-        self._answers = {}
-        reward += self._advance()
-        self._return += reward
-        terminated = not self._queue
-        obs = self._current_obs() if not terminated else self._terminal_obs()
-        info = self._info()
-        if terminated:
-            info["metrics"] = sim.metrics().as_dict()
-            info["episode_return"] = self._return
-            info["is_success"] = info["metrics"]["success_rate"]
-        return obs, float(reward), terminated, False, info
+        return self._step_result(reward)
 
     def action_masks(self) -> np.ndarray:
         """bool ``[n_slots * 3]``: per slot, the allowed actions of its pending decision (only 0 without one)."""

@@ -14,7 +14,7 @@ import math
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -159,16 +159,6 @@ def behaviour_clone(model: Any, dataset: Dataset, config: BCConfig = BCConfig(),
                                             config.max_class_weight), device=policy.device)
     tr = _to_tensors(policy, data, train_idx)
     va = _to_tensors(policy, data, val_idx) if len(val_idx) else None
-    optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
-    gen = torch.Generator().manual_seed(config.seed)
-    result = BCResult(n_train=len(train_idx), n_val=len(val_idx))
-    best_loss, best_state, bad_epochs = math.inf, None, 0
-    start = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=config.epochs, desc=f"BC {dataset.layer}", unit="epoch")
 
     def loss_of(batch):
         obs, actions, masks = batch
@@ -176,32 +166,56 @@ def behaviour_clone(model: Any, dataset: Dataset, config: BCConfig = BCConfig(),
         w = weights[actions]
         return -(w * log_prob).sum() / w.sum()
 
+    def train_loss(idx):
+        idx = idx.to(policy.device)
+        return loss_of((_slice(tr[0], idx), tr[1][idx], tr[2][idx]))
+
+    result = BCResult(n_train=len(train_idx), n_val=len(val_idx))
+    return _fit(policy, config, len(train_idx), train_loss, lambda: _validate(policy, va, n_actions, loss_of), va is not None,
+                f"BC {dataset.layer}", progress, result)
+
+
+def _fit(policy, config: BCConfig, n_train: int, train_loss: Callable, validate: Callable[[], dict], has_val: bool,
+         desc: str, progress: bool, result: BCResult) -> BCResult:
+    """The epochs both clones share: shuffled minibatches of the ``n_train`` training rows (``train_loss(index)``),
+    Adam, ``validate()`` after each epoch, early stopping on the validation loss (the training loss without a
+    validation split) and the best epoch's weights kept."""
+    import torch
+
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    gen = torch.Generator().manual_seed(config.seed)
+    best_loss, best_state, bad_epochs = math.inf, None, 0
+    start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=config.epochs, desc=desc, unit="epoch")
     try:
         for epoch in range(1, config.epochs + 1):
             policy.set_training_mode(True)
-            order = torch.randperm(len(train_idx), generator=gen)
+            order = torch.randperm(n_train, generator=gen)
             total, n_batches = 0.0, 0
             for lo in range(0, len(order), config.batch_size):
-                idx = order[lo: lo + config.batch_size].to(policy.device)
-                loss = loss_of((_slice(tr[0], idx), tr[1][idx], tr[2][idx]))
+                loss = train_loss(order[lo: lo + config.batch_size])
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
                 total += float(loss.detach())
                 n_batches += 1
             row = {"epoch": epoch, "train_loss": total / max(n_batches, 1)}
-            row.update(_validate(policy, va, n_actions, loss_of))
+            row.update(validate())
             result.history.append(row)
             if bar is not None:
                 bar.set_postfix_str(f"train {row['train_loss']:.4f} val {row['val_loss']:.4f} acc {row['val_accuracy']:.3f}")
                 bar.update(1)
-            score = row["val_loss"] if va is not None else row["train_loss"]
+            score = row["val_loss"] if has_val else row["train_loss"]
             if score < best_loss - 1e-6:
                 best_loss, bad_epochs, result.best_epoch = score, 0, epoch
                 best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
             else:
                 bad_epochs += 1
-                if va is not None and bad_epochs >= config.patience:
+                if has_val and bad_epochs >= config.patience:
                     result.stopped_early = epoch < config.epochs
                     break
     finally:
@@ -251,70 +265,35 @@ def _clone_timesteps(model: Any, dataset: TimestepDataset, config: BCConfig, pro
         w = weights[c] * inf
         return (w * nll).sum() / w.sum().clamp(min=1e-8), logits
 
-    optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
-    gen = torch.Generator().manual_seed(config.seed)
-    result = BCResult(n_train=int(info[train_idx].sum()), n_val=int(info[val_idx].sum()))
-    best_loss, best_state, bad_epochs = math.inf, None, 0
-    start = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=config.epochs, desc="BC timestep", unit="epoch")
     sl = lambda batch, idx: (_slice(batch[0], idx), *(t[idx] for t in batch[1:]))  # noqa: E731
-    try:
-        for epoch in range(1, config.epochs + 1):
-            policy.set_training_mode(True)
-            order = torch.randperm(len(train_idx), generator=gen)
-            total, n_batches = 0.0, 0
-            for lo in range(0, len(order), config.batch_size):
-                loss, _ = loss_of(sl(tr, order[lo: lo + config.batch_size]))
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                total += float(loss.detach())
-                n_batches += 1
-            row = {"epoch": epoch, "train_loss": total / max(n_batches, 1), "val_loss": float("nan"), "val_accuracy": float("nan")}
-            row.update({f"val_recall_{name}": float("nan") for name in TIMESTEP_CLASSES})
-            if va is not None:
-                policy.set_training_mode(False)
-                losses, hits, weights_sum = 0.0, [], 0.0
-                with torch.no_grad():
-                    for lo in range(0, len(val_idx), 256):
-                        b = sl(va, slice(lo, lo + 256))
-                        loss, logits = loss_of(b)
-                        w = float((weights[b[1]] * b[3]).sum())
-                        losses += float(loss) * w
-                        weights_sum += w
-                        sel = b[3]
-                        hits.append(torch.stack([b[1][sel], (logits.argmax(-1) == b[4])[sel].long()], dim=1))
-                h = torch.cat(hits).cpu().numpy()
-                row["val_loss"] = losses / max(weights_sum, 1e-8)
-                row["val_accuracy"] = float(h[:, 1].mean())
-                for name, c in TIMESTEP_CLASSES.items():
-                    sel = h[:, 0] == c
-                    row[f"val_recall_{name}"] = float(h[sel, 1].mean()) if sel.any() else float("nan")
-            result.history.append(row)
-            if bar is not None:
-                bar.set_postfix_str(f"train {row['train_loss']:.4f} val {row['val_loss']:.4f} acc {row['val_accuracy']:.3f}")
-                bar.update(1)
-            score = row["val_loss"] if va is not None else row["train_loss"]
-            if score < best_loss - 1e-6:
-                best_loss, bad_epochs, result.best_epoch = score, 0, epoch
-                best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
-            else:
-                bad_epochs += 1
-                if va is not None and bad_epochs >= config.patience:
-                    result.stopped_early = epoch < config.epochs
-                    break
-    finally:
-        if bar is not None:
-            bar.close()
-    if best_state is not None:
-        policy.load_state_dict(best_state)
-    policy.set_training_mode(False)
-    result.wall_time_s = time.perf_counter() - start
-    return result
+
+    def validate() -> dict:
+        row = {"val_loss": float("nan"), "val_accuracy": float("nan")}
+        row.update({f"val_recall_{name}": float("nan") for name in TIMESTEP_CLASSES})
+        if va is None:
+            return row
+        policy.set_training_mode(False)
+        losses, hits, weights_sum = 0.0, [], 0.0
+        with torch.no_grad():
+            for lo in range(0, len(val_idx), 256):
+                b = sl(va, slice(lo, lo + 256))
+                loss, logits = loss_of(b)
+                w = float((weights[b[1]] * b[3]).sum())
+                losses += float(loss) * w
+                weights_sum += w
+                sel = b[3]
+                hits.append(torch.stack([b[1][sel], (logits.argmax(-1) == b[4])[sel].long()], dim=1))
+        h = torch.cat(hits).cpu().numpy()
+        row["val_loss"] = losses / max(weights_sum, 1e-8)
+        row["val_accuracy"] = float(h[:, 1].mean())
+        for name, c in TIMESTEP_CLASSES.items():
+            sel = h[:, 0] == c
+            row[f"val_recall_{name}"] = float(h[sel, 1].mean()) if sel.any() else float("nan")
+        return row
+
+    result = BCResult(n_train=int(info[train_idx].sum()), n_val=int(info[val_idx].sum()))
+    return _fit(policy, config, len(train_idx), lambda idx: loss_of(sl(tr, idx))[0], validate, va is not None,
+                "BC timestep", progress, result)
 
 
 def _validate(policy, va, n_actions: int, loss_of) -> dict:
