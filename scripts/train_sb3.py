@@ -55,6 +55,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--eval-seeds", type=positive_int, default=50, help="test seeds 0..N-1 of the final evaluation (default 50)")
     p.add_argument("--eval-workers", type=positive_int, default=2, help="processes for the final evaluation (default 2)")
     p.add_argument("--device", default="auto", help="torch device (default auto)")
+    p.add_argument("--torch-threads", type=positive_int, default=1,
+                   help="torch threads (default 1: the networks are small, and torch's thread pool on busy cores runs "
+                   "the joint policy's rollouts 3x slower than one thread)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -207,6 +210,9 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     from sb3_flatland.training.warm_start import is_expert, warm_start, warm_start_section
 
     warnings.filterwarnings("ignore", category=UserWarning)
+    import torch
+
+    torch.set_num_threads(args.torch_threads)
     level = get_level(args.level)
     hp = load_hyperparams(args.conf, args.view, args.algo)
     n_envs = args.n_envs or hp.n_envs
