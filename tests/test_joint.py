@@ -273,3 +273,5 @@ def test_a_dagger_stage_of_the_joint_student_takes_no_driver():
         DaggerConfig.from_section({**base, "learn": ["timestep", "routing"]}, "j")
     with pytest.raises(DaggerConfigError, match="guard"):
         DaggerConfig.from_section({**base, "dispatch_guard": True}, "j")
+    with pytest.raises(DaggerConfigError, match="only_arrived"):
+        DaggerConfig.from_section({**base, "only_arrived": True}, "j")

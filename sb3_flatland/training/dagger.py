@@ -133,6 +133,9 @@ class DaggerConfig:
                                         f"driver, no other layer (got learn={self.learn}, drivers={list(self.drivers)})")
             if self.dispatch_guard or self.validation.get("dispatch_guard"):
                 raise DaggerConfigError(f"[{name}]: the joint student runs without the dispatch guard")
+            if self.only_arrived:
+                raise DaggerConfigError(f"[{name}]: only_arrived filters decisions, and the joint student learns whole "
+                                        "timesteps: leave it false")
             self._check_common(name)
             return
         bad = [x for x in self.learn if x not in LAYERS] + [x for x in {**self.drivers, **self.init} if x not in LAYERS]
