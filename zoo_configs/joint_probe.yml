@@ -1,9 +1,10 @@
 # The decision gate of the joint student (results/joint_probe.md, scripts/joint_probe.py): every arm learns both
 # layers from the same data budget (levels 2 and 3, 8 episodes of each per iteration, 3 DAgger iterations:
 # 48 episodes), labelled by the recovering expert (pp_decisions) or the one before the repair
-# (pp_decisions_full_replan), and validated on the seeds 900-909 of both levels. Arm (a), today's per-train
-# networks, runs through scripts/train_bc.py (sections per_train_*); the joint arms through
-# scripts/train_joint.py (sections joint_*).
+# (pp_decisions_full_replan), and validated on the seeds 900-909 of both levels. Every arm runs through
+# scripts/train_bc.py --conf zoo_configs/joint_probe.yml --view SECTION: arm (a), today's per-train networks, in the
+# sections per_train_*, the joint arms in the sections joint_*. A joint node holds the per-train router's whole
+# observation (its three MAPF rows, 165 node features).
 
 per_train_recovering: &per_train
   learn: [dispatch, routing]
@@ -77,12 +78,7 @@ joint_smoke:
 
 # After the gate: the joint arm with the dispatch layer's class-weight cap (10, as the per-train dispatch stage;
 # the cap of 3 left the clone's Dispatch recall at 0.56) and more patience (the validation split is 2 episodes).
-joint_rows_recovering_w10:
+joint_edges_recovering_w10:
   <<: *joint
   bc: {epochs: 40, batch_size: 32, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 8, class_weight: balanced,
        max_class_weight: 10.0}
-
-# The joint arm with the per-train router's whole observation in every node (the three MAPF rows, 165 node features;
-# the gate's joint arms ran at eeecb7b with the own row only, 59 features), then with the cap of 10 as well.
-joint_rows_recovering:
-  <<: *joint
