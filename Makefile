@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines tables maze mcts
+.PHONY: run test setup clean bench baselines tables maze mcts joint_probe
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -119,6 +119,23 @@ maze: $(STAMP)
 mcts: $(STAMP)
 	$(PY) scripts/train_bc.py --view maze_mcts --log-root logs/mcts --export results/maze_mcts --export-trained --no-progress
 	$(PY) scripts/train_bc.py --recipe paper --log-root logs/mcts --export results/paper_recipe --no-progress
+
+# The joint student's decision gate (results/joint_probe.md; zoo_configs/joint_probe.yml; about 1 hour on 2 cores):
+# every arm's imitation run (logs/probe/bc/SECTION_1; an existing one is resumed, a finished one left as it is),
+# the probe over them, then MaskablePPO fine-tuning of the joint clone on level 2 (results/joint_ppo.md).
+PROBE := logs/probe/bc
+PROBE_ARMS := per_train_recovering per_train_full_replan joint_noedges_recovering joint_noedges_full_replan \
+  joint_edges_recovering joint_edges_full_replan per_train_recovering_x3 joint_edges_recovering_x3
+joint_probe: $(STAMP)
+	for s in $(PROBE_ARMS); do \
+	  if [ -f $(PROBE)/$${s}_1/config.yml ]; then $(PY) scripts/train_bc.py --resume $(PROBE)/$${s}_1 --no-progress || exit 1; \
+	  else $(PY) scripts/train_bc.py --conf zoo_configs/joint_probe.yml --view $$s --log-root logs/probe --no-progress || exit 1; fi; \
+	done
+	$(PY) scripts/joint_probe.py --arm "(a) per-train, recovering=$(PROBE)/per_train_recovering_1" \
+	  --arm "(a) per-train, full replan=$(PROBE)/per_train_full_replan_1" --arm "(b) joint no edges, recovering=$(PROBE)/joint_noedges_recovering_1" \
+	  --arm "(b) joint no edges, full replan=$(PROBE)/joint_noedges_full_replan_1" --arm "(c) joint edges, recovering=$(PROBE)/joint_edges_recovering_1" \
+	  --arm "(c) joint edges, full replan=$(PROBE)/joint_edges_full_replan_1" --arm "(a) per-train, recovering, 3x data=$(PROBE)/per_train_recovering_x3_1" \
+	  --arm "(c) joint edges, recovering, 3x data=$(PROBE)/joint_edges_recovering_x3_1" --workers 2 --out results/joint_probe --no-progress
 
 test: $(STAMP)
 	$(PY) -m pytest -q

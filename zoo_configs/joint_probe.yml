@@ -82,3 +82,13 @@ joint_edges_recovering_w10:
   <<: *joint
   bc: {epochs: 40, batch_size: 32, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 8, class_weight: balanced,
        max_class_weight: 10.0}
+
+# Three times the data (24 episodes per level and iteration, 144 in all): does the joint arm close on the per-train one
+# when the data grows?
+per_train_recovering_x3:
+  <<: *per_train
+  episodes_per_level: 24
+
+joint_edges_recovering_x3:
+  <<: *joint
+  episodes_per_level: 24
