@@ -63,6 +63,84 @@ def test_reservations_report_the_opposing_overlap():
     assert conflict.n_conflict_cells == len(sim.planned_path(0))
 
 
+def _conflicts_by_hand(parts, path, offset, margin, exclude):
+    """What :meth:`Reservations.conflict_arrays` must return, one loop at a time: matches ordered by path index,
+    then by reservation order; per train its first and last match."""
+    visits = [(int(c) // 4, h, o + j) for states, h, o in parts for j, c in enumerate(states)]
+    matches = [(i, h, t) for i, s in enumerate(path) for c, h, t in visits if c == s // 4 and h != exclude]
+    rows = {}
+    for i, h, t in matches:
+        rows.setdefault(h, []).append((i, t))
+    out = []
+    for h, ms in rows.items():  # dict order: the order the path meets the trains
+        (i0, t0), (i1, t1) = ms[0], ms[-1]
+        overlap = offset + i0 <= max(t0, t1) + margin and min(t0, t1) <= offset + i1 + margin
+        out.append((h, i0, len(ms), len(ms) > 1 and t1 < t0, overlap))
+    return out
+
+
+def test_reservation_conflicts_match_a_loop_over_every_visit():
+    sim = Simulator(build_env(single_track(10), HEAD_ON, 40))
+    rng = np.random.default_rng(3)
+    paths, settings = [], []
+    for _ in range(200):
+        res, parts = Reservations(sim, handles=[]), []
+        for h in rng.choice(8, size=rng.integers(0, 6), replace=False):
+            states = rng.integers(0, 40, size=rng.integers(1, 9))  # state ids of 10 cells: repeats and loops
+            offset = int(rng.integers(0, 3))
+            res.add(int(h), states, offset)
+            parts.append((states, int(h), offset))
+        path = rng.integers(0, 40, size=rng.integers(1, 9))
+        offset, margin, exclude = int(rng.integers(0, 3)), int(rng.integers(0, 2)), int(rng.integers(-1, 8))
+        got = list(zip(*(a.tolist() for a in res.conflict_arrays(path, offset, margin, exclude))))
+        assert got == _conflicts_by_hand(parts, path, offset, margin, exclude)
+        paths.append(path)
+        settings.append((parts, offset, margin))
+        if len(paths) == 4:  # four candidate paths at once, against the reservations of the last
+            want = [any(opp and ov for *_, opp, ov in _conflicts_by_hand(parts, p, offset, margin, -1)) for p in paths]
+            assert res.head_on(paths, offset, margin).tolist() == want
+            paths, settings = [], []
+
+
+def _gate_by_hand(rule, sim, wanted):
+    """The conflict-aware rule one train and one path at a time, through :meth:`Reservations.conflicts`."""
+    reservations, out = Reservations(sim), {}
+    for h in sorted(wanted):
+        if wanted[h] != int(DispatchAction.DISPATCH):
+            out[h] = wanted[h]
+            continue
+        paths = candidate_paths(sim, h, rule.k)
+        blocked = [any(c.opposing and c.time_overlap for c in reservations.conflicts(p, 1, rule.margin)) for p in paths]
+        if all(blocked) if rule.require_all else any(blocked):
+            out[h] = int(DispatchAction.WAIT)
+        else:
+            out[h] = int(DispatchAction.DISPATCH)
+            reservations.add(h, paths[0], offset=1)
+    return out
+
+
+def test_the_batched_conflict_aware_rule_answers_as_one_train_at_a_time():
+    from sb3_flatland.levels import make_env
+
+    rules = [ConflictAwareDispatcher(), ConflictAwareDispatcher(margin=2), ConflictAwareDispatcher(require_all=True)]
+    sim = Simulator(make_env(2, 0))
+    driver, rng, checked, held = make_controller("greedy"), np.random.default_rng(0), 0, 0
+    driver.reset(sim)
+    while not sim.done:
+        waiting = sorted(d.handle for d in sim.pending if d.kind == DecisionKind.DISPATCH)
+        if waiting:
+            wanted = {h: int(rng.integers(0, 2)) for h in waiting}
+            for rule in rules:
+                want = _gate_by_hand(rule, sim, wanted)
+                assert rule.gate(sim, wanted) == want
+                alone = [_gate_by_hand(rule, sim, {h: int(DispatchAction.DISPATCH)})[h] for h in waiting]
+                assert rule.allowed(sim, waiting) == [a == int(DispatchAction.DISPATCH) for a in alone]
+                held += sum(a != want[h] for h, a in wanted.items())
+            checked += 1
+        sim.step(driver.act(sim, sim.pending))
+    assert checked >= 10 and held > 0  # the rule held trains back at some of the timesteps compared
+
+
 def test_hierarchical_routes_each_kind_to_its_controller():
     seen = {}
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
+
 from sb3_flatland.controllers.base import Controller
 from sb3_flatland.sim.conflicts import Reservations, candidate_paths
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction
@@ -40,14 +42,15 @@ class ConflictAwareDispatcher(Controller):
     def __repr__(self) -> str:
         return f"ConflictAwareDispatcher(k={self.k}, margin={self.margin}, require_all={self.require_all})"
 
-    def blocked(self, sim: Simulator, handle: int, reservations: Reservations) -> tuple[bool, list]:
-        """(whether ``handle`` is held back, its candidate paths) against ``reservations``."""
-        paths = candidate_paths(sim, handle, self.k)
-        blocked = [
-            any(c.opposing and c.time_overlap for c in reservations.conflicts(p, offset=1, margin=self.margin))
-            for p in paths
-        ]
-        return (all(blocked) if self.require_all else any(blocked)), paths
+    def path_hits(self, paths: Sequence[Sequence[Sequence[int]]], reservations: Reservations) -> list[np.ndarray]:
+        """Per train, bool ``[n_paths]``: which of its candidate ``paths`` meet ``reservations`` head-on (every
+        train's paths checked in one pass)."""
+        n_paths = [len(ps) for ps in paths]
+        hit = reservations.head_on([p for ps in paths for p in ps], offset=1, margin=self.margin)
+        return np.split(hit, np.cumsum(n_paths)[:-1]) if paths else []
+
+    def _held(self, hit: np.ndarray) -> bool:
+        return bool(hit.all() if self.require_all else hit.any())
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         return self.gate(sim, {d.handle: int(DispatchAction.DISPATCH) for d in decisions})
@@ -55,22 +58,24 @@ class ConflictAwareDispatcher(Controller):
     def gate(self, sim: Simulator, wanted: dict[int, int]) -> dict[int, int]:
         """``wanted`` dispatch answers (handle order) with every Dispatch this rule holds back turned into Wait;
         trains dispatched earlier in the same timestep count as active."""
-        reservations = Reservations(sim)
-        actions = {}
-        for h in sorted(wanted):
-            if wanted[h] != int(DispatchAction.DISPATCH):
-                actions[h] = int(wanted[h])
-                continue
-            hold, paths = self.blocked(sim, h, reservations)
-            if hold:
+        go = sorted(h for h in wanted if wanted[h] == int(DispatchAction.DISPATCH))
+        paths = [candidate_paths(sim, h, self.k) for h in go]
+        # A path meets the trains on the map or those dispatched so far this timestep head-on if it meets either
+        # (the rule is over per-train conflicts, and the dispatched are not on the map yet).
+        dispatched, n_dispatched = Reservations(sim, handles=[]), 0
+        actions = {h: int(a) for h, a in wanted.items()}
+        for h, ps, hit in zip(go, paths, self.path_hits(paths, Reservations(sim))):
+            if n_dispatched and not self._held(hit):
+                hit = hit | dispatched.head_on(ps, offset=1, margin=self.margin)
+            if self._held(hit):
                 actions[h] = int(DispatchAction.WAIT)
             else:
-                actions[h] = int(DispatchAction.DISPATCH)
-                reservations.add(h, paths[0], offset=1)
-        return actions
+                dispatched.add(h, ps[0], offset=1)
+                n_dispatched += 1
+        return {h: actions[h] for h in sorted(actions)}
 
     def allowed(self, sim: Simulator, handles: Sequence[int]) -> list[bool]:
         """Per train, whether this rule lets it depart now given the trains already on the map (the dispatch
         guard's mask; :meth:`gate` then also counts the trains dispatched earlier in the same timestep)."""
-        reservations = Reservations(sim)
-        return [not self.blocked(sim, h, reservations)[0] for h in handles]
+        paths = [candidate_paths(sim, h, self.k) for h in handles]
+        return [not self._held(hit) for hit in self.path_hits(paths, Reservations(sim))]

@@ -97,10 +97,15 @@ class Reservations:
             path_i, h, t = path_i[keep], h[keep], t[keep]
         if h.size == 0:
             return empty, empty, empty, empty.astype(bool), empty.astype(bool)
-        uniq, first, count = np.unique(h, return_index=True, return_counts=True)
-        last = h.size - 1 - np.unique(h[::-1], return_index=True)[1]
-        order = np.argsort(first, kind="stable")
-        uniq, first, last, count = uniq[order], first[order], last[order], count[order]
+        # One stable sort groups the matches by train, each group in match order: its ends are the train's first
+        # and last match (two np.unique calls did this with three sorts; this runs per waiting train and timestep).
+        o = np.argsort(h, kind="stable")
+        hs = h[o]
+        starts = np.flatnonzero(np.concatenate(([True], hs[1:] != hs[:-1])))
+        ends = np.append(starts[1:], hs.size) - 1
+        first, last = o[starts], o[ends]
+        order = np.argsort(first)  # first matches are distinct: the order the path meets the trains
+        uniq, first, last, count = hs[starts][order], first[order], last[order], (ends - starts + 1)[order]
         i0, i1, t0, t1 = path_i[first], path_i[last], t[first], t[last]
         opposing = (count > 1) & (t1 < t0)
         # Own occupation of the shared stretch [offset+i0, offset+i1]; the other's [min(t), max(t)].
@@ -114,6 +119,41 @@ class Reservations:
         """
         other, dist, n, opposing, overlap = self.conflict_arrays(path, offset, margin, exclude)
         return [PathConflict(*row) for row in zip(other.tolist(), dist.tolist(), n.tolist(), opposing.tolist(), overlap.tolist())]
+
+    def head_on(self, paths: Sequence[Sequence[int]], offset: int = 1, margin: int = 0) -> np.ndarray:
+        """bool ``[len(paths)]``: per candidate path, whether it meets a reserved train head-on (an opposing
+        conflict of :meth:`conflict_arrays` at overlapping times) -- the conflict-aware rule, every path at once.
+
+        All paths are matched against the reservations in one pass and grouped by (path, train), as
+        :meth:`conflict_arrays` groups one path's matches by train: the guard asks this for every waiting train
+        at every timestep, MCTS's roll-outs at every simulated one.
+        """
+        out = np.zeros(len(paths), dtype=bool)
+        cells, handles, times = self._index()
+        lens = np.fromiter((len(p) for p in paths), np.int64, len(paths))
+        if cells.size == 0 or lens.sum() == 0:
+            return out
+        pc = np.concatenate([np.asarray(p, dtype=np.int64) for p in paths]) // 4
+        pid = np.repeat(np.arange(len(paths)), lens)
+        pos = np.arange(pc.size) - np.repeat(np.cumsum(lens) - lens, lens)  # index within its path
+        lo = np.searchsorted(cells, pc, side="left")
+        cnt = np.searchsorted(cells, pc, side="right") - lo
+        if not cnt.any():
+            return out
+        # Every match in path order, then insertion order (as in conflict_arrays), grouped by (path, train).
+        idx = np.arange(int(cnt.sum())) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        m_pid, m_pos, h, t = np.repeat(pid, cnt), np.repeat(pos, cnt), handles[idx], times[idx]
+        key = m_pid * (int(handles.max()) + 1) + h
+        o = np.argsort(key, kind="stable")
+        ks = key[o]
+        starts = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
+        ends = np.append(starts[1:], ks.size) - 1
+        first, last = o[starts], o[ends]
+        i0, i1, t0, t1 = m_pos[first], m_pos[last], t[first], t[last]
+        opposing = (ends > starts) & (t1 < t0)
+        overlap = (offset + i0 <= np.maximum(t0, t1) + margin) & (np.minimum(t0, t1) <= offset + i1 + margin)
+        out[m_pid[first][opposing & overlap]] = True
+        return out
 
 
 def candidate_paths(sim: Simulator, handle: int, k: int) -> list[list[int]]:
