@@ -122,8 +122,9 @@ mcts: $(STAMP)
 
 # The joint student's decision gate (results/joint_probe.md; zoo_configs/joint_probe.yml; about 1 hour on 2 cores):
 # every arm's imitation run (logs/probe/bc/SECTION_1; an existing one is resumed, a finished one left as it is),
-# the probe over them, then MaskablePPO fine-tuning of the joint clone on level 2 (results/joint_ppo.md).
+# the probe over them, then MaskablePPO fine-tuning of the joint clone on level 2 (results/joint_ppo/).
 PROBE := logs/probe/bc
+JOINT_PPO := logs/ppo_joint/maskable_ppo/timestep_1
 PROBE_ARMS := per_train_recovering per_train_full_replan joint_noedges_recovering joint_noedges_full_replan \
   joint_edges_recovering joint_edges_full_replan per_train_recovering_x3 joint_edges_recovering_x3
 joint_probe: $(STAMP)
@@ -136,6 +137,16 @@ joint_probe: $(STAMP)
 	  --arm "(b) joint no edges, full replan=$(PROBE)/joint_noedges_full_replan_1" --arm "(c) joint edges, recovering=$(PROBE)/joint_edges_recovering_1" \
 	  --arm "(c) joint edges, full replan=$(PROBE)/joint_edges_full_replan_1" --arm "(a) per-train, recovering, 3x data=$(PROBE)/per_train_recovering_x3_1" \
 	  --arm "(c) joint edges, recovering, 3x data=$(PROBE)/joint_edges_recovering_x3_1" --workers 2 --out results/joint_probe --no-progress
+	# RL after imitation: MaskablePPO from arm (c)'s clone (zoo_configs/maskable_ppo.yml, section timestep), the clone and
+	# greedy on the 50 test seeds of level 2; the run, its validation curve and both models in results/joint_ppo/.
+	test -f $(JOINT_PPO)/evaluation.md || $(PY) scripts/train_sb3.py --view timestep --level 2 \
+	  --init $(PROBE)/joint_edges_recovering_1/timestep.zip --log-root logs/ppo_joint --no-progress
+	mkdir -p results/joint_ppo
+	for f in evaluation.md evaluation.csv evaluation.png config.yml command.txt training_time.txt best_model.zip; do \
+	  cp $(JOINT_PPO)/$$f results/joint_ppo/$$f || exit 1; done
+	cp $(PROBE)/joint_edges_recovering_1/timestep.zip results/joint_ppo/clone.zip
+	$(PY) scripts/plot_training.py --metric success --run "joint student, MaskablePPO from its clone (level 2)=$(JOINT_PPO)" \
+	  --out results/joint_ppo/curve.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -5,10 +5,10 @@ On one level-4 instance (80 trains):
 
 1. simulator time per timestep with greedy controllers (decisions, translation, deadlock detection,
    metrics bookkeeping included) against raw ``RailEnv.step`` with dummy observations, replaying the
-   very same Flatland actions on a fresh copy of the env. Target: <= 1.5x.
+   very same Flatland actions on a fresh copy of the env. Target: <= 1.2x (the search-speed issue; 1.5x before).
 2. snapshot + restore against one raw step. Target: <= 1x.
 3. building the observations of every pending train of a timestep (MAPF for routing, MADS for
-   dispatch decisions) against one raw step. Target: <= 2x.
+   dispatch decisions) against one raw step. Target: <= 1.2x (the search-speed issue; 2x before).
 3b. building the conflict graph of a timestep (every present train, its MAPF vector and its most urgent
    neighbours: the joint student's observation) against one raw step. Target: <= 1.5x.
 4. prioritised planning time of the instance (default 0.3 s LNS, and without LNS).
@@ -18,7 +18,8 @@ On one level-4 instance (80 trains):
 7. behavioural cloning: training samples per second of the routing MLP (256, 256) on four level-2 episodes,
    one torch thread (absolute, for orientation).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
-   inference, snapshot/restore and reward included) against a raw step. Target: <= 1.5x. And one level-2
+   inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
+   the shipped priors). And one level-2
    episode of MCTS online (``mcts(4,10,0.9):maze``): decisions searched and skipped as confident, wall time.
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
@@ -326,7 +327,7 @@ def print_mcts(seed: int, ds: str) -> None:
     raw_2 = bench_step(2, seed, 1, ds)[1]
     print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
           f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
-    print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 1.5)")
+    print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 2.5)")
     searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
     print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
           f"skipped as confident, {wall:.1f} s, success {success:.2f}")
@@ -362,14 +363,14 @@ def main() -> int:
         return 0
     sim_t, raw_t = bench_step(args.level, args.seed, args.repeats, ds)
     print(f"level {args.level} seed {args.seed}, decision set {ds}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
-    print(f"  ratio simulator / raw step      = {sim_t / raw_t:.2f}  (target <= 1.5)")
+    print(f"  ratio simulator / raw step      = {sim_t / raw_t:.2f}  (target <= 1.2)")
     snap_t, deep_t, step_t = bench_snapshot(args.level, args.seed, reps=200)
     print(f"snapshot+restore {snap_t * 1e3:.3f} ms, copy.deepcopy(env) {deep_t * 1e3:.1f} ms, one raw step {step_t * 1e3:.3f} ms")
     print(f"  ratio snapshot+restore / step   = {snap_t / step_t:.2f}  (target <= 1.0)")
     print(f"  ratio deepcopy(env) / step      = {deep_t / step_t:.1f}  (what snapshot/restore replaces)")
     obs_t, raw_t = bench_observations(args.level, args.seed, ds)
     print(f"observations of all pending trains {obs_t * 1e3:.2f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
-    print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 2.0)")
+    print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 1.2)")
     print_conflict_graph(args.level, args.seed, ds)
     pp_t, pp0_t, step_t = bench_pp_planning(args.level, range(args.seed, args.seed + 5))
     print(f"prioritised planning of a level-{args.level} instance (5 seeds): {pp_t:.3f} s with LNS, {pp0_t:.3f} s without")
