@@ -123,3 +123,13 @@ def test_the_tuned_routing_agent_rows_reproduce_from_its_committed_model(seed):
     m = evaluate_episode(controller.replace("results/", f"{RESULTS}/"), 1, seed).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
+def test_joint_student_rows_reproduce_from_the_committed_checkpoint():
+    # The run's evaluation names the model where it was trained (logs/); the same file is committed.
+    rows = read_records(RESULTS / "joint_ppo" / "evaluation.csv")
+    (name,) = {r["controller"] for r in rows if r["controller"].endswith("best_model.zip")}
+    row = _row(rows, name, 2, 4)
+    m = evaluate_episode(str(RESULTS / "joint_ppo" / "best_model.zip"), 2, 4).metrics.as_dict()
+    for k in METRICS:
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
