@@ -92,3 +92,17 @@ per_train_recovering_x3:
 joint_edges_recovering_x3:
   <<: *joint
   episodes_per_level: 24
+
+# Nine times the data of the gate, cloning only (72 expert-driven episodes per level, no DAgger iteration): how each
+# student's clone grows with data (the joint clone's first iteration gained most from 3x data).
+per_train_recovering_x9:
+  <<: *per_train
+  episodes_per_level: 72
+  iterations: 1
+  beta: [1.0]
+
+joint_edges_recovering_x9:
+  <<: *joint
+  episodes_per_level: 72
+  iterations: 1
+  beta: [1.0]
