@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import yaml
 
-    from sb3_flatland.analysis.imitation_probe import Student, accuracy, probe_tasks, rollout
+    from sb3_flatland.analysis.imitation_probe import Student, accuracy, probe_tasks, probe_work, rollout
     from sb3_flatland.cli import level_option
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.evaluation import evaluate
@@ -60,21 +60,22 @@ def main(argv: list[str] | None = None) -> int:
         for name, student in students.items():
             section = yaml.safe_load((student.run_dir / "config.yml").read_text())["section"]
             expert = section["expert"]
-            work = Path(args.work) / student.run_dir.name
+            work = probe_work(Path(args.work) / student.run_dir.name, student.probe_key(expert, levels, seeds))
             measured = {}
             for driven_by in ("expert", "student"):
                 tasks = probe_tasks(student, expert, levels, seeds, driven_by, mapf_layout=section.get("mapf_layout", "look_through"))
                 collect(tasks, work / driven_by, workers=args.workers, progress=not args.no_progress)
                 measured[driven_by] = accuracy(student, work / driven_by, predict=driven_by == "expert")
             val = rollout(student.run_dir)
-            # Each learned layer alone, the other answered by the expert (pp_decisions as partner).
+            # Each learned layer alone, the other answered by the arm's expert.
             dispatch = student.layers.get("timestep", student.layers.get("dispatch"))
             routing = student.layers.get("timestep", student.layers.get("routing"))
             behind = {}
             for layer, spec in (("dispatch", f"{dispatch}+{expert}"), ("routing", f"{expert}+{routing}")):
                 recs = evaluate([spec], levels, seeds, work / f"behind_expert_{layer}.csv", workers=args.workers,
                                 progress=not args.no_progress)
-                behind[layer] = float(np.mean([r["success_rate"] for r in recs]))
+                mine = [r for r in recs if int(r["level"]) in levels and r["seed"] in seeds]
+                behind[layer] = float(np.mean([r["success_rate"] for r in mine]))
             with (student.run_dir / "curve.csv").open(newline="") as f:
                 train_s = sum(float(r["collect_s"]) + float(r["bc_s"]) + float(r["validate_s"]) for r in csv.DictReader(f))
             if student.joint:
@@ -98,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"validation success {rows[-1]['success_rate']:.3f}")
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
-    except (FileNotFoundError, KeyError) as exc:
-        fail(parser.prog, f"a run folder is incomplete: {exc}")
+    except (FileNotFoundError, KeyError, IndexError, ValueError, yaml.YAMLError) as exc:
+        fail(parser.prog, f"a run folder is incomplete or unreadable: {exc}")
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         f"same in episodes the student drives (levels {', '.join(map(str, levels))}, validation seeds {seeds[0]}-{seeds[-1]}; "
         "decisions with one allowed action do not count); the success of those student-driven episodes; the success of each "
         "learned layer alone, the other answered by the arm's expert, on the same seeds; and the run's own validation "
-        "roll-outs of its best iteration (10 seeds 900+ per level).\n\n" + "\n".join(lines) + "\n\n"
+        "roll-outs of its best iteration (its config's validation seeds 900+).\n\n" + "\n".join(lines) + "\n\n"
         + provenance(command_line(__file__, argv)) + "\n")
     print(out.with_suffix(".md").read_text())
     return 0

@@ -238,7 +238,7 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     init_policy = (read_init_policy(args.init, args.view, decision_set)
                    if args.init and resume_ckpt is None and warm_section is None else None)
     if args.view in ("routing", "timestep"):
-        # The routing view builds the MAPF layout the policy was trained on (a clone's or the checkpoint's own).
+        # The routing and timestep views build the MAPF layout the policy was trained on (a clone's or the checkpoint's own).
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
 
         if init_policy is not None:
@@ -283,6 +283,10 @@ def train(args, argv_used, resume_ckpt, run_dir) -> int:
     tag_decision_set(model, decision_set)
     if args.view in ("routing", "timestep"):
         setattr(model, MAPF_LAYOUT_ATTR, env_kwargs.get("mapf_layout", "paper"))
+    if args.view == "timestep":
+        from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, GRAPH_HORIZON_ATTR
+
+        setattr(model, GRAPH_HORIZON_ATTR, int(env_kwargs.get("horizon", DEFAULT_HORIZON)))
 
     # The folder is made only once nothing can refuse the run (an --init of another network refuses it above).
     if run_dir is None:

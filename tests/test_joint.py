@@ -275,3 +275,94 @@ def test_a_dagger_stage_of_the_joint_student_takes_no_driver():
         DaggerConfig.from_section({**base, "dispatch_guard": True}, "j")
     with pytest.raises(DaggerConfigError, match="only_arrived"):
         DaggerConfig.from_section({**base, "only_arrived": True}, "j")
+    with pytest.raises(DaggerConfigError, match="no search expert over itself"):
+        DaggerConfig.from_section({**base, "expert": "mcts(4,10):student"}, "j")
+
+
+# ------------------------------------------------------------------------------------ the decision gate's probe
+def test_a_probe_measures_a_joint_student_against_its_expert(timestep_shards, tmp_path):
+    from sb3_flatland.analysis.imitation_probe import ProbeError, Student, accuracy
+    from sb3_flatland.training.bc import new_model, save_model
+
+    with pytest.raises(ProbeError, match="holds no student"):
+        Student.from_run("empty", tmp_path)
+    save_model(new_model("timestep", "JointPolicy", {**TINY, "n_slots": 7}), tmp_path / "timestep.zip")
+    student = Student.from_run("joint", tmp_path)
+    assert student.joint and student.layers == {"timestep": tmp_path / "timestep.zip"}
+    # The expert drove these episodes: the answers carried out are its labels, so they agree everywhere.
+    carried = accuracy(student, timestep_shards, predict=False)
+    assert carried["n"] > 0 and carried["all"] == 1.0
+    asked = accuracy(student, timestep_shards, predict=True)  # an untrained network's own answers
+    assert asked["n"] == carried["n"] and 0.0 <= asked["all"] < 1.0
+
+
+def test_a_probe_measures_afresh_when_the_models_levels_or_seeds_change(tmp_path):
+    from sb3_flatland.analysis.imitation_probe import Student, probe_work
+
+    run = tmp_path / "run"
+    run.mkdir()
+    for layer in ("dispatch", "routing"):
+        (run / f"{layer}.zip").write_bytes(b"weights")
+    student = Student.from_run("a", run)
+    key = student.probe_key("pp_decisions", [2, 3], range(900, 910))
+    assert key == student.probe_key("pp_decisions", ["2", "3"], list(range(900, 910)))
+    others = {student.probe_key("pp_decisions", [2], range(900, 910)), student.probe_key("pp_decisions", [2, 3], range(900, 905)),
+              student.probe_key("pp_decisions_full_replan", [2, 3], range(900, 910))}
+    assert key not in others and len(others) == 3
+    work = probe_work(tmp_path / "work", key)
+    (work / "episode.npz").write_bytes(b"collected")
+    assert (probe_work(tmp_path / "work", key) / "episode.npz").exists()  # same models: kept
+    (run / "routing.zip").write_bytes(b"resumed, new best")
+    assert not (probe_work(tmp_path / "work", student.probe_key("pp_decisions", [2, 3], range(900, 910))) / "episode.npz").exists()
+    (work / "episode.npz").write_bytes(b"collected")
+    (work / "probe_key.txt").unlink()
+    assert not (probe_work(tmp_path / "work", key) / "episode.npz").exists()  # unknown provenance: measured afresh
+
+
+def test_the_probe_script_refuses_bad_arms_with_one_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "joint_probe.py"
+    for arms, message in ((["--arm", "no-equals-sign"], "must be NAME=RUN_DIR"), (["--arm", f"a={tmp_path}"], "holds no student")):
+        proc = subprocess.run([sys.executable, str(script), *arms, "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_timestep_model_is_fed_the_graph_horizon_it_was_trained_on(tmp_path):
+    from sb3_flatland.controllers.policy import PolicyController
+    from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, GRAPH_HORIZON_ATTR
+    from sb3_flatland.training.bc import new_model, save_model
+
+    model = new_model("timestep", "JointPolicy", {**TINY, "n_slots": 7})
+    plain = PolicyController.load(save_model(model, tmp_path / "plain.zip"))
+    setattr(model, GRAPH_HORIZON_ATTR, 6)
+    short = PolicyController.load(save_model(model, tmp_path / "short.zip"))
+    sim = Simulator.from_level(0, 3)
+    for ctrl, horizon in ((plain, DEFAULT_HORIZON), (short, 6)):
+        ctrl.reset(sim)
+        assert ctrl.graph_horizon == horizon and ctrl._builder.builder.horizon == horizon
+        assert ctrl._builder.builder.k == 8 and ctrl._builder.builder.n_slots == 7  # from the observation space
+
+
+def test_bad_timestep_recordings_are_refused():
+    from sb3_flatland.errors import UnknownNameError as Unknown
+    from sb3_flatland.training.trajectories import EpisodeTask, check_task
+
+    with pytest.raises(ValueError, match="without the dispatch guard"):
+        check_task(EpisodeTask(get_level(0), 1000, record=("timestep",), drivers=(("timestep", "expert"),), dispatch_guard=True))
+    with pytest.raises(ValueError, match="recorded alone"):
+        check_task(EpisodeTask(get_level(0), 1000, record=("routing",), drivers=(("timestep", "expert"),)))
+    with pytest.raises(Unknown, match="unknown layer 'routeing'"):
+        check_task(EpisodeTask(get_level(0), 1000, record=("routing",), drivers=(("routeing", "expert"),)))
+
+
+def test_the_timestep_view_is_cloned_into_the_joint_policy_only(timestep_shards):
+    from sb3_flatland.training.bc import BCConfigError, behaviour_clone, new_model
+    from sb3_flatland.training.trajectories import load_timestep_dataset
+
+    model = new_model("timestep", "MultiInputPolicy", {"n_slots": 7})
+    with pytest.raises(BCConfigError, match="learned by JointPolicy"):
+        behaviour_clone(model, load_timestep_dataset([timestep_shards], n_slots=7), progress=False)

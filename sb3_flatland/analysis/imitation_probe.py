@@ -13,6 +13,8 @@ Each is reported per layer (dispatch, routing) and over both.
 
 from __future__ import annotations
 
+import hashlib
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
@@ -50,6 +52,25 @@ class Student:
         raise ProbeError(f"{str(run_dir)!r} holds no student (timestep.zip, or dispatch.zip and routing.zip)")
 
 
+    def probe_key(self, expert: str, levels: Sequence[LevelLike], seeds: Sequence[int]) -> str:
+        """A digest of what a probe of this student measures: its models' bytes, the expert, levels and seeds."""
+        digest = hashlib.sha1(repr((expert, [get_level(lv) for lv in levels], [int(s) for s in seeds])).encode())
+        for layer in sorted(self.layers):
+            digest.update(layer.encode() + Path(self.layers[layer]).read_bytes())
+        return digest.hexdigest()
+
+
+def probe_work(folder: Path, key: str) -> Path:
+    """``folder``, emptied unless it holds the episodes of ``key`` (:meth:`Student.probe_key`): a resumed run's new
+    best models, other levels or seeds are measured afresh; the same ones reuse what was collected."""
+    stamp = folder / "probe_key.txt"
+    if folder.exists() and (not stamp.is_file() or stamp.read_text().strip() != key):
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(key + "\n")
+    return folder
+
+
 def probe_tasks(student: Student, expert: str, levels: Sequence[LevelLike], seeds: Sequence[int], driven_by: str,
                 mapf_layout: str = "look_through"):
     """The episodes to collect: ``driven_by`` ``"expert"`` (label accuracy) or ``"student"`` (agreement)."""
@@ -66,22 +87,21 @@ def probe_tasks(student: Student, expert: str, levels: Sequence[LevelLike], seed
                          beta=1.0 if driven_by == "expert" else 0.0, mapf_layout=mapf_layout)
 
 
-def _decisions(student: Student, shards: Path) -> dict[str, tuple]:
-    """Per layer: (observations, masks, expert labels, carried-out answers) of the informative decisions."""
+def _decisions(student: Student, shards: Path, n_slots: int = 0) -> dict[str, tuple]:
+    """Per-train student: per layer, (observations, masks, expert labels, carried-out answers) of the informative
+    decisions. Joint student: ``{"timestep": (dataset, informative)}``, the :class:`TimestepDataset` and its bool
+    ``[rows, slots]`` of informative pending decisions."""
+    from sb3_flatland.training.bc import informative
     from sb3_flatland.training.trajectories import load_dataset, load_timestep_dataset
 
     if not student.joint:
         out = {}
         for layer in ("dispatch", "routing"):
             ds = load_dataset([shards], layer)
-            keep = np.flatnonzero(ds.mask.sum(axis=1) > 1)
-            ds = ds.subset(keep)
+            ds = ds.subset(np.flatnonzero(informative(ds)))
             out[layer] = (ds.obs, ds.mask, ds.expert_action, ds.action)
         return out
-    from sb3_flatland.controllers.policy import load_model
-
-    model = load_model(student.layers["timestep"])
-    ds = load_timestep_dataset([shards], n_slots=int(model.observation_space["nodes"].shape[0]))
+    ds = load_timestep_dataset([shards], n_slots=n_slots)
     return {"timestep": (ds, ds.informative())}
 
 
@@ -96,12 +116,10 @@ def accuracy(student: Student, shards: Path, predict: bool) -> dict[str, float]:
     from sb3_flatland.controllers.policy import PolicyController
 
     hits: dict[str, list] = {"dispatch": [], "routing": []}
-    data = _decisions(student, shards)
     if student.joint:
-        ds, info = data["timestep"]
+        policy = PolicyController.load(student.layers["timestep"]).model.policy
+        ds, info = _decisions(student, shards, n_slots=int(policy.observation_space["nodes"].shape[0]))["timestep"]
         if predict:
-            ctrl = PolicyController.load(student.layers["timestep"])
-            policy = ctrl.model.policy
             answers = []
             with torch.no_grad():
                 for lo in range(0, len(ds), 256):
@@ -115,7 +133,7 @@ def accuracy(student: Student, shards: Path, predict: bool) -> dict[str, float]:
             sel = info & (ds.kind == kind)
             hits[layer] = (answer[sel] == ds.expert_action[sel]).tolist()
     else:
-        for layer, (obs, mask, label, taken) in data.items():
+        for layer, (obs, mask, label, taken) in _decisions(student, shards).items():
             answer = PolicyController.load(student.layers[layer], view=layer).predict(obs, mask) if predict and len(label) else taken
             hits[layer] = (np.asarray(answer) == label).tolist()
     out = {layer: float(np.mean(h)) if h else float("nan") for layer, h in hits.items()}

@@ -67,6 +67,13 @@ def load_model(path: str | Path, device: str = "cpu"):
     return algo.load(path, device=device)
 
 
+def _masked_softmax(logits: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """float64 ``[m, A]``: the softmax of ``logits`` over the allowed actions of bool ``masks`` (zero elsewhere)."""
+    z = np.where(masks, logits.astype(np.float64), -np.inf)
+    p = np.exp(z - z.max(axis=1, keepdims=True))
+    return p / p.sum(axis=1, keepdims=True)
+
+
 class PolicyController(Controller):
     """A trained SB3 model deciding for every pending train of its view, in one batched pass.
 
@@ -104,12 +111,16 @@ class PolicyController(Controller):
 
         #: The MAPF layout the model was trained on (models saved before layouts existed: the paper's).
         self.mapf_layout = str(getattr(model, MAPF_LAYOUT_ATTR, "paper"))
+        from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, GRAPH_HORIZON_ATTR
+
+        #: The look-ahead of the conflict graph a timestep model was trained on.
+        self.graph_horizon = int(getattr(model, GRAPH_HORIZON_ATTR, DEFAULT_HORIZON))
         self._builder = None
         self._rng = np.random.default_rng(0)  # sampling (deterministic=False) of the timestep view
 
     @classmethod
-    def load(cls, path: str | Path, view: Optional[str] = None, **kwargs) -> "PolicyController":
-        """Load a saved model; with ``view`` given, check that it belongs to that view.
+    def load(cls, path: str | Path, view: str | Sequence[str] | None = None, **kwargs) -> "PolicyController":
+        """Load a saved model; with ``view`` (a view, or the views allowed) given, check that it belongs to it.
 
         :raises PartnerModelError: for a missing file, a non-model file, or a model of another view.
         """
@@ -121,18 +132,16 @@ class PolicyController(Controller):
                 "Dict, routing: Box (3, 53), monolithic: Box (66,), timestep: the conflict-graph Dict); a model saved by "
                 "an older version must be retrained"
             )
-        if view is not None and not isinstance(view, str):
-            views = tuple(view)
-            if found not in views:
-                raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {' view or the '.join(views)} view")
-        elif view is not None and found != view:
-            raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {view} view")
+        views = () if view is None else (view,) if isinstance(view, str) else tuple(view)
+        if views and found not in views:
+            raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {' view or the '.join(views)} view")
         return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)
 
     def reset(self, sim: Simulator) -> None:
         from sb3_flatland.observations.builders import observation_for_view
 
-        self._builder = observation_for_view(self.view, sim, self.model.observation_space, mapf_layout=self.mapf_layout)
+        self._builder = observation_for_view(self.view, sim, self.model.observation_space, mapf_layout=self.mapf_layout,
+                                             horizon=self.graph_horizon)
 
     def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
         """bool ``[len(decisions), n_actions]``: the masks the view would give (timestep: ``[1, n_slots * 3]``)."""
@@ -175,9 +184,7 @@ class PolicyController(Controller):
         else:
             masks = self.masks(sim, decisions)
             logits = self.logits(self._builder.batch(decisions))
-        logits = np.where(masks, logits.astype(np.float64), -np.inf)
-        p = np.exp(logits - logits.max(axis=1, keepdims=True))
-        return p / p.sum(axis=1, keepdims=True)
+        return _masked_softmax(logits, masks)
 
     def logits(self, obs) -> np.ndarray:
         """float32 ``[m, A]``: the policy head's unmasked action logits for a batch of observations of its view
@@ -213,9 +220,7 @@ class PolicyController(Controller):
             if self.deterministic:
                 actions = np.argmax(np.where(masks, logits, -np.inf), axis=1)
             else:
-                p = np.exp(np.where(masks, logits - logits.max(axis=1, keepdims=True), -np.inf))
-                p /= p.sum(axis=1, keepdims=True)
-                actions = np.array([self._rng.choice(p.shape[1], p=row) for row in p])
+                actions = np.array([self._rng.choice(masks.shape[1], p=row) for row in _masked_softmax(logits, masks)])
             return {d.handle: int(a) for d, a in zip(decisions, actions)}
         masks = self.masks(sim, decisions)
         # A decision with one allowed action needs no observation and no forward pass (e.g. a waiting train the

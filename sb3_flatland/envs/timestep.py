@@ -15,7 +15,9 @@ import numpy as np
 from sb3_flatland.envs.base import DecisionView
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.observations.builders import TimestepObservation
-from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, N_SLOT_ACTIONS, slot_masks
+from sb3_flatland.observations.conflict_graph import (
+    DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, N_SLOT_ACTIONS, ConflictGraphError, conflict_graph_space, slot_masks,
+)
 from sb3_flatland.sim.decisions import DecisionKind
 
 
@@ -34,8 +36,6 @@ class TimestepView(DecisionView):
     def __init__(self, *args, n_slots: int = DEFAULT_SLOTS, k: int = DEFAULT_K, horizon: int = DEFAULT_HORIZON,
                  mapf_layout: str = "look_through", **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        from sb3_flatland.observations.conflict_graph import ConflictGraphError, conflict_graph_space
-
         if n_slots < self.level.n_trains:
             raise ConflictGraphError(f"n_slots={n_slots} cannot hold the {self.level.n_trains} trains of level {self.level.name}")
         self.n_slots, self.k, self.horizon, self.mapf_layout = int(n_slots), int(k), int(horizon), mapf_layout

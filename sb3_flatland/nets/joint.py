@@ -31,6 +31,7 @@ from torch import nn
 
 from sb3_flatland.errors import InvalidNetConfigError
 from sb3_flatland.nets.common import get_activation, masked_mean, mlp
+from sb3_flatland.observations.conflict_graph import N_SLOT_ACTIONS
 
 #: Node features the heads read besides the embedding: the pending-decision one-hot (dispatch, routing, none).
 _KIND_FEATURES = 3
@@ -52,7 +53,7 @@ class _Round(nn.Module):
         super().__init__()
         if dim % n_heads:
             raise InvalidNetConfigError(f"embed_dim={dim} must be a multiple of n_heads={n_heads}")
-        self.dim, self.n_heads, self.use_edges = dim, n_heads, use_edges
+        self.n_heads, self.use_edges = n_heads, use_edges
         self.norm1 = nn.LayerNorm(dim)
         self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
@@ -204,7 +205,8 @@ class JointPolicy(_policy_base()):
         self._joint = {"embed_dim": int(embed_dim), "n_heads": int(n_heads), "n_rounds": int(n_rounds),
                        "use_edges": bool(use_edges), "activation": activation, "value_dim": int(value_dim)}
         n_slots = observation_space.spaces["nodes"].shape[0]
-        if not isinstance(action_space, gym.spaces.MultiDiscrete) or len(action_space.nvec) != n_slots:
+        if (not isinstance(action_space, gym.spaces.MultiDiscrete) or len(action_space.nvec) != n_slots
+                or (action_space.nvec != N_SLOT_ACTIONS).any()):
             raise InvalidNetConfigError(f"the joint policy needs MultiDiscrete([3] * {n_slots}), got {action_space}")
         kwargs["features_extractor_class"] = JointGraphExtractor
         kwargs["features_extractor_kwargs"] = {k: self._joint[k] for k in ("embed_dim", "n_heads", "n_rounds", "use_edges", "activation")}

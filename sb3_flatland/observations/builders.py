@@ -12,6 +12,7 @@ from typing import Sequence
 import gymnasium as gym
 import numpy as np
 
+from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, ConflictGraph
 from sb3_flatland.observations.mads import MadsObservation
 from sb3_flatland.observations.mapf import MapfObservation
 from sb3_flatland.observations.monolithic import monolithic_space, monolithic_vectors
@@ -85,13 +86,9 @@ class TimestepObservation(ViewObservation):
     """The conflict graph of a timestep (:mod:`sb3_flatland.observations.conflict_graph`): one observation for all
     of the timestep's decisions, a dict of arrays with a leading batch axis of 1."""
 
-    def __init__(self, sim: Simulator, n_slots: int | None = None, k: int | None = None, horizon: int | None = None,
+    def __init__(self, sim: Simulator, n_slots: int = DEFAULT_SLOTS, k: int = DEFAULT_K, horizon: int = DEFAULT_HORIZON,
                  mapf_layout: str = "look_through") -> None:
-        from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, ConflictGraph
-
         super().__init__(sim)
-        n_slots, k = n_slots or DEFAULT_SLOTS, k or DEFAULT_K
-        horizon = horizon or DEFAULT_HORIZON
         self.builder = ConflictGraph(sim, n_slots=n_slots, k=k, horizon=horizon, mapf_layout=mapf_layout)
         self.space = self.builder.space
 
@@ -106,9 +103,11 @@ class TimestepObservation(ViewObservation):
         raise TypeError("the timestep view has one observation per timestep, not one per decision: use batch()")
 
 
-def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None, mapf_layout: str = "paper") -> ViewObservation:
-    """The builder of ``view`` (``dispatch``, ``routing`` or ``monolithic``); ``space`` fixes MADS slots and k,
-    ``mapf_layout`` the routing view's layout (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`)."""
+def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None, mapf_layout: str = "paper",
+                         horizon: int = DEFAULT_HORIZON) -> ViewObservation:
+    """The builder of ``view`` (``dispatch``, ``routing``, ``monolithic`` or ``timestep``); ``space`` fixes the MADS
+    and graph slots and k, ``mapf_layout`` the routing and timestep views' layout
+    (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`), ``horizon`` the timestep view's look-ahead in cells."""
     if view == "dispatch":
         if space is not None:
             n_slots, k, _ = space.spaces["conflicts"].shape
@@ -121,6 +120,6 @@ def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = No
     if view == "timestep":
         if space is not None:
             n_slots, k = space.spaces["nbr_index"].shape
-            return TimestepObservation(sim, n_slots=n_slots, k=k, mapf_layout=mapf_layout)
-        return TimestepObservation(sim, mapf_layout=mapf_layout)
+            return TimestepObservation(sim, n_slots=n_slots, k=k, horizon=horizon, mapf_layout=mapf_layout)
+        return TimestepObservation(sim, horizon=horizon, mapf_layout=mapf_layout)
     raise ValueError(f"unknown view {view!r}; known: dispatch, routing, monolithic, timestep")

@@ -69,6 +69,9 @@ from sb3_flatland.sim.decisions import Decision, DecisionKind
 
 #: Default look-ahead in cells (before the extension to the section's end).
 DEFAULT_HORIZON = 20
+#: Attribute of a timestep model (saved in its zip): the horizon of the graph it was trained on (absent: the default,
+#: which the recorded shards use). The slot and neighbour counts are in its observation space.
+GRAPH_HORIZON_ATTR = "sb3_flatland_graph_horizon"
 #: Default neighbours kept per node.
 DEFAULT_K = 8
 #: Default train slots (level 4 has 80 trains).

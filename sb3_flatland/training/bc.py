@@ -178,8 +178,8 @@ def behaviour_clone(model: Any, dataset: Dataset, config: BCConfig = BCConfig(),
 def _fit(policy, config: BCConfig, n_train: int, train_loss: Callable, validate: Callable[[], dict], has_val: bool,
          desc: str, progress: bool, result: BCResult) -> BCResult:
     """The epochs both clones share: shuffled minibatches of the ``n_train`` training rows (``train_loss(index)``),
-    Adam, ``validate()`` after each epoch, early stopping on the validation loss (the training loss without a
-    validation split) and the best epoch's weights kept."""
+    Adam, ``validate()`` after each epoch, early stopping on the validation loss, and the weights of the best epoch
+    kept (by validation loss; without a validation split, by training loss and with no early stop)."""
     import torch
 
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
@@ -239,6 +239,8 @@ def _clone_timesteps(model: Any, dataset: TimestepDataset, config: BCConfig, pro
     import torch
 
     policy = model.policy
+    if not hasattr(policy, "slot_logits"):
+        raise BCConfigError(f"the timestep view is learned by JointPolicy (sb3_flatland.nets.joint), not {type(policy).__name__}")
     n_slots = int(model.observation_space["nodes"].shape[0])
     if dataset.n_slots != n_slots:
         raise BCConfigError(f"the dataset has {dataset.n_slots} train slots, the model {n_slots}")

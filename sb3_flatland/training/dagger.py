@@ -136,6 +136,9 @@ class DaggerConfig:
             if self.only_arrived:
                 raise DaggerConfigError(f"[{name}]: only_arrived filters decisions, and the joint student learns whole "
                                         "timesteps: leave it false")
+            if self.searches_student:
+                raise DaggerConfigError(f"[{name}]: the joint student has no search expert over itself (got expert="
+                                        f"{self.expert!r}); label it with a planner expert")
             self._check_common(name)
             return
         bad = [x for x in self.learn if x not in LAYERS] + [x for x in {**self.drivers, **self.init} if x not in LAYERS]

@@ -240,8 +240,6 @@ def critic_warmup_callback(timesteps: int):
     return CriticWarmup()
 
 
-
-
 def tag_decision_set(model, decision_set: str) -> None:
     """Record in ``model`` (and so in every file it is saved to) the decision set it is trained under."""
     setattr(model, DECISION_SET_ATTR, decision_set)

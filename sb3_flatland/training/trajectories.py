@@ -135,7 +135,8 @@ class EpisodeTask:
     :param level: the level.
     :param seed: the level seed.
     :param expert: a name of :data:`EXPERTS` or an ``mcts(SIMS,DEPTH):SPEC``; it labels every recorded decision.
-    :param record: the layers whose decisions are recorded (``"dispatch"``, ``"routing"``).
+    :param record: the layers whose decisions are recorded (``"dispatch"``, ``"routing"``), or ``("timestep",)``
+        alone: one conflict-graph row per timestep, with one ``"timestep"`` driver for both layers and no guard.
     :param drivers: per layer, who carries out its decisions: :data:`EXPERT`, a partner name (``greedy``...) or
         a trained model path. At a recorded layer driven by a model (the student), the expert's action is taken
         with probability ``beta`` instead (DAgger's mixture).
@@ -178,12 +179,15 @@ def check_task(task: EpisodeTask, build: bool = True) -> None:
 
     if task.mapf_layout not in MAPF_LAYOUTS:
         raise UnknownNameError(f"unknown MAPF layout {task.mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
-    for layer in task.record:
+    for layer in (*task.record, *(lay for lay, _ in task.drivers)):
         if layer not in RECORDABLE:
             raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(RECORDABLE)}")
-    if TIMESTEP in task.record and (tuple(task.record) != (TIMESTEP,) or [lay for lay, _ in task.drivers] != [TIMESTEP]):
+    joint = TIMESTEP in task.record or any(lay == TIMESTEP for lay, _ in task.drivers)
+    if joint and (tuple(task.record) != (TIMESTEP,) or [lay for lay, _ in task.drivers] != [TIMESTEP]):
         raise ValueError(f"the {TIMESTEP} layer is recorded alone, with one driver for both layers "
                          f"(got record={task.record}, drivers={task.drivers})")
+    if joint and task.dispatch_guard:
+        raise ValueError(f"the {TIMESTEP} layer is recorded without the dispatch guard")
     if not 0.0 <= task.beta <= 1.0:
         raise ValueError(f"beta={task.beta} must lie in [0, 1]")
     if build:
@@ -251,7 +255,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     from sb3_flatland.controllers.policy import PolicyController
 
     check_task(task, build=False)  # the expert and the drivers are built below
-    if task.record == (TIMESTEP,):
+    if tuple(task.record) == (TIMESTEP,):
         return _collect_timestep_episode(task)
     rng = np.random.default_rng(task.rng_seed)
     start = time.perf_counter()
@@ -500,11 +504,6 @@ class TimestepDataset:
     def informative(self) -> np.ndarray:
         """bool ``[n, n_slots]``: pending decisions with more than one allowed action (the others teach nothing)."""
         return self.pending & (self.mask.sum(axis=2) > 1)
-
-    def subset(self, index: np.ndarray) -> "TimestepDataset":
-        cols = {k: getattr(self, k)[index] for k in ("mask", "pending", "kind", "expert_action", "action", "timestep",
-                                                       "level", "seed", "episode")}
-        return TimestepDataset(self.decision_set, {k: v[index] for k, v in self.obs.items()}, shards=list(self.shards), **cols)
 
 
 def _pad_slots(a: np.ndarray, n_slots: int, fill=0) -> np.ndarray:
