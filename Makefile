@@ -126,7 +126,8 @@ mcts: $(STAMP)
 PROBE := logs/probe/bc
 JOINT_PPO := logs/ppo_joint/maskable_ppo/timestep_1
 PROBE_ARMS := per_train_recovering per_train_full_replan joint_noedges_recovering joint_noedges_full_replan \
-  joint_edges_recovering joint_edges_full_replan per_train_recovering_x3 joint_edges_recovering_x3
+  joint_edges_recovering joint_edges_full_replan per_train_recovering_x3 joint_edges_recovering_x3 \
+  per_train_recovering_x9 joint_edges_recovering_x9
 joint_probe: $(STAMP)
 	for s in $(PROBE_ARMS); do \
 	  if [ -f $(PROBE)/$${s}_1/config.yml ]; then $(PY) scripts/train_bc.py --resume $(PROBE)/$${s}_1 --no-progress || exit 1; \
@@ -136,7 +137,13 @@ joint_probe: $(STAMP)
 	  --arm "(a) per-train, full replan=$(PROBE)/per_train_full_replan_1" --arm "(b) joint no edges, recovering=$(PROBE)/joint_noedges_recovering_1" \
 	  --arm "(b) joint no edges, full replan=$(PROBE)/joint_noedges_full_replan_1" --arm "(c) joint edges, recovering=$(PROBE)/joint_edges_recovering_1" \
 	  --arm "(c) joint edges, full replan=$(PROBE)/joint_edges_full_replan_1" --arm "(a) per-train, recovering, 3x data=$(PROBE)/per_train_recovering_x3_1" \
-	  --arm "(c) joint edges, recovering, 3x data=$(PROBE)/joint_edges_recovering_x3_1" --workers 2 --out results/joint_probe --no-progress
+	  --arm "(c) joint edges, recovering, 3x data=$(PROBE)/joint_edges_recovering_x3_1" \
+	  --arm "(a) per-train, recovering, 9x data, clone only=$(PROBE)/per_train_recovering_x9_1" \
+	  --arm "(c) joint edges, recovering, 9x data, clone only=$(PROBE)/joint_edges_recovering_x9_1" --workers 2 --out results/joint_probe --no-progress
+	# The joint dispatcher within the dispatch guard, against maze's (validation seeds 900-919 of levels 2-3).
+	$(PY) scripts/evaluate.py --controller "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+$(MAZE)/routing.zip" maze \
+	  "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+greedy" "guarded:$(MAZE)/dispatch.zip+greedy" --levels 2 3 \
+	  --seeds 20 --seed-start 900 --workers 2 --out results/joint_guarded_dispatch --no-progress
 	# RL after imitation: MaskablePPO from arm (c)'s clone (zoo_configs/maskable_ppo.yml, section timestep), the clone and
 	# greedy on the 50 test seeds of level 2; the run, its validation curve and both models in results/joint_ppo/.
 	test -f $(JOINT_PPO)/evaluation.md || $(PY) scripts/train_sb3.py --view timestep --level 2 \
