@@ -120,7 +120,7 @@ mcts: $(STAMP)
 	$(PY) scripts/train_bc.py --view maze_mcts --log-root logs/mcts --export results/maze_mcts --export-trained --no-progress
 	$(PY) scripts/train_bc.py --recipe paper --log-root logs/mcts --export results/paper_recipe --no-progress
 
-# The joint student's decision gate (results/joint_probe.md; zoo_configs/joint_probe.yml; about 1 hour on 2 cores):
+# The joint student's decision gate (results/joint_probe.md; zoo_configs/joint_probe.yml; 3-4 hours on 2 cores):
 # every arm's imitation run (logs/probe/bc/SECTION_1; an existing one is resumed, a finished one left as it is),
 # the probe over them, then MaskablePPO fine-tuning of the joint clone on level 2 (results/joint_ppo/).
 PROBE := logs/probe/bc
