@@ -97,19 +97,12 @@ class Reservations:
             path_i, h, t = path_i[keep], h[keep], t[keep]
         if h.size == 0:
             return empty, empty, empty, empty.astype(bool), empty.astype(bool)
-        # One stable sort groups the matches by train, each group in match order: its ends are the train's first
-        # and last match (two np.unique calls did this with three sorts; this runs per waiting train and timestep).
-        o = np.argsort(h, kind="stable")
-        hs = h[o]
-        starts = np.flatnonzero(np.concatenate(([True], hs[1:] != hs[:-1])))
-        ends = np.append(starts[1:], hs.size) - 1
-        first, last = o[starts], o[ends]
+        first, last, count = _runs(h)
         order = np.argsort(first)  # first matches are distinct: the order the path meets the trains
-        uniq, first, last, count = hs[starts][order], first[order], last[order], (ends - starts + 1)[order]
-        i0, i1, t0, t1 = path_i[first], path_i[last], t[first], t[last]
-        opposing = (count > 1) & (t1 < t0)
-        # Own occupation of the shared stretch [offset+i0, offset+i1]; the other's [min(t), max(t)].
-        overlap = (offset + i0 <= np.maximum(t0, t1) + margin) & (np.minimum(t0, t1) <= offset + i1 + margin)
+        first, last, count = first[order], last[order], count[order]
+        uniq = h[first]
+        i0 = path_i[first]
+        opposing, overlap = _meeting(i0, path_i[last], t[first], t[last], count, offset, margin)
         return uniq, i0, count, opposing, overlap
 
     def conflicts(self, path: Sequence[int], offset: int = 1, margin: int = 0, exclude: int = -1) -> list[PathConflict]:
@@ -143,17 +136,30 @@ class Reservations:
         # Every match in path order, then insertion order (as in conflict_arrays), grouped by (path, train).
         idx = np.arange(int(cnt.sum())) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
         m_pid, m_pos, h, t = np.repeat(pid, cnt), np.repeat(pos, cnt), handles[idx], times[idx]
-        key = m_pid * (int(handles.max()) + 1) + h
-        o = np.argsort(key, kind="stable")
-        ks = key[o]
-        starts = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
-        ends = np.append(starts[1:], ks.size) - 1
-        first, last = o[starts], o[ends]
-        i0, i1, t0, t1 = m_pos[first], m_pos[last], t[first], t[last]
-        opposing = (ends > starts) & (t1 < t0)
-        overlap = (offset + i0 <= np.maximum(t0, t1) + margin) & (np.minimum(t0, t1) <= offset + i1 + margin)
+        first, last, count = _runs(m_pid * (int(handles.max()) + 1) + h)
+        opposing, overlap = _meeting(m_pos[first], m_pos[last], t[first], t[last], count, offset, margin)
         out[m_pid[first][opposing & overlap]] = True
         return out
+
+
+def _runs(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """int64 ``[n_distinct]`` each: the index of every distinct value's first and last occurrence in ``key`` and its
+    count, by ascending value. One stable sort (two np.unique calls took three); the matches come in match order,
+    so first and last are a train's first and last meeting with a path."""
+    o = np.argsort(key, kind="stable")
+    ks = key[o]
+    starts = np.flatnonzero(np.concatenate(([True], ks[1:] != ks[:-1])))
+    ends = np.append(starts[1:], ks.size) - 1
+    return o[starts], o[ends], ends - starts + 1
+
+
+def _meeting(i0, i1, t0, t1, count, offset: int, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    """(opposing, time_overlap), bool arrays: a train's first and last shared cells at path indices ``i0``, ``i1``
+    and its own times ``t0``, ``t1`` there (``count`` shared cells)."""
+    opposing = (count > 1) & (t1 < t0)
+    # Own occupation of the shared stretch [offset+i0, offset+i1]; the other's [min(t), max(t)].
+    overlap = (offset + i0 <= np.maximum(t0, t1) + margin) & (np.minimum(t0, t1) <= offset + i1 + margin)
+    return opposing, overlap
 
 
 def candidate_paths(sim: Simulator, handle: int, k: int) -> list[list[int]]:
