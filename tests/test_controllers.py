@@ -132,9 +132,10 @@ def test_the_batched_conflict_aware_rule_answers_as_one_train_at_a_time():
             wanted = {h: int(rng.integers(0, 2)) for h in waiting}
             for rule in rules:
                 want = _gate_by_hand(rule, sim, wanted)
-                assert rule.gate(sim, wanted) == want
+                hits = rule.map_hits(sim, waiting)  # as the guard shares them between its mask and its gate
+                assert rule.gate(sim, wanted) == want == rule.gate(sim, wanted, hits)
                 alone = [_gate_by_hand(rule, sim, {h: int(DispatchAction.DISPATCH)})[h] for h in waiting]
-                assert rule.allowed(sim, waiting) == [a == int(DispatchAction.DISPATCH) for a in alone]
+                assert rule.allowed(sim, waiting) == [a == int(DispatchAction.DISPATCH) for a in alone] == rule.allowed(sim, waiting, hits)
                 held += sum(a != want[h] for h, a in wanted.items())
             checked += 1
         sim.step(driver.act(sim, sim.pending))

@@ -49,22 +49,34 @@ class ConflictAwareDispatcher(Controller):
         hit = reservations.head_on([p for ps in paths for p in ps], offset=1, margin=self.margin)
         return np.split(hit, np.cumsum(n_paths)[:-1]) if paths else []
 
+    def map_hits(self, sim: Simulator, handles: Sequence[int]) -> dict[int, tuple[list, np.ndarray]]:
+        """Per train of ``handles``: (its candidate paths, which of them meet a train on the map head-on), for
+        :meth:`allowed` and :meth:`gate` of the same timestep to share (the guard asks both)."""
+        handles = list(handles)
+        paths = [candidate_paths(sim, h, self.k) for h in handles]
+        return dict(zip(handles, zip(paths, self.path_hits(paths, Reservations(sim)))))
+
     def _held(self, hit: np.ndarray) -> bool:
         return bool(hit.all() if self.require_all else hit.any())
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         return self.gate(sim, {d.handle: int(DispatchAction.DISPATCH) for d in decisions})
 
-    def gate(self, sim: Simulator, wanted: dict[int, int]) -> dict[int, int]:
+    def gate(self, sim: Simulator, wanted: dict[int, int], hits: dict | None = None) -> dict[int, int]:
         """``wanted`` dispatch answers (handle order) with every Dispatch this rule holds back turned into Wait;
-        trains dispatched earlier in the same timestep count as active."""
+        trains dispatched earlier in the same timestep count as active.
+
+        :param hits: :meth:`map_hits` of this timestep covering the trains ``wanted`` dispatches (else computed).
+        """
         go = sorted(h for h in wanted if wanted[h] == int(DispatchAction.DISPATCH))
-        paths = [candidate_paths(sim, h, self.k) for h in go]
+        if hits is None or not set(go) <= set(hits):
+            hits = self.map_hits(sim, go)
         # A path meets the trains on the map or those dispatched so far this timestep head-on if it meets either
         # (the rule is over per-train conflicts, and the dispatched are not on the map yet).
         dispatched, n_dispatched = Reservations(sim, handles=[]), 0
         actions = {h: int(a) for h, a in wanted.items()}
-        for h, ps, hit in zip(go, paths, self.path_hits(paths, Reservations(sim))):
+        for h in go:
+            ps, hit = hits[h]
             if n_dispatched and not self._held(hit):
                 hit = hit | dispatched.head_on(ps, offset=1, margin=self.margin)
             if self._held(hit):
@@ -74,8 +86,12 @@ class ConflictAwareDispatcher(Controller):
                 n_dispatched += 1
         return {h: actions[h] for h in sorted(actions)}
 
-    def allowed(self, sim: Simulator, handles: Sequence[int]) -> list[bool]:
+    def allowed(self, sim: Simulator, handles: Sequence[int], hits: dict | None = None) -> list[bool]:
         """Per train, whether this rule lets it depart now given the trains already on the map (the dispatch
-        guard's mask; :meth:`gate` then also counts the trains dispatched earlier in the same timestep)."""
-        paths = [candidate_paths(sim, h, self.k) for h in handles]
-        return [not self._held(hit) for hit in self.path_hits(paths, Reservations(sim))]
+        guard's mask; :meth:`gate` then also counts the trains dispatched earlier in the same timestep).
+
+        :param hits: :meth:`map_hits` of this timestep covering ``handles`` (else computed).
+        """
+        if hits is None or not set(handles) <= set(hits):
+            hits = self.map_hits(sim, handles)
+        return [not self._held(hits[h][1]) for h in handles]

@@ -29,9 +29,11 @@ DISPATCH_GUARD_ATTR = "sb3_flatland_dispatch_guard"
 GUARD_PREFIX = "guarded:"
 
 
-def guard_decisions(sim: Simulator, decisions: Sequence[Decision], rule: ConflictAwareDispatcher) -> list[Decision]:
-    """``decisions`` with Dispatch masked out where ``rule`` holds the train back (Wait stays allowed)."""
-    ok = rule.allowed(sim, [d.handle for d in decisions])
+def guard_decisions(sim: Simulator, decisions: Sequence[Decision], rule: ConflictAwareDispatcher,
+                    hits: dict | None = None) -> list[Decision]:
+    """``decisions`` with Dispatch masked out where ``rule`` holds the train back (Wait stays allowed); ``hits``:
+    the rule's :meth:`~ConflictAwareDispatcher.map_hits` of this timestep, if already computed."""
+    ok = rule.allowed(sim, [d.handle for d in decisions], hits)
     out = []
     for d, allowed in zip(decisions, ok):
         if not allowed and d.mask[DispatchAction.DISPATCH]:
@@ -64,9 +66,10 @@ class GuardedDispatcher(Controller):
         self.inner.reset(sim)
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        guarded = guard_decisions(sim, decisions, self.rule)
+        hits = self.rule.map_hits(sim, [d.handle for d in decisions])  # the mask and the gate share them
+        guarded = guard_decisions(sim, decisions, self.rule, hits)
         wanted = self.inner.act(sim, guarded)
         for d in guarded:
             if not d.mask[wanted[d.handle]]:
                 wanted[d.handle] = int(np.flatnonzero(d.mask)[0])  # a dispatcher that ignores masks
-        return self.rule.gate(sim, wanted)
+        return self.rule.gate(sim, wanted, hits)
