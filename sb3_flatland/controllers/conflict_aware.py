@@ -42,19 +42,14 @@ class ConflictAwareDispatcher(Controller):
     def __repr__(self) -> str:
         return f"ConflictAwareDispatcher(k={self.k}, margin={self.margin}, require_all={self.require_all})"
 
-    def path_hits(self, paths: Sequence[Sequence[Sequence[int]]], reservations: Reservations) -> list[np.ndarray]:
-        """Per train, bool ``[n_paths]``: which of its candidate ``paths`` meet ``reservations`` head-on (every
-        train's paths checked in one pass)."""
-        n_paths = [len(ps) for ps in paths]
-        hit = reservations.head_on([p for ps in paths for p in ps], offset=1, margin=self.margin)
-        return np.split(hit, np.cumsum(n_paths)[:-1]) if paths else []
-
     def map_hits(self, sim: Simulator, handles: Sequence[int]) -> dict[int, tuple[list, np.ndarray]]:
-        """Per train of ``handles``: (its candidate paths, which of them meet a train on the map head-on), for
-        :meth:`allowed` and :meth:`gate` of the same timestep to share (the guard asks both)."""
+        """Per train of ``handles``: (its candidate paths, bool ``[n_paths]``: which of them meet a train on the map
+        head-on), every train's paths checked in one pass, for :meth:`allowed` and :meth:`gate` of the same timestep
+        to share (the guard asks both)."""
         handles = list(handles)
         paths = [candidate_paths(sim, h, self.k) for h in handles]
-        return dict(zip(handles, zip(paths, self.path_hits(paths, Reservations(sim)))))
+        hit = Reservations(sim).head_on([p for ps in paths for p in ps], offset=1, margin=self.margin)
+        return dict(zip(handles, zip(paths, np.split(hit, np.cumsum([len(ps) for ps in paths])[:-1]))))
 
     def _held(self, hit: np.ndarray) -> bool:
         return bool(hit.all() if self.require_all else hit.any())

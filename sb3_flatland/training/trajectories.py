@@ -281,14 +281,15 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
                 if not decisions:
                     continue
                 guarded = guard is not None and kind == DecisionKind.DISPATCH
-                if guarded:
-                    decisions = guard_decisions(sim, decisions, guard)
+                if guarded:  # the rule's checks of this timestep serve the mask and the gate
+                    hits = guard.map_hits(sim, [d.handle for d in decisions])
+                    decisions = guard_decisions(sim, decisions, guard, hits)
                 driver = drivers.get(kind)
                 rec = recorders.get(kind)
                 if rec is None:
                     chosen = (expert if driver is None else driver).act(sim, decisions)
                     if guarded:
-                        chosen = guard.gate(sim, {d.handle: _allowed(chosen[d.handle], d.mask) for d in decisions})
+                        chosen = guard.gate(sim, {d.handle: _allowed(chosen[d.handle], d.mask) for d in decisions}, hits)
                     answers.update(chosen)
                     continue
                 handles = np.array([d.handle for d in decisions], dtype=np.int64)
@@ -306,7 +307,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
                         student = np.array([chosen[h] for h in handles.tolist()], dtype=np.int64)
                     taken = np.where(rng.random(len(handles)) < task.beta, expert_a, student)
                 if guarded:  # trains dispatched earlier in this timestep count as active
-                    final = guard.gate(sim, dict(zip(handles.tolist(), taken.tolist())))
+                    final = guard.gate(sim, dict(zip(handles.tolist(), taken.tolist())), hits)
                     taken = np.array([final[h] for h in handles.tolist()], dtype=np.int64)
                 rec.add(obs, masks, expert_a, taken, handles, sim.elapsed_steps)
                 answers.update(zip(handles.tolist(), taken.tolist()))
