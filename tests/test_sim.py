@@ -674,6 +674,47 @@ def test_find_deadlocked_keeps_the_order_of_handles_and_ignores_others():
     assert find_deadlocked(occ, [], []) == []
 
 
+def test_find_deadlocked_with_known_deadlocked_trains():
+    # Trains 0<->1 are a known head-on pair; 2 queues behind 0 and 3 behind 2: both join them.
+    occ = _occ(10, {0: 1, 1: 2, 2: 0, 3: 9})
+    assert find_deadlocked(occ, [[1], [0]], [2, 3], known={0, 1}) == [2, 3]
+    # Without the pair among the examined or the known trains, nobody waits on a deadlocked set.
+    assert find_deadlocked(occ, [[1], [0]], [2, 3]) == []
+    # A cycle of three among the new trains still rotates, even beside a known pair.
+    occ = _occ(10, {0: 1, 1: 2, 5: 5, 6: 6, 7: 7})
+    assert find_deadlocked(occ, [[6], [7], [5]], [5, 6, 7], known={0, 1}) == []
+
+
+def _deadlocked_from_scratch(sim: Simulator) -> set[int]:
+    onmap = np.flatnonzero(sim.positions >= 0)
+    occ = np.full(sim.graph.height * sim.graph.width, -1, dtype=np.int64)
+    occ[sim.positions[onmap] // 4] = onmap
+    handles = onmap.tolist()
+    return set(find_deadlocked(occ, [sim._next_cells(int(sim.positions[h])) for h in handles], handles))
+
+
+@pytest.mark.parametrize("level, seed", [(2, 3), (LEVELS[1].with_speed_profile("fractional"), 4)])
+def test_incremental_deadlocks_and_cell_exits_match_the_full_checks_every_timestep(level, seed):
+    """The simulator examines only trains not yet deadlocked, and tests cell exits in integers; at every
+    timestep of a greedy episode (which deadlocks) both equal the from-scratch rule and Flatland's own test."""
+    from sb3_flatland.controllers import make_controller
+
+    sim = Simulator.from_level(level, seed, skip_steps=False)
+    controller = make_controller("greedy")
+    controller.reset(sim)
+    n_dead = n_slow = 0
+    while not sim.done:
+        sim.step(controller.act(sim, sim.pending))
+        assert set(np.flatnonzero(sim.deadlock_step >= 0).tolist()) == _deadlocked_from_scratch(sim)
+        for h, a in enumerate(sim.env.agents):
+            sc = a.speed_counter
+            assert bool(sim._cell_exit[h]) == bool(sc.is_cell_exit(sc.max_speed)), (sim.elapsed_steps, h)
+            n_slow += sc.max_speed < 1
+        n_dead = max(n_dead, int((sim.deadlock_step >= 0).sum()))
+    assert n_dead >= 2  # the episode exercised the incremental path
+    assert (n_slow > 0) == (not isinstance(level, int))
+
+
 # -------------------------------------------------------------------------------------- metrics
 def test_metrics_of_a_constructed_episode():
     env = build_env(rails.single_track(), [

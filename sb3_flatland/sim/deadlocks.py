@@ -18,16 +18,24 @@ is not reported, although it may never get in.
 
 from __future__ import annotations
 
+from typing import Collection
+
 import networkx as nx
 import numpy as np
 
 
-def find_deadlocked(occupant: np.ndarray, next_cells: list[list[int]], handles: list[int]) -> list[int]:
+def find_deadlocked(
+    occupant: np.ndarray, next_cells: list[list[int]], handles: list[int], known: Collection[int] = frozenset(),
+) -> list[int]:
     """Handles of the deadlocked trains among ``handles``.
 
     :param occupant: int array ``[n_cells]``, handle of the train in each flat cell or -1.
     :param next_cells: for each train in ``handles``, the flat cells it could enter next (any exit).
     :param handles: on-map trains to examine.
+    :param known: trains already found deadlocked (none of them in ``handles``). A deadlocked set stays
+        deadlocked (its members never move, so its cells stay held), so a train waiting only on members
+        of ``known`` and of the new set is deadlocked; passing them rather than re-examining them gives
+        the same answer at a fraction of the cost once many trains are stuck.
     :return: the deadlocked handles, in the order of ``handles``.
     """
     blocked = {}
@@ -39,13 +47,15 @@ def find_deadlocked(occupant: np.ndarray, next_cells: list[list[int]], handles: 
     while changed and blocked:
         changed = False
         for h in list(blocked):
-            if any(o not in blocked for o in blocked[h]):
+            if any(o not in blocked and o not in known for o in blocked[h]):
                 del blocked[h]
                 changed = True
     if blocked:
-        # Every member now only waits on members. Drop the members that can reach a cycle of >= 3 trains:
+        # Every member now only waits on members (or known deadlocked trains, which wait only on each other
+        # and so are on no cycle with a member). Drop the members that can reach a cycle of >= 3 trains:
         # that cycle can advance as a whole, after which the others may move too.
-        movable = _reaching(blocked, _on_long_cycles(blocked))
+        waits = {h: [o for o in holders if o in blocked] for h, holders in blocked.items()}
+        movable = _reaching(waits, _on_long_cycles(waits))
         for h in movable:
             del blocked[h]
     return [h for h in handles if h in blocked]

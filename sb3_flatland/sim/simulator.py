@@ -137,6 +137,8 @@ class Simulator:
         self._tstate = np.zeros(n, dtype=np.int64)  # TrainState value
         self._in_malf = np.zeros(n, dtype=bool)
         self._unit_speed = (self.steps_per_cell == 1).tolist()
+        #: (numerator, denominator) of each train's maximum speed, a Fraction in Flatland.
+        self._max_speed = [(a.speed_counter._max_speed.numerator, a.speed_counter._max_speed.denominator) for a in agents]
         self._cell_exit = self.steps_per_cell == 1  # constant True for speed-1 trains
         self._departure_step = np.full(n, -1, dtype=np.int64)
         self._deadlock_step = np.full(n, -1, dtype=np.int64)
@@ -336,7 +338,7 @@ class Simulator:
         g = self.graph
         width = g.width
         pos, tstate, in_malf, cell_exit = self._pos, self._tstate, self._in_malf, self._cell_exit
-        unit_speed = self._unit_speed
+        unit_speed, max_speed = self._unit_speed, self._max_speed
         for h, a in enumerate(self.env.agents):
             cfg = a.current_configuration
             st = int(a.state_machine._state)
@@ -348,9 +350,12 @@ class Simulator:
                 pos[h] = (r * width + c) * 4 + d
             mh = a.malfunction_handler
             in_malf[h] = mh._malfunction_down_counter > 0
-            if not unit_speed[h]:  # at speed 1 every step ends at a cell exit (and Fractions compare slowly)
-                sc = a.speed_counter
-                cell_exit[h] = sc.is_cell_exit(sc._max_speed)
+            if not unit_speed[h]:  # at speed 1 every step ends at a cell exit
+                # Flatland's SpeedCounter.is_cell_exit(max_speed), distance + max_speed >= 1, in integers:
+                # its cache hashes Fractions, which costs more than the comparison.
+                d = a.speed_counter._distance
+                p, q = max_speed[h]
+                cell_exit[h] = d.numerator * q + p * d.denominator >= d.denominator * q
         elapsed = self.elapsed_steps
         onmap = pos >= 0
         new = onmap & (self._departure_step < 0)
@@ -384,13 +389,20 @@ class Simulator:
         return cells
 
     def _update_deadlocks(self, onmap: np.ndarray, elapsed: int) -> None:
-        occupant = np.full(self._n_cells, -1, dtype=np.int64)
-        occupant[self._pos[onmap] // 4] = onmap
-        handles = onmap.tolist()
-        dead = find_deadlocked(occupant, [self._next_cells(int(self._pos[h])) for h in handles], handles)
-        for h in dead:
-            if self._deadlock_step[h] < 0:
-                self._deadlock_step[h] = elapsed
+        occupant = np.full(self._n_cells + 1, -1, dtype=np.int64)  # the last cell stands for "no exit"
+        pos = self._pos
+        occupant[pos[onmap] // 4] = onmap
+        # Deadlocked trains stay deadlocked: only the others are examined (same answer, see find_deadlocked),
+        # and of those only the ones with every next cell held (the others cannot be deadlocked).
+        known = self._deadlock_step[onmap] >= 0
+        succ = self.graph.successor[pos[onmap]]
+        held = occupant[np.where(succ >= 0, succ // 4, self._n_cells)]
+        candidate = ~known & ((held >= 0) | (succ < 0)).all(axis=1) & (succ >= 0).any(axis=1)
+        if not candidate.any():
+            return
+        handles = onmap[candidate].tolist()
+        dead = find_deadlocked(occupant, [self._next_cells(int(pos[h])) for h in handles], handles, set(onmap[known].tolist()))
+        self._deadlock_step[dead] = elapsed
 
     # ---------------------------------------------------------------- metrics
     def metrics(self) -> EpisodeMetrics:
