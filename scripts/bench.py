@@ -19,7 +19,8 @@ On one level-4 instance (80 trains):
    one torch thread (absolute, for orientation).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
    inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
-   the shipped priors). And one level-2
+   the shipped priors). The search replays timesteps it has already simulated (``MCTSConfig.reuse``); the same
+   search simulating every timestep is printed beside it. And one level-2
    episode of MCTS online (``mcts(4,10,0.9):maze``): decisions searched and skipped as confident, wall time.
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
@@ -283,17 +284,18 @@ def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, i
     return result.samples_per_s, result.n_train, 1
 
 
-def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, depth: int = 20) -> tuple[float, float, int]:
+def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, depth: int = 20,
+               reuse: bool = True) -> tuple[float, float, int]:
     """(simulations per second, seconds per simulated timestep, timesteps simulated) of MCTS searching the first
     routing decisions with a choice of a ``maze``-driven episode, the shipped policies as priors and roll-out policy
-    (their inference included)."""
+    (their inference included); ``reuse``: replay the timesteps a search has already simulated (the default)."""
     from sb3_flatland.sim.decisions import DecisionKind
     from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSPlanner
 
     base = make_controller("maze")
     sim = Simulator(make_env(level, seed), decision_set=decision_set)
     base.reset(sim)
-    planner = MCTSPlanner(base, MCTSConfig(n_simulations=simulations, depth=depth))
+    planner = MCTSPlanner(base, MCTSConfig(n_simulations=simulations, depth=depth, reuse=reuse))
     searched, total, steps = 0, 0.0, 0
     while not sim.done and searched < 3:
         pending = sim.pending
@@ -324,10 +326,13 @@ def print_mcts(seed: int, ds: str) -> None:
     """Item 8: MCTS simulations per second and the cost of a simulated timestep at level 2, and one episode of
     MCTS online."""
     sims_s, per_t, n_t = bench_mcts(2, seed, ds)
+    every_s, every_t, _ = bench_mcts(2, seed, ds, reuse=False)
     raw_2 = bench_step(2, seed, 1, ds)[1]
     print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
           f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
     print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 2.5)")
+    print(f"  without replaying repeated timesteps (reuse=False, the same search): {every_s:.1f} simulations/s, "
+          f"ratio {every_t / raw_2:.2f}")
     searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
     print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
           f"skipped as confident, {wall:.1f} s, success {success:.2f}")

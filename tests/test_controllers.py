@@ -205,3 +205,22 @@ def test_action_enums_are_the_documented_values():
     assert (DispatchAction.DISPATCH, DispatchAction.WAIT) == (0, 1)
     assert (RoutingAction.PLANNED, RoutingAction.DEVIATE, RoutingAction.STOP) == (0, 1, 2)
     assert np.array_equal(make_simulator(make_controller("greedy"), 0, 0).pending[0].mask, [True, True])
+
+
+def test_matches_of_several_paths_are_each_paths_conflicts_with_its_own_exclusion():
+    sim = Simulator(build_env(single_track(10), HEAD_ON, 40))
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        res, parts = Reservations(sim, handles=[]), []
+        for h in rng.choice(8, size=rng.integers(0, 6), replace=False):
+            states = rng.integers(0, 40, size=rng.integers(1, 9))
+            offset = int(rng.integers(0, 3))
+            res.add(int(h), states, offset)
+            parts.append((states, int(h), offset))
+        paths = [rng.integers(0, 40, size=rng.integers(0, 9)) for _ in range(int(rng.integers(1, 5)))]
+        excludes = rng.integers(-1, 8, size=len(paths)).tolist()
+        offset, margin = int(rng.integers(0, 3)), int(rng.integers(0, 2))
+        pid, *fields = res.matches(paths, offset, margin, excludes)
+        got = list(zip(pid.tolist(), *(a.tolist() for a in fields)))
+        want = [(p, *row) for p, path in enumerate(paths) for row in _conflicts_by_hand(parts, path, offset, margin, excludes[p])]
+        assert got == want

@@ -181,3 +181,45 @@ def test_a_prior_trained_under_another_decision_set_is_refused():
         MCTSController(policy).reset(sim)
     with pytest.raises(PartnerModelError, match="dispatch view"):
         make_controller("mcts:results/maze/dispatch.zip")  # a dispatch model is no monolithic controller
+
+
+def _searched_decisions(sim: Simulator, policy, n: int) -> list:
+    """(sim snapshot, decision) of the first ``n`` decisions with a choice of ``policy``'s own episode."""
+    out = []
+    while not sim.done and len(out) < n:
+        pending = sim.pending
+        out += [(sim.snapshot(), d) for d in pending if d.mask.sum() > 1 and sim.elapsed_steps > 5][: n - len(out)]
+        sim.step(policy.act(sim, pending))
+    return out
+
+
+@pytest.mark.parametrize("spec", ["maze", "conflict_aware"])
+def test_replaying_repeated_timesteps_gives_the_same_search(spec):
+    """Reuse (the default) against simulating every timestep, on level-2 decisions of both layers: the same actions,
+    visits, returns and timesteps, the simulator left as found; and a policy that is not stateless is never replayed."""
+    policy = make_controller(spec)
+    assert policy.stateless
+    sim = Simulator.from_level(2, 3)
+    policy.reset(sim)
+    reuse, every = MCTSPlanner(policy, MCTSConfig(12, 15)), MCTSPlanner(policy, MCTSConfig(12, 15, reuse=False))
+    kinds = set()
+    for snap, d in _searched_decisions(sim, policy, 6):
+        sim.restore(snap)
+        a, b = reuse.search(sim, d), every.search(sim, d)
+        assert (a.action, a.visits.tolist(), a.q.tolist(), a.timesteps) == (b.action, b.visits.tolist(), b.q.tolist(), b.timesteps)
+        assert pickle.dumps(sim.snapshot()) == pickle.dumps(snap)
+        kinds.add(d.kind)
+    assert kinds == {DecisionKind.DISPATCH, DecisionKind.ROUTING} or spec == "conflict_aware"
+
+
+def test_only_stateless_policies_are_replayed():
+    assert make_controller("greedy").stateless and make_controller("maze").stateless
+    assert not make_controller("random").stateless and not make_controller("pp_decisions").stateless
+    sampling = PolicyController(make_controller("maze").router.model, deterministic=False)
+    assert not sampling.stateless
+    assert not HierarchicalController(GreedyDispatcher(), sampling).stateless
+    sim = at_the_switches()
+    (decision,) = [d for d in sim.pending if d.handle == 0]
+    planner = MCTSPlanner(make_controller("random"), MCTSConfig(n_simulations=4, depth=10))
+    planner.search(sim, decision)
+    assert planner._reuse is False

@@ -29,6 +29,9 @@ class Controller(ABC):
     uses_decisions: bool = True
     kinds: frozenset = frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING})
     name: str = "controller"
+    #: True when :meth:`act`'s answers are a function of the simulator's state and the decisions alone (no memory
+    #: of earlier calls, no randomness): a tree search may then reuse an answer it got in the same state.
+    stateless: bool = False
 
     def reset(self, sim: Simulator) -> None:
         """Called once at the start of each episode, before the first decision."""
@@ -56,6 +59,10 @@ class HierarchicalController(Controller):
         self.dispatcher = dispatcher
         self.router = router
         self.name = name or f"{dispatcher.name}+{router.name}"
+
+    @property
+    def stateless(self) -> bool:
+        return self.dispatcher.stateless and self.router.stateless
 
     def reset(self, sim: Simulator) -> None:
         self.dispatcher.reset(sim)

@@ -29,6 +29,7 @@ class ConflictAwareDispatcher(Controller):
 
     kinds = frozenset({DecisionKind.DISPATCH})
     name = "conflict_aware_dispatch"
+    stateless = True
 
     def __init__(self, k: int = 2, margin: int = 0, require_all: bool = False) -> None:
         if k < 1:

@@ -14,6 +14,7 @@ class GreedyDispatcher(Controller):
 
     kinds = frozenset({DecisionKind.DISPATCH})
     name = "greedy_dispatch"
+    stateless = True
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         return {d.handle: int(DispatchAction.DISPATCH) for d in decisions}
@@ -24,6 +25,7 @@ class GreedyRouter(Controller):
 
     kinds = frozenset({DecisionKind.ROUTING})
     name = "greedy_route"
+    stateless = True
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         return {d.handle: int(RoutingAction.PLANNED) for d in decisions}

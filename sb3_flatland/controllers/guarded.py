@@ -62,6 +62,10 @@ class GuardedDispatcher(Controller):
     def __repr__(self) -> str:
         return f"GuardedDispatcher({self.inner!r})"
 
+    @property
+    def stateless(self) -> bool:
+        return self.inner.stateless
+
     def reset(self, sim: Simulator) -> None:
         self.inner.reset(sim)
 

@@ -143,6 +143,12 @@ class PolicyController(Controller):
         self._builder = observation_for_view(self.view, sim, self.model.observation_space, mapf_layout=self.mapf_layout,
                                              horizon=self.graph_horizon)
 
+    @property
+    def stateless(self) -> bool:
+        # The argmax of a fixed model over observations of the current state (its observation caches are keyed
+        # by that state); sampling is not.
+        return self.deterministic
+
     def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
         """bool ``[len(decisions), n_actions]``: the masks the view would give (timestep: ``[1, n_slots * 3]``)."""
         if self.view == "timestep":

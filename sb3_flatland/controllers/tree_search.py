@@ -14,6 +14,13 @@ so a simulation's value is the reward it accrued.
 
 The simulator is moved only through :meth:`Simulator.snapshot` / :meth:`Simulator.restore` (never a deep copy
 of the RailEnv) and is left exactly as it was found.
+
+Simulations repeat each other: with a deterministic policy, two simulations that give the searched train the same
+answers run through the same states until those answers differ (about four in five simulated timesteps at level 2
+with 16 simulations). The simulator is deterministic given its snapshot and the answers (malfunctions draw from
+the env's RNG, which snapshots hold), so a search keeps, per state reached, the policy's answers and the snapshot
+after each set of answers, and replays them: a repeated timestep costs a restore, not a policy call and a step.
+The answers, visits and values are those of simulating every timestep (tested).
 """
 
 from __future__ import annotations
@@ -42,11 +49,15 @@ class MCTSConfig:
     :param n_simulations: simulations per searched decision (>= 1).
     :param depth: timesteps simulated below the root at most (>= 1).
     :param c_puct: exploration constant of PUCT (> 0).
+    :param reuse: replay timesteps already simulated in this search instead of simulating them again, where the
+        policy is :attr:`~sb3_flatland.controllers.base.Controller.stateless` (the same answers, faster: see
+        :class:`MCTSPlanner`); False simulates every timestep (to measure what reuse saves).
     """
 
     n_simulations: int = 32
     depth: int = 30
     c_puct: float = 1.5
+    reuse: bool = True
 
     def __post_init__(self) -> None:
         if int(self.n_simulations) < 1:
@@ -160,6 +171,11 @@ class MCTSPlanner:
             raise ValueError(f"train {decision.handle}'s {decision.kind.name.lower()} decision is not pending")
         root_snap = sim.snapshot()
         t0 = sim.elapsed_steps
+        # The states of this search (0: the root) as a tree over the answers given; see the module docstring.
+        self._reuse = self.config.reuse and bool(getattr(self.policy, "stateless", False))
+        self._after: dict[tuple[int, tuple], int] = {}  # (state, answers) -> state after the step
+        self._snapshots: list = [root_snap]
+        self._answers: dict[tuple[int, tuple], dict[int, int]] = {}  # (state, trains asked) -> policy's answers
         (decision,) = admissible(self.policy, sim, [decision])
         root = _Node(decision.mask, policy_priors(self.policy, sim, [decision])[0])
         self._bounds = [math.inf, -math.inf]
@@ -170,6 +186,7 @@ class MCTSPlanner:
                 steps += self._simulate(sim, root, decision.handle, t0, dict(fixed or {}))
         finally:
             sim.restore(root_snap)
+            self._after, self._snapshots, self._answers = {}, [], {}
         q = np.divide(root.value_sum, root.visits, out=np.zeros_like(root.value_sum), where=root.visits > 0)
         visits = root.visits.copy()
         # The most visited action; among equally visited ones the better mean return, then the higher prior.
@@ -185,6 +202,7 @@ class MCTSPlanner:
         value = 0.0
         path: list[tuple[_Node, int]] = []
         in_tree, expanded = True, False
+        state = 0  # the root (every simulation starts from its snapshot)
         while not sim.done and sim.elapsed_steps < horizon:
             pending = sim.pending
             own = next((d for d in pending if d.handle == handle), None)
@@ -207,9 +225,24 @@ class MCTSPlanner:
             if sim.elapsed_steps == t0:  # the root timestep: the choices already made for other trains
                 answers.update({d.handle: fixed[d.handle] for d in pending if d.handle in fixed and d.handle != handle})
             rest = [d for d in pending if d.handle not in answers]
-            if rest:
-                answers.update(self.policy.act(sim, rest))
-            sim.step(answers)
+            if not self._reuse:
+                if rest:
+                    answers.update(self.policy.act(sim, rest))
+                sim.step(answers)
+            else:
+                if rest:
+                    asked = (state, tuple(d.handle for d in rest))
+                    if asked not in self._answers:
+                        self._answers[asked] = self.policy.act(sim, rest)
+                    answers.update(self._answers[asked])
+                edge = (state, tuple(sorted(answers.items())))
+                state = self._after.get(edge, -1)
+                if state < 0:
+                    sim.step(answers)
+                    state = self._after[edge] = len(self._snapshots)
+                    self._snapshots.append(sim.snapshot())
+                else:
+                    sim.restore(self._snapshots[state])
             value += reward.collect()
         for node, a in path:
             node.visits[a] += 1

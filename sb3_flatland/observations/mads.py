@@ -83,42 +83,48 @@ class MadsObservation:
 
     def build(self, sim: Simulator, handle: int) -> dict[str, np.ndarray]:
         """Observation of the off-map train ``handle`` at the current timestep."""
-        n, t_max, now = sim.n_trains, sim.max_episode_steps, sim.elapsed_steps
-        pos = sim.positions
-        active = np.flatnonzero(pos >= 0)
-        glob = np.array(
-            [
-                n / 100.0,
-                active.size / n,
-                t_max / 200.0,
-                (t_max - now) / t_max,
-                (t_max - now - min(int(sim.min_travel_time[handle]), 10 * t_max)) / t_max,
-            ],
-            dtype=np.float32,
-        )
-        feats = np.zeros((active.size, self.k, N_CONFLICT), dtype=np.float32)
-        feats[:, :, 0] = 1.0
-        slot_of = np.full(n, -1, dtype=np.int64)
-        slot_of[active] = np.arange(active.size)
-        reservations = self._reservations_for(sim)
-        for j, path in enumerate(candidate_paths(sim, handle, self.k)):
-            length = max(len(path), 1)
-            other, dist, n_cells, opposing, overlap = reservations.conflict_arrays(path, offset=1, exclude=handle)
-            rows = slot_of[other]
-            feats[rows, j, 0] = dist / length
-            feats[rows, j, 1] = np.minimum(n_cells / length, 1.0)
-            feats[rows, j, 2] = opposing & overlap
-        if active.size > self.n_slots:
-            keep = np.sort(np.argsort(feats[:, :, 0].min(axis=1), kind="stable")[: self.n_slots])
-            feats = feats[keep]
-        conflicts = np.zeros((self.n_slots, self.k, N_CONFLICT), dtype=np.float32)
-        conflicts[:, :, 0] = 1.0
-        conflicts[: feats.shape[0]] = feats
-        mask = np.zeros(self.n_slots, dtype=np.float32)
-        mask[: feats.shape[0]] = 1.0
-        return {"global": glob, "conflicts": conflicts, "active_mask": mask}
+        return {key: value[0] for key, value in self.build_many(sim, [handle]).items()}
 
     def build_many(self, sim: Simulator, handles) -> dict[str, np.ndarray]:
-        """Stacked observations ``{key: [len(handles), ...]}`` of several waiting trains."""
-        obs = [self.build(sim, int(h)) for h in handles]
-        return {key: np.stack([o[key] for o in obs]) for key in ("global", "conflicts", "active_mask")}
+        """Stacked observations ``{key: [len(handles), ...]}`` of several waiting trains.
+
+        All candidate paths of all the trains are matched against the reservations in one pass.
+        """
+        handles = np.asarray(handles, dtype=np.int64).reshape(-1)
+        b, n, t_max, now = handles.size, sim.n_trains, sim.max_episode_steps, sim.elapsed_steps
+        active = np.flatnonzero(sim.positions >= 0)
+        glob = np.empty((b, N_GLOBAL), dtype=np.float32)
+        glob[:, 0] = n / 100.0
+        glob[:, 1] = active.size / n
+        glob[:, 2] = t_max / 200.0
+        glob[:, 3] = (t_max - now) / t_max
+        glob[:, 4] = (t_max - now - np.minimum(sim.min_travel_time[handles], 10 * t_max)) / t_max
+        feats = np.zeros((b, active.size, self.k, N_CONFLICT), dtype=np.float32)
+        feats[..., 0] = 1.0
+        slot_of = np.full(n, -1, dtype=np.int64)
+        slot_of[active] = np.arange(active.size)
+        paths, row, col = [], [], []
+        for i, h in enumerate(handles.tolist()):
+            for j, path in enumerate(candidate_paths(sim, h, self.k)):
+                paths.append(path)
+                row.append(i)
+                col.append(j)
+        if paths:
+            row, col = np.asarray(row), np.asarray(col)
+            length = np.maximum(np.fromiter((len(p) for p in paths), np.int64, len(paths)), 1)
+            pid, other, dist, n_cells, opposing, overlap = self._reservations_for(sim).matches(
+                paths, offset=1, exclude=handles[row])
+            r, c, slot, ln = row[pid], col[pid], slot_of[other], length[pid]
+            feats[r, slot, c, 0] = dist / ln
+            feats[r, slot, c, 1] = np.minimum(n_cells / ln, 1.0)
+            feats[r, slot, c, 2] = opposing & overlap
+        if active.size > self.n_slots:
+            keep = np.sort(np.argsort(feats[..., 0].min(axis=2), axis=1, kind="stable")[:, : self.n_slots], axis=1)
+            feats = np.take_along_axis(feats, keep[:, :, None, None], axis=1)
+        kept = feats.shape[1]
+        conflicts = np.zeros((b, self.n_slots, self.k, N_CONFLICT), dtype=np.float32)
+        conflicts[..., 0] = 1.0
+        conflicts[:, :kept] = feats
+        mask = np.zeros((b, self.n_slots), dtype=np.float32)
+        mask[:, :kept] = 1.0
+        return {"global": glob, "conflicts": conflicts, "active_mask": mask}

@@ -72,6 +72,43 @@ class Reservations:
             self._sorted = (cells[order], handles[order], times[order])
         return self._sorted
 
+    def matches(
+        self, paths: Sequence[Sequence[int]], offset: int = 1, margin: int = 0, exclude: Sequence[int] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every (candidate path, reserved train) pair that shares a cell, all paths matched in one pass.
+
+        :param paths: state-id paths; a train on path ``p`` stands on index ``i`` at ``offset + i``.
+        :param margin: timesteps by which two occupations may miss each other and still count as overlapping.
+        :param exclude: per path, a handle whose reservations it ignores (-1: none); default none.
+        :return: ``(path, other, dist_conflict, n_conflict_cells, opposing, time_overlap)``: int64 ``[m]`` x 4 and
+            bool ``[m]`` x 2, one entry per pair, by path, then in the order the path meets the trains.
+        """
+        cells, handles, times = self._index()
+        lens = np.fromiter((len(p) for p in paths), np.int64, len(paths))
+        empty = np.zeros(0, dtype=np.int64)
+        none = (empty,) * 4 + (empty.astype(bool),) * 2
+        if cells.size == 0 or lens.sum() == 0:
+            return none
+        pc = np.concatenate([np.asarray(p, dtype=np.int64) for p in paths]) // 4
+        pid = np.repeat(np.arange(len(paths)), lens)
+        pos = np.arange(pc.size) - np.repeat(np.cumsum(lens) - lens, lens)  # index within its path
+        lo = np.searchsorted(cells, pc, side="left")
+        cnt = np.searchsorted(cells, pc, side="right") - lo
+        # Every match in path order, then insertion order: its index in the sorted reservation arrays.
+        idx = np.arange(int(cnt.sum())) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        m_pid, m_pos, h, t = np.repeat(pid, cnt), np.repeat(pos, cnt), handles[idx], times[idx]
+        if exclude is not None:
+            keep = h != np.asarray(exclude, dtype=np.int64)[m_pid]
+            m_pid, m_pos, h, t = m_pid[keep], m_pos[keep], h[keep], t[keep]
+        if h.size == 0:
+            return none
+        first, last, count = _runs(m_pid * (int(handles.max()) + 1) + h)
+        order = np.argsort(first)  # first matches are distinct and in match order: by path, then meeting order
+        first, last, count = first[order], last[order], count[order]
+        i0 = m_pos[first]
+        opposing, overlap = _meeting(i0, m_pos[last], t[first], t[last], count, offset, margin)
+        return m_pid[first], h[first], i0, count, opposing, overlap
+
     def conflict_arrays(
         self, path: Sequence[int], offset: int = 1, margin: int = 0, exclude: int = -1
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -80,30 +117,7 @@ class Reservations:
         :return: ``(other, dist_conflict, n_conflict_cells, opposing, time_overlap)``: int64, int64, int64, bool,
             bool arrays ``[n_conflicts]``, in the order the path meets the trains.
         """
-        cells, handles, times = self._index()
-        pc = np.asarray(path, dtype=np.int64) // 4
-        empty = np.zeros(0, dtype=np.int64)
-        if cells.size == 0 or pc.size == 0:
-            return empty, empty, empty, empty.astype(bool), empty.astype(bool)
-        lo = np.searchsorted(cells, pc, side="left")
-        cnt = np.searchsorted(cells, pc, side="right") - lo
-        total = int(cnt.sum())
-        # Every match, ordered by path index, then by insertion: index of the match in the sorted arrays.
-        path_i = np.repeat(np.arange(pc.size), cnt)
-        idx = np.arange(total) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
-        h, t = handles[idx], times[idx]
-        if exclude >= 0:
-            keep = h != exclude
-            path_i, h, t = path_i[keep], h[keep], t[keep]
-        if h.size == 0:
-            return empty, empty, empty, empty.astype(bool), empty.astype(bool)
-        first, last, count = _runs(h)
-        order = np.argsort(first)  # first matches are distinct: the order the path meets the trains
-        first, last, count = first[order], last[order], count[order]
-        uniq = h[first]
-        i0 = path_i[first]
-        opposing, overlap = _meeting(i0, path_i[last], t[first], t[last], count, offset, margin)
-        return uniq, i0, count, opposing, overlap
+        return self.matches([path], offset, margin, [exclude])[1:]
 
     def conflicts(self, path: Sequence[int], offset: int = 1, margin: int = 0, exclude: int = -1) -> list[PathConflict]:
         """Conflicts of a candidate ``path`` (standing on index ``i`` at ``offset + i``) with the reservations.
@@ -115,30 +129,12 @@ class Reservations:
 
     def head_on(self, paths: Sequence[Sequence[int]], offset: int = 1, margin: int = 0) -> np.ndarray:
         """bool ``[len(paths)]``: per candidate path, whether it meets a reserved train head-on (an opposing
-        conflict of :meth:`conflict_arrays` at overlapping times) -- the conflict-aware rule, every path at once.
-
-        All paths are matched against the reservations in one pass and grouped by (path, train), as
-        :meth:`conflict_arrays` groups one path's matches by train: the guard asks this for every waiting train
-        at every timestep, MCTS's roll-outs at every simulated one.
+        conflict at overlapping times) -- the conflict-aware rule, every path at once: the guard asks this for
+        every waiting train at every timestep, MCTS's roll-outs at every simulated one.
         """
         out = np.zeros(len(paths), dtype=bool)
-        cells, handles, times = self._index()
-        lens = np.fromiter((len(p) for p in paths), np.int64, len(paths))
-        if cells.size == 0 or lens.sum() == 0:
-            return out
-        pc = np.concatenate([np.asarray(p, dtype=np.int64) for p in paths]) // 4
-        pid = np.repeat(np.arange(len(paths)), lens)
-        pos = np.arange(pc.size) - np.repeat(np.cumsum(lens) - lens, lens)  # index within its path
-        lo = np.searchsorted(cells, pc, side="left")
-        cnt = np.searchsorted(cells, pc, side="right") - lo
-        if not cnt.any():
-            return out
-        # Every match in path order, then insertion order (as in conflict_arrays), grouped by (path, train).
-        idx = np.arange(int(cnt.sum())) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
-        m_pid, m_pos, h, t = np.repeat(pid, cnt), np.repeat(pos, cnt), handles[idx], times[idx]
-        first, last, count = _runs(m_pid * (int(handles.max()) + 1) + h)
-        opposing, overlap = _meeting(m_pos[first], m_pos[last], t[first], t[last], count, offset, margin)
-        out[m_pid[first][opposing & overlap]] = True
+        pid, _, _, _, opposing, overlap = self.matches(paths, offset, margin)
+        out[pid[opposing & overlap]] = True
         return out
 
 

@@ -13,9 +13,10 @@ from __future__ import annotations
 from collections import deque
 from typing import Iterable, Sequence
 
-import networkx as nx
 import numpy as np
 from flatland.envs.rail_env_action import RailEnvActions
+
+from sb3_flatland.sim.simple_paths import SimplePaths
 
 #: Row/column offset of the neighbour in each direction (N, E, S, W).
 DIRECTION_OFFSETS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
@@ -110,7 +111,7 @@ class RailGraph:
         self._exit_order = np.stack([(heading + k) % 4 for k in (0, 3, 1, 2)], axis=1)
         self._preds: list[list[int]] | None = None
         self._tables: dict[tuple[int, ...], DistanceTable] = {}
-        self._nx: nx.DiGraph | None = None
+        self._yen: SimplePaths | None = None
         self._kpaths: dict[tuple[int, tuple[int, ...], int], list[list[int]]] = {}
         self._paths: dict[tuple[int, tuple[int, ...]], list[int]] = {}
         self._next_lists: dict[tuple[int, ...], list[int]] = {}
@@ -218,26 +219,15 @@ class RailGraph:
         if paths is None:
             paths = []
             if self.table(key).dist[start] < UNREACHABLE:
-                g = self._digraph()
-                sink = ("sink", key)
-                g.add_edges_from((t, sink) for t in key)
-                try:
-                    for p in nx.shortest_simple_paths(g, int(start), sink):
-                        paths.append([int(s) for s in p[:-1]])
-                        if len(paths) >= k:
-                            break
-                finally:
-                    g.remove_node(sink)
+                paths = self._simple_paths().shortest_simple_paths(int(start), key, k)
             self._kpaths[cache_key] = paths
         return paths
 
-    def _digraph(self) -> nx.DiGraph:
-        if self._nx is None:
-            g = nx.DiGraph()
-            src, _ = np.nonzero(self.successor >= 0)
-            g.add_edges_from(zip(src.tolist(), self.successor[self.successor >= 0].tolist()))
-            self._nx = g
-        return self._nx
+    def _simple_paths(self) -> SimplePaths:
+        if self._yen is None:
+            # Successors by exit, as networkx held them when built from this array's edges in row-major order.
+            self._yen = SimplePaths([row[row >= 0].tolist() for row in self.successor])
+        return self._yen
 
     def cells(self, path: Sequence[int]) -> np.ndarray:
         """Flat cell indices (int64) of a state path."""

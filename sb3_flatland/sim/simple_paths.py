@@ -1,0 +1,139 @@
+"""The k shortest loop-free paths of an unweighted directed graph, exactly as networkx finds them.
+
+``networkx.shortest_simple_paths`` (Yen's algorithm over a bidirectional breadth-first search) gives the MADS
+observation's candidate paths. On the rail's state graph its generic node and edge filters (nested generators
+per neighbour) cost most of a level-4 observation's time the first time a start is seen. This module runs the
+same algorithm step for step over plain adjacency lists: the same search order, fringe alternation and ties, so
+the same paths in the same order (tested against networkx on whole maps). Only the unweighted case is needed.
+"""
+
+from __future__ import annotations
+
+import heapq
+from itertools import count
+from typing import Optional, Sequence
+
+
+class SimplePaths:
+    """Loop-free shortest paths over a fixed directed graph with one virtual target per query.
+
+    :param successors: ``successors[v]``: the nodes ``v`` leads to, in the order networkx would hold the edges
+        (their insertion order); nodes are ``0 .. len(successors) - 1``.
+    """
+
+    #: The virtual target node joined from every target state of a query.
+    SINK = -2
+
+    def __init__(self, successors: Sequence[Sequence[int]]) -> None:
+        self._succ = [list(s) for s in successors]
+        self._pred: list[list[int]] = [[] for _ in self._succ]
+        for v, outs in enumerate(self._succ):  # edges inserted by source, so predecessors by ascending source
+            for w in outs:
+                self._pred[w].append(v)
+
+    def shortest_simple_paths(self, source: int, targets: Sequence[int], k: int) -> list[list[int]]:
+        """Up to ``k`` loop-free paths from ``source`` to any of ``targets``, shortest first, without the sink.
+
+        The same as ``list(islice(nx.shortest_simple_paths(G, source, sink), k))`` with ``G`` this graph plus
+        the edges ``(t, sink)`` for ``t`` in ``targets`` (in that order), each path's sink dropped.
+        """
+        sink = self.SINK
+        targets = list(dict.fromkeys(int(t) for t in targets))
+        extra = {t: self._succ[t] + [sink] for t in targets}
+
+        def succ(v: int) -> list[int]:
+            return extra.get(v) or self._succ[v]
+
+        def pred(v: int) -> list[int]:
+            return targets if v == sink else self._pred[v]
+
+        found: list[list[int]] = []
+        buffer: list[tuple[int, int, list[int]]] = []
+        in_buffer: set[tuple[int, ...]] = set()
+        counter = count()
+
+        def push(cost: int, path: list[int]) -> None:
+            key = tuple(path)
+            if key not in in_buffer:
+                heapq.heappush(buffer, (cost, next(counter), path))
+                in_buffer.add(key)
+
+        first = _bidirectional(succ, pred, int(source), sink, set(), set())
+        if first is None:
+            return []
+        push(len(first), first)
+        prev: Optional[list[int]] = None
+        while len(found) < k:
+            if prev is not None:
+                ignore_nodes: set[int] = set()
+                ignore_edges: set[tuple[int, int]] = set()
+                for i in range(1, len(prev)):
+                    root = prev[:i]
+                    for path in found:
+                        if path[:i] == root:
+                            ignore_edges.add((path[i - 1], path[i]))
+                    spur = _bidirectional(succ, pred, root[-1], sink, ignore_nodes, ignore_edges)
+                    if spur is not None:
+                        push(len(root) + len(spur), root[:-1] + spur)
+                    ignore_nodes.add(root[-1])
+            if not buffer:
+                break
+            _, _, path = heapq.heappop(buffer)
+            in_buffer.remove(tuple(path))
+            found.append(path)
+            prev = path
+        return [p[:-1] for p in found]
+
+
+def _bidirectional(succ, pred, source: int, target: int, ignore_nodes: set, ignore_edges: set) -> Optional[list[int]]:
+    """networkx's ``_bidirectional_shortest_path`` with its filters inlined; None where it raises NoPath."""
+    if ignore_nodes and (source in ignore_nodes or target in ignore_nodes):
+        return None
+    if target == source:
+        return [source]
+    preds = {source: None}
+    succs = {target: None}
+    forward, reverse = [source], [target]
+    meet = None
+    while forward and reverse and meet is None:
+        if len(forward) <= len(reverse):
+            level, forward = forward, []
+            for v in level:
+                for w in succ(v):
+                    if w in ignore_nodes or (v, w) in ignore_edges:
+                        continue
+                    if w not in preds:
+                        forward.append(w)
+                        preds[w] = v
+                    if w in succs:
+                        meet = w
+                        break
+                if meet is not None:
+                    break
+        else:
+            level, reverse = reverse, []
+            for v in level:
+                for w in pred(v):
+                    if w in ignore_nodes or (w, v) in ignore_edges:
+                        continue
+                    if w not in succs:
+                        succs[w] = v
+                        reverse.append(w)
+                    if w in preds:
+                        meet = w
+                        break
+                if meet is not None:
+                    break
+    if meet is None:
+        return None
+    path = []
+    w = meet
+    while w is not None:
+        path.append(w)
+        w = succs[w]
+    head = []
+    w = preds[path[0]]
+    while w is not None:
+        head.append(w)
+        w = preds[w]
+    return head[::-1] + path
