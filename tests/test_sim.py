@@ -690,7 +690,8 @@ def _deadlocked_from_scratch(sim: Simulator) -> set[int]:
     occ = np.full(sim.graph.height * sim.graph.width, -1, dtype=np.int64)
     occ[sim.positions[onmap] // 4] = onmap
     handles = onmap.tolist()
-    return set(find_deadlocked(occ, [sim._next_cells(int(sim.positions[h])) for h in handles], handles))
+    succ = sim.graph.successor
+    return set(find_deadlocked(occ, [(succ[s][succ[s] >= 0] // 4).tolist() for s in sim.positions[handles]], handles))
 
 
 @pytest.mark.parametrize("level, seed", [(2, 3), (LEVELS[1].with_speed_profile("fractional"), 4)])

@@ -24,28 +24,30 @@ def _networkx_paths(graph: RailGraph, start: int, key: tuple[int, ...], k: int) 
     return [p[:-1] for p in islice(nx.shortest_simple_paths(g, start, sink), k)]
 
 
-@pytest.mark.parametrize("level, seed", [(0, 0), (1, 3), (2, 7)])
-def test_same_paths_as_networkx_for_every_train_of_a_level(level, seed):
+@pytest.mark.parametrize("k", [2, 3])
+@pytest.mark.parametrize("level, seed", [(0, 0), (1, 3), (2, 7), (4, 1)])
+def test_same_paths_as_networkx_for_every_train_of_a_level(level, seed, k):
     env = make_env(level, seed)
     graph = RailGraph(env.rail)
     n_alternatives = 0
     for a in env.agents:
         start, key = graph.state_id(a.initial_configuration), graph.target_key(a.targets)
-        got = graph.k_shortest_paths(start, key, 3)
-        assert got == _networkx_paths(graph, start, key, 3)
+        got = graph.k_shortest_paths(start, key, k)
+        assert got == _networkx_paths(graph, start, key, k)
         n_alternatives += len(got) > 1
     assert n_alternatives > 0  # the maps do have next-shortest paths
 
 
+@pytest.mark.parametrize("k", [2, 4])
 @pytest.mark.parametrize("rail", list(RAILS))
-def test_same_paths_as_networkx_from_every_state_of_a_hand_made_rail(rail):
+def test_same_paths_as_networkx_from_every_state_of_a_hand_made_rail(rail, k):
     graph = RailGraph(_any_env(rail).rail)
     states = np.flatnonzero((graph.successor >= 0).any(axis=1)).tolist()
     for target in states[:: max(1, len(states) // 6)]:
         key = (target,)
         for start in states:
             if graph.table(key).dist[start] < np.iinfo(np.int32).max:
-                assert graph.k_shortest_paths(start, key, 4) == _networkx_paths(graph, start, key, 4), (start, target)
+                assert graph.k_shortest_paths(start, key, k) == _networkx_paths(graph, start, key, k), (start, target)
 
 
 def test_unreachable_and_one_path_cases():

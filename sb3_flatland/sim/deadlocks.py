@@ -38,27 +38,44 @@ def find_deadlocked(
         the same answer at a fraction of the cost once many trains are stuck.
     :return: the deadlocked handles, in the order of ``handles``.
     """
-    blocked = {}
+    waits = {}
     for h, cells in zip(handles, next_cells):
         holders = [int(occupant[c]) for c in cells]
         if cells and all(o >= 0 for o in holders):
-            blocked[h] = holders
-    changed = True
-    while changed and blocked:
-        changed = False
-        for h in list(blocked):
-            if any(o not in blocked and o not in known for o in blocked[h]):
-                del blocked[h]
-                changed = True
+            waits[h] = holders
+    dead = deadlocked_among(waits, known)
+    return [h for h in handles if h in dead]
+
+
+def deadlocked_among(waits: dict[int, list[int]], known: Collection[int] = frozenset()) -> set[int]:
+    """The deadlocked trains among those whose every next cell is held (:func:`find_deadlocked`'s core).
+
+    :param waits: for every train examined with all its next cells held, the trains holding them.
+    :param known: trains already found deadlocked (see :func:`find_deadlocked`).
+    """
+    blocked = dict(waits)
+    # Drop every train waiting on one that can move, and then those waiting on the dropped (a worklist over
+    # "waits on", linear in the waits: queues behind a moving train are long).
+    waited_on_by: dict[int, list[int]] = {}
+    drop = []
+    for h, holders in blocked.items():
+        for o in holders:
+            waited_on_by.setdefault(o, []).append(h)
+        if any(o not in blocked and o not in known for o in holders):
+            drop.append(h)
+    while drop:
+        h = drop.pop()
+        if h in blocked:
+            del blocked[h]
+            drop.extend(p for p in waited_on_by.get(h, ()) if p in blocked)
     if blocked:
         # Every member now only waits on members (or known deadlocked trains, which wait only on each other
         # and so are on no cycle with a member). Drop the members that can reach a cycle of >= 3 trains:
         # that cycle can advance as a whole, after which the others may move too.
-        waits = {h: [o for o in holders if o in blocked] for h, holders in blocked.items()}
-        movable = _reaching(waits, _on_long_cycles(waits))
-        for h in movable:
+        inner = {h: [o for o in holders if o in blocked] for h, holders in blocked.items()}
+        for h in _reaching(inner, _on_long_cycles(inner)):
             del blocked[h]
-    return [h for h in handles if h in blocked]
+    return set(blocked)
 
 
 def _on_long_cycles(waits: dict[int, list[int]]) -> set[int]:

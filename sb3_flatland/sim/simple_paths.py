@@ -63,8 +63,12 @@ class SimplePaths:
             return []
         push(len(first), first)
         prev: Optional[list[int]] = None
+        to_sink: Optional[dict[int, int]] = None
         while len(found) < k:
             if prev is not None:
+                last = len(found) == k - 1
+                if last and to_sink is None:
+                    to_sink = _distances_to(pred, sink)
                 ignore_nodes: set[int] = set()
                 ignore_edges: set[tuple[int, int]] = set()
                 for i in range(1, len(prev)):
@@ -72,6 +76,15 @@ class SimplePaths:
                     for path in found:
                         if path[:i] == root:
                             ignore_edges.add((path[i - 1], path[i]))
+                    if last and buffer:
+                        # The last path is the buffer's least (cost, push order); a spur that cannot cost less than
+                        # the best so far would lose to it, so its search is skipped: every spur runs from root[-1]
+                        # over an allowed successor w, and costs at least len(root) + 2 + (edges from w to the sink).
+                        v = root[-1]
+                        bound = min((to_sink.get(w, _FAR) for w in succ(v) if w not in ignore_nodes and (v, w) not in ignore_edges), default=_FAR)
+                        if i + 2 + bound >= buffer[0][0]:
+                            ignore_nodes.add(v)
+                            continue
                     spur = _bidirectional(succ, pred, root[-1], sink, ignore_nodes, ignore_edges)
                     if spur is not None:
                         push(len(root) + len(spur), root[:-1] + spur)
@@ -83,6 +96,26 @@ class SimplePaths:
             found.append(path)
             prev = path
         return [p[:-1] for p in found]
+
+
+_FAR = 1 << 60
+
+
+def _distances_to(pred, target: int) -> dict[int, int]:
+    """Edges from every node that reaches ``target`` to it (breadth-first over the predecessors)."""
+    dist = {target: 0}
+    fringe = [target]
+    d = 0
+    while fringe:
+        d += 1
+        nxt = []
+        for v in fringe:
+            for w in pred(v):
+                if w not in dist:
+                    dist[w] = d
+                    nxt.append(w)
+        fringe = nxt
+    return dist
 
 
 def _bidirectional(succ, pred, source: int, target: int, ignore_nodes: set, ignore_edges: set) -> Optional[list[int]]:

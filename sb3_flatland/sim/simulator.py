@@ -41,9 +41,9 @@ from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.levels import LevelLike, make_env
-from sb3_flatland.sim.deadlocks import find_deadlocked
+from sb3_flatland.sim.deadlocks import deadlocked_among
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, decision_states
-from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind, DispatchAction, RoutingAction
+from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.metrics import EpisodeMetrics, compute_metrics
 from sb3_flatland.sim.rail_graph import RailGraph
 
@@ -53,6 +53,10 @@ _FORWARD = RailEnvActions.MOVE_FORWARD.value
 _STOP = RailEnvActions.STOP_MOVING.value
 _DISPATCH_MASK = np.ones(len(DispatchAction), dtype=bool)
 _DISPATCH_MASK.flags.writeable = False
+#: Routing masks (Planned, Deviate, Stop) by whether the state has an alternative exit; shared, read-only.
+_ROUTING_MASKS = (np.array([True, False, True]), np.array([True, True, True]))
+for _m in _ROUTING_MASKS:
+    _m.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,11 @@ class Simulator:
         self.planned_next = np.stack([t.planned_next for t in tables])
         self.alt_next = np.stack([t.alt_next for t in tables])
         self.tables = [tables[i] for i in self.target_index]
+        # int8 [n_targets, n_states]: the Flatland action that follows the planned path (static per map).
+        states = np.arange(g.n_states)
+        self._auto_action = np.where(
+            self.planned_next >= 0, g.exit_action[states[None, :], np.maximum(self.planned_next, 0) % 4], _FORWARD
+        ).astype(np.int8)
         self.start_state = np.array([g.state_id(a.initial_configuration) for a in agents], dtype=np.int64)
         self.earliest_departure = np.array([a.earliest_departure for a in agents], dtype=np.int64)
         self.latest_arrival = np.array([a.latest_arrival for a in agents], dtype=np.int64)
@@ -129,7 +138,6 @@ class Simulator:
         self._reward_logs_matter = any(len(a.waypoints) > 2 for a in agents) or _reward_proxy(env.rewards) is None
         mf = find_effects_generator(env.effects_generator, MalfunctionEffectsGenerator)
         self._malfunction_gen = mf.malfunction_generator if mf is not None else None
-        self._next_cells_cache: dict[int, list[int]] = {}
         self._n_cells = g.height * g.width
 
         # Dynamic tracking (all of it is in snapshots).
@@ -146,6 +154,10 @@ class Simulator:
         self.n_decisions = 0
         self.n_timesteps_skipped = 0
         self._pending: list[Decision] = []
+        # Decisions are immutable and there are three per train (dispatch; routing with or without Deviate):
+        # built once, asked again and again.
+        self._dispatch_decisions = [Decision(h, DecisionKind.DISPATCH, _DISPATCH_MASK) for h in range(n)]
+        self._routing_decisions = tuple([Decision(h, DecisionKind.ROUTING, m) for h in range(n)] for m in _ROUTING_MASKS)
         self._done = False
         self._sync()
         if self.skip_steps:
@@ -269,10 +281,7 @@ class Simulator:
         onmap = np.flatnonzero(self._pos >= 0)
         if onmap.size == 0:
             return {}
-        s = self._pos[onmap]
-        nxt = self.planned_next[self.target_index[onmap], s]
-        acts = np.where(nxt >= 0, self.graph.exit_action[s, np.maximum(nxt, 0) % 4], _FORWARD)
-        return dict(zip(onmap.tolist(), acts.tolist()))
+        return dict(zip(onmap.tolist(), self._auto_action[self.target_index[onmap], self._pos[onmap]].tolist()))
 
     def _check_not_done(self) -> None:
         if self._done:
@@ -290,30 +299,34 @@ class Simulator:
                 f"missing {missing}, not pending {extra}"
             )
         flat = self.auto_actions()
+        dispatch = DecisionKind.DISPATCH
         for h, a in actions.items():
             d = pending[int(h)]
-            n_act = N_ACTIONS[d.kind]
-            try:
-                ai = int(a)
-            except (TypeError, ValueError):
-                raise InvalidActionError(f"train {h}: action {a!r} is not an integer") from None
+            mask = d.mask
+            n_act = len(mask)  # N_ACTIONS of its kind
+            if type(a) is int:
+                ai = a
+            else:
+                try:
+                    ai = int(a)
+                except (TypeError, ValueError):
+                    raise InvalidActionError(f"train {h}: action {a!r} is not an integer") from None
             if ai != a or not (0 <= ai < n_act):
                 raise InvalidActionError(f"train {h}: {d.kind.name.lower()} action {a!r} is outside 0..{n_act - 1}")
-            if not d.mask[ai]:
+            if not mask[ai]:
                 raise InvalidActionError(
-                    f"train {h}: {d.kind.name.lower()} action {ai} is masked; mask={d.mask.astype(int).tolist()}"
+                    f"train {h}: {d.kind.name.lower()} action {ai} is masked; mask={mask.astype(int).tolist()}"
                 )
-            if d.kind == DecisionKind.DISPATCH:
+            if d.kind is dispatch:
                 if ai == DispatchAction.DISPATCH:
                     flat[d.handle] = _FORWARD
-            else:
+            elif ai == RoutingAction.STOP:
+                flat[d.handle] = _STOP
+            elif ai == RoutingAction.DEVIATE:
                 s = int(self._pos[d.handle])
-                if ai == RoutingAction.STOP:
-                    flat[d.handle] = _STOP
-                elif ai == RoutingAction.DEVIATE:
-                    nxt = int(self.alt_next[self.target_index[d.handle], s])
-                    flat[d.handle] = int(self.graph.exit_action[s, nxt % 4])
-                # PLANNED: the automatic action already follows the plan
+                nxt = int(self.alt_next[self.target_index[d.handle], s])
+                flat[d.handle] = int(self.graph.exit_action[s, nxt % 4])
+            # PLANNED: the automatic action already follows the plan
         self.n_decisions += len(actions)
         return flat
 
@@ -335,27 +348,31 @@ class Simulator:
     # ------------------------------------------------------------------- sync
     def _sync(self) -> None:
         """Read the trains' state after a timestep; update departures, deadlocks and pending decisions."""
-        g = self.graph
-        width = g.width
-        pos, tstate, in_malf, cell_exit = self._pos, self._tstate, self._in_malf, self._cell_exit
+        width = self.graph.width
         unit_speed, max_speed = self._unit_speed, self._max_speed
+        # One pass over Flatland's agents into Python lists, then whole-array updates: item assignment into numpy
+        # arrays costs more than reading the agents.
+        pos, tstate, malf = [], [], []
+        cell_exit = self._cell_exit
         for h, a in enumerate(self.env.agents):
             cfg = a.current_configuration
-            st = int(a.state_machine._state)
-            tstate[h] = st
+            tstate.append(a.state_machine._state)
             if cfg is None:
-                pos[h] = -1
+                pos.append(-1)
             else:
                 (r, c), d = cfg
-                pos[h] = (r * width + c) * 4 + d
-            mh = a.malfunction_handler
-            in_malf[h] = mh._malfunction_down_counter > 0
+                pos.append((r * width + c) * 4 + d)
+            malf.append(a.malfunction_handler._malfunction_down_counter)
             if not unit_speed[h]:  # at speed 1 every step ends at a cell exit
                 # Flatland's SpeedCounter.is_cell_exit(max_speed), distance + max_speed >= 1, in integers:
                 # its cache hashes Fractions, which costs more than the comparison.
                 d = a.speed_counter._distance
                 p, q = max_speed[h]
                 cell_exit[h] = d.numerator * q + p * d.denominator >= d.denominator * q
+        self._pos[:] = pos
+        self._tstate[:] = tstate
+        self._in_malf[:] = np.asarray(malf) > 0
+        pos, tstate, in_malf = self._pos, self._tstate, self._in_malf
         elapsed = self.elapsed_steps
         onmap = pos >= 0
         new = onmap & (self._departure_step < 0)
@@ -368,25 +385,16 @@ class Simulator:
             self._update_deadlocks(np.flatnonzero(onmap), elapsed)
 
         pending: list[Decision] = []
-        asked = self.is_decision_state
         if not self._done:
-            for h in range(self.n_trains):
-                st = tstate[h]
-                if st == _READY or (st == _MALF_OFF and not in_malf[h] and elapsed >= self.earliest_departure[h]):
-                    if elapsed + self.min_travel_time[h] <= self.max_episode_steps:
-                        pending.append(Decision(h, DecisionKind.DISPATCH, _DISPATCH_MASK))
-                elif pos[h] >= 0 and not in_malf[h] and cell_exit[h] and asked[pos[h]] and self._deadlock_step[h] < 0:
-                    alt_ok = self.alt_next[self.target_index[h], pos[h]] >= 0
-                    pending.append(Decision(h, DecisionKind.ROUTING, np.array([True, alt_ok, True])))
+            ready = (tstate == _READY) | ((tstate == _MALF_OFF) & ~in_malf & (elapsed >= self.earliest_departure))
+            dispatch = ready & (elapsed + self.min_travel_time <= self.max_episode_steps)
+            where = np.where(onmap, pos, 0)
+            routing = ~ready & onmap & ~in_malf & cell_exit & self.is_decision_state[where] & (self._deadlock_step < 0)
+            alt_ok = (self.alt_next[self.target_index, where] >= 0).tolist()
+            asked_dispatch, asked_routing = self._dispatch_decisions, self._routing_decisions
+            for h in np.flatnonzero(dispatch | routing).tolist():
+                pending.append(asked_dispatch[h] if dispatch[h] else asked_routing[alt_ok[h]][h])
         self._pending = pending
-
-    def _next_cells(self, sid: int) -> list[int]:
-        cells = self._next_cells_cache.get(sid)
-        if cells is None:
-            succ = self.graph.successor[sid]
-            cells = (succ[succ >= 0] // 4).tolist()
-            self._next_cells_cache[sid] = cells
-        return cells
 
     def _update_deadlocks(self, onmap: np.ndarray, elapsed: int) -> None:
         occupant = np.full(self._n_cells + 1, -1, dtype=np.int64)  # the last cell stands for "no exit"
@@ -396,13 +404,25 @@ class Simulator:
         # and of those only the ones with every next cell held (the others cannot be deadlocked).
         known = self._deadlock_step[onmap] >= 0
         succ = self.graph.successor[pos[onmap]]
-        held = occupant[np.where(succ >= 0, succ // 4, self._n_cells)]
-        candidate = ~known & ((held >= 0) | (succ < 0)).all(axis=1) & (succ >= 0).any(axis=1)
+        exits = succ >= 0
+        held = occupant[np.where(exits, succ // 4, self._n_cells)]
+        candidate = ~known & ((held >= 0) | ~exits).all(axis=1) & exits.any(axis=1)
         if not candidate.any():
             return
-        handles = onmap[candidate].tolist()
-        dead = find_deadlocked(occupant, [self._next_cells(int(pos[h])) for h in handles], handles, set(onmap[known].tolist()))
-        self._deadlock_step[dead] = elapsed
+        # A first pass of deadlocked_among's elimination on whole arrays: candidates waiting on a train that is
+        # neither a candidate nor deadlocked can move (usually most of them: trains queued behind a moving one).
+        member = np.zeros(self.n_trains + 1, dtype=bool)  # by holder; the last entry stands for "no train"
+        member[onmap[candidate | known]] = True
+        candidate &= (member[held] | ~exits).all(axis=1)
+        if not candidate.any():
+            return
+        waits = {
+            h: [o for o, e in zip(row, ex) if e]
+            for h, row, ex in zip(onmap[candidate].tolist(), held[candidate].tolist(), exits[candidate].tolist())
+        }
+        dead = deadlocked_among(waits, set(onmap[known].tolist()))
+        if dead:
+            self._deadlock_step[list(dead)] = elapsed
 
     # ---------------------------------------------------------------- metrics
     def metrics(self) -> EpisodeMetrics:
