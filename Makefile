@@ -34,6 +34,7 @@ baselines: $(STAMP)
 # in results/training_curves.{png,md}.
 LEARNED := results/routing_level1/best_model.zip
 REFINED := guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip
+REFINED_L13 := guarded:results/maze_mcts_l13/dispatch.zip+results/maze_mcts_l13/routing.zip
 RECIPE := results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip
 MCTS_ONLINE := "mcts(2,10,0.9):maze" "mcts(4,10,0.9):maze"
 DISPATCHER := results/hierarchical_level1/best_model.zip
@@ -75,14 +76,15 @@ tables: $(STAMP)
 	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MAZE)/routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
 	  --workers 2 --out results/mapf_layouts --no-progress
 	# The MCTS issue (make mcts): the refined agent and the paper's recipe on 5 levels x 50 seeds; MCTS online at two
-	# budgets, 50 seeds at levels 0-2 and, for its cost, 1 at levels 3-4.
-	$(PY) scripts/evaluate.py --controller $(REFINED) $(RECIPE) --levels 0-4 --seeds 50 --workers 2 --out results/mcts_agents --no-progress
+	# budgets on 5 levels x 50 seeds (levels 3-4 in a file of their own: 1-2 hours each on one core).
+	$(PY) scripts/evaluate.py --controller $(REFINED) $(RECIPE) $(REFINED_L13) --levels 0-4 --seeds 50 --workers 2 --out results/mcts_agents --no-progress
 	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 0-2 --seeds 50 --workers 2 --out results/mcts_online --no-progress
-	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 1 --workers 2 --out results/mcts_online_L34 --no-progress
+	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 50 --workers 2 --out results/mcts_online_L34 --no-progress
 	$(PY) scripts/compare.py --records results/maze_agent.csv results/pp_decisions.csv results/baselines.csv results/mcts_agents.csv \
-	  results/mcts_online.csv results/mcts_online_L34.csv --controllers pp_decisions conflict_aware maze $(REFINED) $(RECIPE) $(MCTS_ONLINE) \
+	  results/mcts_online.csv results/mcts_online_L34.csv --controllers pp_decisions conflict_aware maze $(REFINED) $(REFINED_L13) $(RECIPE) $(MCTS_ONLINE) \
 	  --label "pp_decisions=pp through decisions (the expert)" --label "conflict_aware=conflict-aware + greedy" \
 	  --label "maze=imitation only (maze)" --label "$(REFINED)=imitation + MCTS/BC refinement" \
+	  --label "$(REFINED_L13)=imitation + MCTS/BC refinement, levels 1-3, 4 iterations" \
 	  --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "mcts(2,10,0.9):maze=MCTS online, 2 simulations x depth 10" \
 	  --label "mcts(4,10,0.9):maze=MCTS online, 4 simulations x depth 10" --out results/mcts
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
@@ -118,6 +120,7 @@ maze: $(STAMP)
 # exported even where the shipped models validate better, to measure it), and the paper's recipe, stage by stage.
 mcts: $(STAMP)
 	$(PY) scripts/train_bc.py --view maze_mcts --log-root logs/mcts --export results/maze_mcts --export-trained --no-progress
+	$(PY) scripts/train_bc.py --view maze_mcts_l13 --log-root logs/mcts --export results/maze_mcts_l13 --export-trained --no-progress
 	$(PY) scripts/train_bc.py --recipe paper --log-root logs/mcts --export results/paper_recipe --no-progress
 
 # The joint student's decision gate (results/joint_probe.md; zoo_configs/joint_probe.yml; 3-4 hours on 2 cores):

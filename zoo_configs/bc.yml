@@ -114,10 +114,26 @@ routing_paper_layout:
 # where the student's top prior reaches it (budgets sized for a 2-core CPU machine).
 
 # Refinement of the shipped imitation agent: MCTS over the maze policies (within the dispatch guard) labels
-# both layers at levels 1-3, warm-started cloning; kept only if it beats the shipped models on the validation seeds.
-# Re-run when the search replayed its repeated timesteps (level-3 episodes of the search had not fit our 2-core
-# budget before: 2 iterations of 4 episodes at levels 1-2); now 4 iterations of 8 episodes per level.
+# both layers at levels 1-2 (level-3 episodes of the search did not fit our 2-core budget), warm-started cloning; kept only if
+# it beats the shipped models on the validation seeds.
 maze_mcts:
+  learn: [dispatch, routing]
+  init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
+  expert: mcts(4,10,0.9):student
+  decision_set: signals
+  mapf_layout: look_through
+  dispatch_guard: true
+  levels: [1, 2]
+  episodes_per_level: 4
+  iterations: 2
+  beta: [1.0]
+  only_arrived: false
+  bc: {epochs: 10, batch_size: 512, learning_rate: 2.0e-4, val_fraction: 0.1, patience: 3, class_weight: none}
+  validation: {levels: [1, 2, 3, 4], seeds: 8, dispatch_guard: true}
+
+# The same refinement once the search replays its repeated timesteps (the search-speed issue): levels 1-3, 4
+# iterations of 8 episodes per level (trained as section maze_mcts at c4119dd).
+maze_mcts_l13:
   learn: [dispatch, routing]
   init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
   expert: mcts(4,10,0.9):student

@@ -5,6 +5,8 @@ observation's candidate paths. On the rail's state graph its generic node and ed
 per neighbour) cost most of a level-4 observation's time the first time a start is seen. This module runs the
 same algorithm step for step over plain adjacency lists: the same search order, fringe alternation and ties, so
 the same paths in the same order (tested against networkx on whole maps). Only the unweighted case is needed.
+One shortcut, which keeps the answer: for the last path asked for, a spur search that cannot beat the best candidate
+found so far (by a lower bound from the distances to the target) is skipped; it could only have lost to it.
 """
 
 from __future__ import annotations
