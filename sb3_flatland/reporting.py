@@ -30,6 +30,8 @@ SUMMARY_METRICS = {
 EXTRA_METRICS = {
     "n_decisions": "decisions per episode",
     "n_arrived": "trains arrived",
+    # The machine's and its load's as much as the controller's: compare rows run side by side.
+    "wall_time_s": "wall time per episode [s]",
 }
 
 
@@ -39,7 +41,7 @@ def metric_label(metric: str) -> str:
 
 
 def _digits(metric: str) -> int:
-    return {"arrival_delay": 1, "n_decisions": 0, "n_arrived": 1}.get(metric, 2)
+    return {"arrival_delay": 1, "n_decisions": 0, "n_arrived": 1, "wall_time_s": 1}.get(metric, 2)
 
 
 def bootstrap_ci(values: Sequence[float], n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:

@@ -21,7 +21,8 @@ On one level-4 instance (80 trains):
    inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
    the shipped priors). The search replays timesteps it has already simulated (``MCTSConfig.reuse``); the same
    search simulating every timestep is printed beside it. And one level-2
-   episode of MCTS online (``mcts(4,10,0.9):maze``): decisions searched and skipped as confident, wall time.
+   episode of MCTS online (``mcts(4,10,0.9):maze``): decisions searched and skipped as confident, wall time, and its
+   wall time against ``maze`` alone on the same episode.
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -312,14 +313,15 @@ def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, 
 
 def bench_mcts_online(level: int, seed: int, decision_set: str, spec: str = "mcts(4,10,0.9):maze") -> tuple[int, int, float, float]:
     """(decisions searched, decisions with a choice skipped as confident, seconds, success rate) of one episode of
-    the MCTS controller ``spec`` (validation seed ``seed``)."""
+    the controller ``spec`` (validation seed ``seed``); a controller that does not search reports 0 and 0."""
     from sb3_flatland.evaluation import make_simulator, run_episode
 
     controller = make_controller(spec)
     sim = make_simulator(controller, level, seed, decision_set=decision_set)
     t0 = time.perf_counter()
     m = run_episode(controller, sim)
-    return controller.searches, controller.skipped, time.perf_counter() - t0, m.n_arrived / m.n_trains
+    wall = time.perf_counter() - t0
+    return getattr(controller, "searches", 0), getattr(controller, "skipped", 0), wall, m.n_arrived / m.n_trains
 
 
 def print_mcts(seed: int, ds: str) -> None:
@@ -334,8 +336,10 @@ def print_mcts(seed: int, ds: str) -> None:
     print(f"  without replaying repeated timesteps (reuse=False, the same search): {every_s:.1f} simulations/s, "
           f"ratio {every_t / raw_2:.2f}")
     searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
+    _, _, base_wall, base_success = bench_mcts_online(2, 900, ds, spec="maze")
     print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
           f"skipped as confident, {wall:.1f} s, success {success:.2f}")
+    print(f"  ratio to maze alone on the same episode = {wall / base_wall:.0f}  ({base_wall:.2f} s, success {base_success:.2f})")
 
 
 def _cpu_model() -> str:

@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", nargs="+", help="controller specs to show, in this order (default: all)")
     parser.add_argument("--label", action="append", default=[], metavar="SPEC=NAME", help="display name of a controller (repeatable)")
     parser.add_argument("--metrics", nargs="+", metavar="NAME",
-                        help="metrics to tabulate, in this order (default: the summary metrics; more: n_decisions, n_arrived)")
+                        help="metrics to tabulate, in this order (default: the summary metrics; more: n_decisions, n_arrived, wall_time_s)")
     parser.add_argument("--family", action="append", default=[], metavar="SPEC=FAMILY",
                         help="family of a controller in the headline figure: heuristic, planner, imitation or RL "
                         "(repeatable; default: read from the spec)")

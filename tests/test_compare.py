@@ -59,6 +59,16 @@ def test_compare_merges_files_orders_and_labels(records, tmp_path):
     assert out.with_name("cmp_metrics.png").stat().st_size > 10_000  # the per-metric bars beside the headline
 
 
+def test_wall_time_is_a_metric_on_request(records, tmp_path):
+    a, _ = records
+    out = tmp_path / "cost"
+    res = run("--records", str(a), "--metrics", "success_rate", "wall_time_s", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    section = out.with_suffix(".md").read_text().split("## wall time per episode [s]")[1]
+    mean = sum(float(r["wall_time_s"]) for r in read_records(a)) / 2
+    assert f"| greedy | {mean:.1f} [" in section
+
+
 @pytest.mark.parametrize("spec, family", [
     ("greedy", "heuristic"), ("conflict_aware", "heuristic"), ("dla", "heuristic"), ("conflict_aware+greedy", "heuristic"),
     ("pp", "planner"), ("pp_decisions", "planner"), ("guarded:pp_decisions+greedy", "planner"),

@@ -102,11 +102,15 @@ def test_maze_rows_reproduce_from_the_committed_checkpoints(level, seed):
 
 
 REFINED = "guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip"
+REFINED_L13 = "guarded:results/maze_mcts_l13/dispatch.zip+results/maze_mcts_l13/routing.zip"
 RECIPE = "results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip"
 
 
 @pytest.mark.parametrize("file, controller, level, seed", [
     ("mcts_agents.csv", REFINED, 1, 4), ("mcts_agents.csv", RECIPE, 2, 9), ("mcts_online.csv", "mcts(2,10,0.9):maze", 0, 3),
+    ("mcts_agents.csv", REFINED_L13, 2, 5),
+    # Recorded at a491597, before the search replayed repeated timesteps: replaying gives the same episode.
+    ("mcts_online_L34.csv", "mcts(2,10,0.9):maze", 3, 2),
 ])
 def test_mcts_issue_rows_reproduce_from_the_committed_checkpoints(file, controller, level, seed, monkeypatch):
     monkeypatch.chdir(RESULTS.parent)  # the specs name the checkpoints relative to the repository
