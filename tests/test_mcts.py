@@ -155,9 +155,9 @@ def test_a_search_over_a_guarded_dispatcher_never_dispatches_a_train_the_guard_h
     controller = MCTSController(make_controller("guarded:greedy+greedy"), n_simulations=4, depth=10)
     searched, search = [], controller.planner.search
 
-    def recording_search(sim, decision, fixed=None):
+    def recording_search(sim, decision, fixed=None, **kwargs):
         searched.append((sim.elapsed_steps, decision.handle, decision.mask.tolist()))
-        return search(sim, decision, fixed)
+        return search(sim, decision, fixed, **kwargs)
 
     controller.planner.search = recording_search
     m = run_episode(controller, sim)
@@ -223,3 +223,27 @@ def test_only_stateless_policies_are_replayed():
     planner = MCTSPlanner(make_controller("random"), MCTSConfig(n_simulations=4, depth=10))
     planner.search(sim, decision)
     assert planner._reuse is False
+
+
+def test_mcts_online_shares_the_searches_of_one_timestep_and_plays_the_same_episode():
+    """MCTS online replays within and across the searches of a timestep; simulating every timestep instead plays the
+    same episode (level 2 has timesteps with several trains searched)."""
+    from sb3_flatland.controllers.search import MCTSController
+
+    def play(reuse: bool):
+        controller = MCTSController(make_controller("maze"), n_simulations=2, depth=5, confident=0.9)
+        controller.planner = MCTSPlanner(controller.base, MCTSConfig(2, 5, reuse=reuse))
+        sim = Simulator.from_level(2, 4)
+        controller.reset(sim)
+        answers, several = [], 0
+        while not sim.done and sim.elapsed_steps < 40:
+            before = controller.searches
+            a = controller.act(sim, sim.pending)
+            several += controller.searches - before > 1
+            answers.append(sorted(a.items()))
+            sim.step(a)
+        return answers, several, controller.searches
+
+    shared, several, n = play(True)
+    assert several > 0 and n > 5
+    assert play(False) == (shared, several, n)

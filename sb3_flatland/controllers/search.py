@@ -74,15 +74,17 @@ class MCTSController(Controller):
             if choice and self.confident < 1.0:
                 p = policy_priors(self.base, sim, choice)
                 confident.update({d.handle: int(p[i].argmax()) for i, d in enumerate(choice) if p[i].max() >= self.confident})
+        searched_here = False
         for d in narrowed:  # one after the other, each search seeing the choices made before it
             if d.mask.sum() == 1:
                 out[d.handle] = int(np.flatnonzero(d.mask)[0])
             elif d.handle in confident:
                 out[d.handle] = confident[d.handle]
                 self.skipped += 1
-            else:
-                out[d.handle] = self.planner.search(sim, d, out).action
+            else:  # the searches of one timestep start from the same state: later ones replay the earlier ones' steps
+                out[d.handle] = self.planner.search(sim, d, out, same_root=searched_here).action
                 self.searches += 1
+                searched_here = True
         dispatcher = part_for(self.base, DecisionKind.DISPATCH)
         if isinstance(dispatcher, GuardedDispatcher):  # as the guard: trains dispatched just now count as active
             dispatches = {d.handle: out[d.handle] for d in narrowed if d.kind == DecisionKind.DISPATCH}

@@ -20,7 +20,8 @@ answers run through the same states until those answers differ (about four in fi
 with 16 simulations). The simulator is deterministic given its snapshot and the answers (malfunctions draw from
 the env's RNG, which snapshots hold), so a search keeps, per state reached, the policy's answers and the snapshot
 after each set of answers, and replays them: a repeated timestep costs a restore, not a policy call and a step.
-The answers, visits and values are those of simulating every timestep (tested).
+The searches of several trains of one timestep start from the same state and share what they simulated
+(``same_root``). The answers, visits and values are those of simulating every timestep (tested).
 """
 
 from __future__ import annotations
@@ -159,12 +160,15 @@ class MCTSPlanner:
         self.policy = policy
         self.config = config
         self.reward = RewardConfig.from_dict(reward)
+        self._reuse = False  # whether the last search replayed (its caches are then kept for a search from its root)
 
-    def search(self, sim: Simulator, decision: Decision, fixed: Optional[dict] = None) -> SearchResult:
+    def search(self, sim: Simulator, decision: Decision, fixed: Optional[dict] = None, same_root: bool = False) -> SearchResult:
         """Search ``decision`` (pending at ``sim``'s current timestep) and leave ``sim`` as it was.
 
         :param fixed: answers already chosen for other trains' decisions of this timestep (``{handle: action}``),
             carried out instead of the policy's: trains searched one after the other see each other's choices.
+        :param same_root: ``sim`` is in the very state the previous search started from (the caller's promise:
+            e.g. the next train of the same timestep), so its simulated timesteps may be replayed too.
         :raises ValueError: if ``decision`` is not pending in ``sim``.
         """
         if all(d.handle != decision.handle or d.kind != decision.kind for d in sim.pending):
@@ -172,10 +176,12 @@ class MCTSPlanner:
         root_snap = sim.snapshot()
         t0 = sim.elapsed_steps
         # The states of this search (0: the root) as a tree over the answers given; see the module docstring.
-        self._reuse = self.config.reuse and bool(getattr(self.policy, "stateless", False))
-        self._after: dict[tuple[int, tuple], int] = {}  # (state, answers) -> state after the step
-        self._snapshots: list = [root_snap]
-        self._answers: dict[tuple[int, tuple], dict[int, int]] = {}  # (state, trains asked) -> policy's answers
+        reuse = self.config.reuse and bool(getattr(self.policy, "stateless", False))
+        if not (same_root and reuse and self._reuse):
+            self._after: dict[tuple[int, tuple], int] = {}  # (state, answers) -> state after the step
+            self._snapshots: list = [root_snap]
+            self._answers: dict[tuple[int, tuple], dict[int, int]] = {}  # (state, trains asked) -> policy's answers
+        self._reuse = reuse
         (decision,) = admissible(self.policy, sim, [decision])
         root = _Node(decision.mask, policy_priors(self.policy, sim, [decision])[0])
         self._bounds = [math.inf, -math.inf]
@@ -186,7 +192,6 @@ class MCTSPlanner:
                 steps += self._simulate(sim, root, decision.handle, t0, dict(fixed or {}))
         finally:
             sim.restore(root_snap)
-            self._after, self._snapshots, self._answers = {}, [], {}
         q = np.divide(root.value_sum, root.visits, out=np.zeros_like(root.value_sum), where=root.visits > 0)
         visits = root.visits.copy()
         # The most visited action; among equally visited ones the better mean return, then the higher prior.
