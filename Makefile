@@ -76,7 +76,7 @@ tables: $(STAMP)
 	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MAZE)/routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
 	  --workers 2 --out results/mapf_layouts --no-progress
 	# The MCTS issue (make mcts): the refined agent and the paper's recipe on 5 levels x 50 seeds; MCTS online at two
-	# budgets on 5 levels x 50 seeds (levels 3-4 in a file of their own: 1-2 hours each on one core).
+	# budgets on 5 levels x 50 seeds (levels 3-4 in a file of their own: about 2 and 3 hours on one core).
 	$(PY) scripts/evaluate.py --controller $(REFINED) $(RECIPE) $(REFINED_L13) --levels 0-4 --seeds 50 --workers 2 --out results/mcts_agents --no-progress
 	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 0-2 --seeds 50 --workers 2 --out results/mcts_online --no-progress
 	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 50 --workers 2 --out results/mcts_online_L34 --no-progress
