@@ -102,6 +102,27 @@ def test_reservation_conflicts_match_a_loop_over_every_visit():
             paths, settings = [], []
 
 
+def test_reservations_of_the_on_map_trains_are_their_planned_paths():
+    """Reservations(sim) reads the simulator's cached planned cells: the same index as adding every on-map train's
+    planned path by hand, at every timestep of a level-2 episode."""
+    sim = make_simulator(make_controller("conflict_aware"), 2, 3)
+    controller = make_controller("conflict_aware")
+    controller.reset(sim)
+    n_checked = 0
+    while not sim.done:
+        onmap = np.flatnonzero(sim.positions >= 0).tolist()
+        by_hand = Reservations(sim, handles=[])
+        for h in onmap:
+            by_hand.add(h, sim.planned_path(h), 0)
+        for got, want in zip(Reservations(sim)._index(), by_hand._index()):
+            np.testing.assert_array_equal(got, want)
+        for h, cells in zip(onmap, sim.planned_cells(onmap)):
+            assert not cells.flags.writeable and cells.tolist() == [s // 4 for s in sim.planned_path(h)]
+        n_checked += len(onmap)
+        sim.step(controller.act(sim, sim.pending))
+    assert n_checked > 100
+
+
 def _gate_by_hand(rule, sim, wanted):
     """The conflict-aware rule one train and one path at a time, through :meth:`Reservations.conflicts`."""
     reservations, out = Reservations(sim), {}

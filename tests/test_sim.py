@@ -716,6 +716,58 @@ def test_incremental_deadlocks_and_cell_exits_match_the_full_checks_every_timest
     assert (n_slow > 0) == (not isinstance(level, int))
 
 
+def test_answers_in_any_order_and_of_any_integer_type_step_alike():
+    """Plain ints in any order take _translate's one-pass check, numpy and enum values the checked loop: the same
+    episode either way, with random valid answers of both layers."""
+    def play(style: str) -> list:
+        sim = Simulator.from_level(2, 3)
+        rng = np.random.default_rng(0)
+        trace = []
+        while not sim.done:
+            answers = [(d.handle, int(rng.choice(np.flatnonzero(d.mask)))) for d in sim.pending]
+            if style == "reversed":
+                answers = answers[::-1]
+            elif style == "numpy":
+                answers = [(np.int64(h), np.int64(a)) for h, a in answers]
+            elif style == "enum":
+                answers = [(h, (DispatchAction if d.kind == DecisionKind.DISPATCH else RoutingAction)(a))
+                           for (h, a), d in zip(answers, sim.pending)]
+            sim.step(dict(answers))
+            trace.append((sim.elapsed_steps, sim.positions.tolist(), sim.deadlock_step.tolist()))
+        return trace, sim.metrics().as_dict()
+
+    first, metrics = play("pending order")
+    assert len(first) > 20
+    for style in ("reversed", "numpy", "enum"):
+        trace, m = play(style)
+        assert trace == first and _same(m, metrics), style
+
+
+def test_deadlocks_found_after_a_restore_are_those_of_the_first_run():
+    """The deadlock check remembers its last answer; a restore to before a deadlock and a replay find it again, at
+    the same timestep, as does another branch."""
+    from sb3_flatland.controllers import make_controller
+
+    sim = Simulator.from_level(2, 3, skip_steps=False)
+    controller = make_controller("greedy")
+    controller.reset(sim)
+    snap = sim.snapshot()
+    actions, first = [], []
+    while not sim.done:
+        actions.append(controller.act(sim, sim.pending))
+        sim.step(actions[-1])
+        first.append(sim.deadlock_step.tolist())
+    assert max(first[-1]) > 0  # the greedy episode deadlocks
+    for _ in range(2):
+        sim.restore(snap)
+        replay = []
+        for a in actions:
+            sim.step(a)
+            replay.append(sim.deadlock_step.tolist())
+        assert replay == first
+        assert set(np.flatnonzero(sim.deadlock_step >= 0).tolist()) == _deadlocked_from_scratch(sim)
+
+
 # -------------------------------------------------------------------------------------- metrics
 def test_metrics_of_a_constructed_episode():
     env = build_env(rails.single_track(), [

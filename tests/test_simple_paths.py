@@ -56,3 +56,16 @@ def test_unreachable_and_one_path_cases():
     assert paths.shortest_simple_paths(0, [2], 3) == [[0, 1, 2]]
     assert paths.shortest_simple_paths(2, [0], 3) == []
     assert paths.shortest_simple_paths(1, [1], 2) == [[1]]
+
+
+@pytest.mark.parametrize("level, seed", [(2, 7), (4, 1)])
+def test_given_distances_change_nothing_but_the_cost(level, seed):
+    """The distance table's distances bound the skipped spur searches as the search's own would: same paths."""
+    env = make_env(level, seed)
+    graph = RailGraph(env.rail)
+    paths = SimplePaths([row[row >= 0].tolist() for row in graph.successor])
+    for a in env.agents:
+        start, key = graph.state_id(a.initial_configuration), graph.target_key(a.targets)
+        dist = graph.table(key).dist.tolist()
+        for k in (2, 3):
+            assert paths.shortest_simple_paths(start, key, k, dist) == paths.shortest_simple_paths(start, key, k)

@@ -8,6 +8,8 @@ from sb3_flatland.controllers.base import Controller
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
 
+_DISPATCH, _PLANNED = int(DispatchAction.DISPATCH), int(RoutingAction.PLANNED)
+
 
 class GreedyDispatcher(Controller):
     """Dispatch every train as soon as it is asked (it is asked only when it can still arrive in time)."""
@@ -17,7 +19,7 @@ class GreedyDispatcher(Controller):
     stateless = True
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        return {d.handle: int(DispatchAction.DISPATCH) for d in decisions}
+        return dict.fromkeys([d.handle for d in decisions], _DISPATCH)
 
 
 class GreedyRouter(Controller):
@@ -28,4 +30,4 @@ class GreedyRouter(Controller):
     stateless = True
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        return {d.handle: int(RoutingAction.PLANNED) for d in decisions}
+        return dict.fromkeys([d.handle for d in decisions], _PLANNED)

@@ -430,19 +430,18 @@ class MapfObservation:
         if m == 0:
             return out
         ctx = self._context()
-        vec, met = self._vectors(ctx, handles)
-        out[:, 0] = vec
         n = self.n_trains
+        # The trains met first on each branch are found before any vector is built, so that one _vectors pass
+        # (its cost is per call, not per train, at these sizes) covers the deciding trains and those they meet.
+        met = self._met(ctx, handles)
         lookup = np.full(n + 1, -1, dtype=np.int64)
         lookup[handles] = np.arange(m)
         need = np.unique(met[met < n])
         extra = need[lookup[need] < 0]
-        table = vec
-        if extra.size:
-            vec2, _ = self._vectors(ctx, extra)
-            lookup[extra] = m + np.arange(extra.size)
-            table = np.concatenate([vec, vec2], axis=0)
-        table = np.concatenate([table, np.zeros((1, N_FEATURES), dtype=np.float32)], axis=0)
+        lookup[extra] = m + np.arange(extra.size)
+        vec, _ = self._vectors(ctx, np.concatenate([handles, extra]) if extra.size else handles)
+        out[:, 0] = vec[:m]
+        table = np.concatenate([vec, np.zeros((1, N_FEATURES), dtype=np.float32)], axis=0)
         lookup[n] = table.shape[0] - 1  # no train met: zero row
         out[:, 1:] = table[lookup[met]]
         return out
@@ -529,6 +528,49 @@ class MapfObservation:
         return r
 
     # ------------------------------------------------------------- vectors
+    def _where(self, ctx: _Context, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(done, on map, state, target row), ``[m]`` each: a train's state is its position, off the map its start
+        state, once done the padding state."""
+        pos = ctx.pos[handles]
+        done = ctx.tstate[handles] == _DONE
+        onmap = pos >= 0
+        s = np.where(done, self.n_states, np.where(onmap, pos, self._start[handles]))
+        return done, onmap, s, self._t_idx[handles]
+
+    def _branches(self, ctx: _Context, handles: np.ndarray, s: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, Optional[np.ndarray], _Segments]:
+        """The depth-1 branches ``[planned x m, alternative x m]``: their first states, (look-through layout) which
+        alternatives are the planned track beyond the planned segment, and their segments."""
+        m = handles.size
+        ns = self.n_states
+        first = np.concatenate([self._branch_p[t, s], self._branch_a[t, s]])
+        through = None
+        if self._look_through:
+            # No alternative (a holding decision before a junction, mostly): the second half describes the
+            # planned track beyond the end of the planned segment instead, the section a held train protects.
+            bp = self._segments(ctx, first[:m], t, handles)
+            go_p = bp.exists & ~bp.has_target
+            beyond = self._branch_p[t, np.where(go_p, bp.end, ns)]
+            through = (first[m:] >= ns) & go_p & (beyond < ns)
+            first[m:] = np.where(through, beyond, first[m:])
+        b = self._segments(ctx, first, np.concatenate([t, t]), np.concatenate([handles, handles]))
+        return first, through, b
+
+    def _first_met(self, b: _Segments) -> np.ndarray:
+        """int64 ``[nb]``: the first train on each branch segment (``n_trains``: none, or no branch)."""
+        n = self.n_trains
+        present = b.occ < n
+        met = np.where(present.any(axis=1), b.occ[np.arange(present.shape[0]), np.argmax(present, axis=1)], n)
+        met[~b.exists] = n
+        return met
+
+    def _met(self, ctx: _Context, handles: np.ndarray) -> np.ndarray:
+        """int64 ``[m, 2]``: the first trains met on the planned and alternative branches (``n_trains`` = none),
+        as :meth:`_vectors` returns them, without building any vector."""
+        done, _, s, t = self._where(ctx, handles)
+        met = self._first_met(self._branches(ctx, handles, s, t)[2]).reshape(2, -1).T.copy()
+        met[done] = self.n_trains
+        return met
+
     def _vectors(self, ctx: _Context, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Own vectors ``[m, 53]`` and first trains met ``[m, 2]`` (``n_trains`` = none)."""
         m = handles.size
@@ -539,12 +581,7 @@ class MapfObservation:
         met = np.full((m, 2), n, dtype=np.int64)
         if m == 0:
             return out.astype(np.float32), met
-        pos = ctx.pos[handles]
-        done = ctx.tstate[handles] == _DONE
-        onmap = pos >= 0
-        s = np.where(onmap, pos, self._start[handles])
-        s = np.where(done, ns, s)
-        t = self._t_idx[handles]
+        done, onmap, s, t = self._where(ctx, handles)
 
         # ---- A: the train
         d_own = self._dist[t, s]
@@ -562,18 +599,9 @@ class MapfObservation:
         out[:, 8] = ctx.tstate[handles] == _STOPPED
 
         # ---- B: depth-1 branches, batched as [planned x m, alternative x m]
-        first = np.concatenate([self._branch_p[t, s], self._branch_a[t, s]])
-        if self._look_through:
-            # No alternative (a holding decision before a junction, mostly): the second half describes the
-            # planned track beyond the end of the planned segment instead, the section a held train protects.
-            bp = self._segments(ctx, first[:m], t, handles)
-            go_p = bp.exists & ~bp.has_target
-            beyond = self._branch_p[t, np.where(go_p, bp.end, ns)]
-            through = (first[m:] >= ns) & go_p & (beyond < ns)
-            first[m:] = np.where(through, beyond, first[m:])
+        first, through, b = self._branches(ctx, handles, s, t)
         t2 = np.concatenate([t, t])
         own2 = np.concatenate([handles, handles])
-        b = self._segments(ctx, first, t2, own2)
         nb = first.size
         rows = np.arange(nb)
         ex = b.exists
@@ -603,8 +631,7 @@ class MapfObservation:
         feats[:, 7] = np.minimum(opp.sum(axis=1) / COUNT_NORM, 1.0)
         feats[:, 8] = first_dist(opp)
         feats[:, 9] = first_dist(same)
-        any_met = present.any(axis=1)
-        met_b = np.where(any_met, occ[rows, np.argmax(present, axis=1)], n)
+        met_b = self._first_met(b)
         feats[:, 10] = ctx.in_malf[met_b]
         feats[:, 11] = ctx.deadlocked[occ].any(axis=1)
         feats[:, 12] = self._is_decision[b.end] & ~b.has_target
@@ -621,7 +648,6 @@ class MapfObservation:
             hits[rows, own2] = False
             feats[:, 13] = np.minimum(hits.sum(axis=1) / COUNT_NORM, 1.0)
         feats[~ex] = 0.0
-        met_b[~ex] = n
         out[:, 9:23] = feats[:m]
         out[:, 23:37] = feats[m:]
         met[:, 0] = met_b[:m]

@@ -47,12 +47,12 @@ class Reservations:
     """
 
     def __init__(self, sim: Simulator, handles: Sequence[int] | None = None) -> None:
-        self._parts: list[tuple[np.ndarray, int, int]] = []  # (cells, handle, offset) in insertion order
-        self._sorted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if handles is None:
             handles = np.flatnonzero(sim.positions >= 0).tolist()
-        for h in handles:
-            self.add(h, sim.planned_path(h), offset=0)
+        # (cells, handle, offset) in insertion order; cell arrays may be the simulator's read-only cached ones.
+        handles = [int(h) for h in handles]
+        self._parts: list[tuple[np.ndarray, int, int]] = list(zip(sim.planned_cells(handles), handles, [0] * len(handles)))
+        self._sorted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def add(self, handle: int, path: Sequence[int], offset: int) -> None:
         """Reserve ``path`` (state ids) for ``handle``, standing on index ``j`` at ``offset + j``."""
@@ -63,9 +63,13 @@ class Reservations:
         """int64 ``[m]`` cells (sorted), handles and times of every reserved visit; insertion order within a cell."""
         if self._sorted is None:
             if self._parts:
-                cells = np.concatenate([c for c, _, _ in self._parts])
-                handles = np.concatenate([np.full(c.size, h, dtype=np.int64) for c, h, _ in self._parts])
-                times = np.concatenate([np.arange(o, o + c.size, dtype=np.int64) for c, _, o in self._parts])
+                parts = self._parts
+                lens = np.fromiter((c.size for c, _, _ in parts), np.int64, len(parts))
+                cells = np.concatenate([c for c, _, _ in parts])
+                handles = np.repeat(np.fromiter((h for _, h, _ in parts), np.int64, len(parts)), lens)
+                # index within its part, plus the part's offset
+                start = np.cumsum(lens) - lens - np.fromiter((o for _, _, o in parts), np.int64, len(parts))
+                times = np.arange(cells.size, dtype=np.int64) - np.repeat(start, lens)
             else:
                 cells = handles = times = np.zeros(0, dtype=np.int64)
             order = np.argsort(cells, kind="stable")

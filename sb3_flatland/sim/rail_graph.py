@@ -10,7 +10,7 @@ Everything here depends only on the static rail, so one :class:`RailGraph` serve
 
 from __future__ import annotations
 
-from collections import deque
+from array import array
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -67,12 +67,13 @@ class RailGraph:
         self.height, self.width = int(rail.height), int(rail.width)
         n_states = self.height * self.width * 4
         self.n_states = n_states
-        exits = np.zeros((n_states, 4), dtype=bool)
-        grid = rail.grid
-        for r, c in zip(*np.nonzero(grid)):
-            base = (int(r) * self.width + int(c)) * 4
-            for d in range(4):
-                exits[base + d] = rail.get_transitions(((int(r), int(c)), d))
+        # Flatland's own decoding (rail.get_transitions is transitions.get_transitions of the cell's code), asked once
+        # per distinct cell code: a map has a few dozen of them among thousands of cells.
+        codes, cell_code = np.unique(np.asarray(rail.grid, dtype=np.int64).reshape(-1), return_inverse=True)
+        by_code = np.array(
+            [[rail.transitions.get_transitions(int(v), d) for d in range(4)] for v in codes.tolist()], dtype=bool
+        ).reshape(len(codes), 4, 4)
+        exits = by_code[cell_code.reshape(-1)].reshape(n_states, 4)
         self.exits = exits
         self.n_exits = exits.sum(axis=1).astype(np.int8)
         self.is_decision = self.n_exits > 1
@@ -115,6 +116,7 @@ class RailGraph:
         self._kpaths: dict[tuple[int, tuple[int, ...], int], list[list[int]]] = {}
         self._paths: dict[tuple[int, tuple[int, ...]], list[int]] = {}
         self._next_lists: dict[tuple[int, ...], list[int]] = {}
+        self._dist_lists: dict[tuple[int, ...], list[int]] = {}
 
     # ------------------------------------------------------------------ ids
     def state_id(self, state: State) -> int:
@@ -139,11 +141,15 @@ class RailGraph:
     def table(self, targets: Iterable[State] | tuple[int, ...]) -> DistanceTable:
         """Distance table to ``targets`` (state tuples or a key from :meth:`target_key`), cached."""
         key = targets if isinstance(targets, tuple) and all(isinstance(t, (int, np.integer)) for t in targets) else self.target_key(targets)
-        table = self._tables.get(key)
-        if table is None:
-            table = self._build_table(key)
-            self._tables[key] = table
-        return table
+        return self.tables([key])[0]
+
+    def tables(self, keys: Sequence[tuple[int, ...]]) -> list[DistanceTable]:
+        """Distance tables to several target keys (from :meth:`target_key`), cached; the missing ones built in one
+        batch (a simulator needs one per distinct target at construction)."""
+        missing = [k for k in dict.fromkeys(keys) if k not in self._tables]
+        if missing:
+            self._tables.update(zip(missing, self._build_tables(missing)))
+        return [self._tables[k] for k in keys]
 
     def _predecessors(self) -> list[list[int]]:
         if self._preds is None:
@@ -155,36 +161,50 @@ class RailGraph:
             self._preds = preds
         return self._preds
 
-    def _build_table(self, key: tuple[int, ...]) -> DistanceTable:
+    def _distances(self, key: tuple[int, ...]) -> np.ndarray:
+        """int64 ``[n_states]``: cells from every state to the nearest state of ``key`` (``UNREACHABLE`` if none),
+        breadth-first over the predecessors, one level at a time (into an ``array`` that numpy then reads in place)."""
         preds = self._predecessors()
-        dist = np.full(self.n_states, UNREACHABLE, dtype=np.int64)
-        queue = deque()
+        dist = array("q", [UNREACHABLE]) * self.n_states
         for t in key:
             dist[t] = 0
-            queue.append(t)
-        dist_list = dist.tolist()
-        while queue:
-            s = queue.popleft()
-            nd = dist_list[s] + 1
-            for p in preds[s]:
-                if dist_list[p] == UNREACHABLE:
-                    dist_list[p] = nd
-                    queue.append(p)
-        dist = np.asarray(dist_list, dtype=np.int64)
+        frontier, d = list(key), 0
+        while frontier:
+            d += 1
+            reached = []
+            for s in frontier:
+                for p in preds[s]:
+                    if dist[p] == UNREACHABLE:
+                        dist[p] = d
+                        reached.append(p)
+            frontier = reached
+        return np.frombuffer(dist, dtype=np.int64)
 
-        # Distance through each exit, in preference order; argmin picks the first of equals.
-        ordered_succ = np.take_along_axis(self.successor, self._exit_order, axis=1)
-        through = np.where(ordered_succ >= 0, dist[np.maximum(ordered_succ, 0)], UNREACHABLE)
-        best = np.argmin(through, axis=1)
-        rows = np.arange(self.n_states)
-        planned = np.where(through[rows, best] < UNREACHABLE, ordered_succ[rows, best], _NO_STATE)
-        planned[list(key)] = _NO_STATE  # a train on its target has arrived
-        through_alt = through.copy()
-        through_alt[rows, best] = UNREACHABLE
-        alt_best = np.argmin(through_alt, axis=1)
-        alt = np.where(through_alt[rows, alt_best] < UNREACHABLE, ordered_succ[rows, alt_best], _NO_STATE)
-        alt[planned < 0] = _NO_STATE
-        return DistanceTable(dist.astype(np.int32), planned.astype(np.int64), alt.astype(np.int64), key)
+    def _build_tables(self, keys: Sequence[tuple[int, ...]]) -> list[DistanceTable]:
+        n_states, n_keys = self.n_states, len(keys)
+        dist = np.stack([self._distances(key) for key in keys])  # [n_keys, n_states]
+        planned = np.full((n_keys, n_states), _NO_STATE, dtype=np.int64)
+        alt = np.full((n_keys, n_states), _NO_STATE, dtype=np.int64)
+        # A state with one exit follows it (if the target is reached through it) and has no alternative.
+        single = np.flatnonzero(self.n_exits == 1)
+        nxt = self.successor[single].max(axis=1)
+        through = np.where(nxt >= 0, dist[:, np.maximum(nxt, 0)], UNREACHABLE)
+        planned[:, single] = np.where(through < UNREACHABLE, nxt, _NO_STATE)
+        # The others: distance through each exit, in preference order; argmin picks the first of equals.
+        multi = np.flatnonzero(self.n_exits > 1)
+        succ = np.take_along_axis(self.successor[multi], self._exit_order[multi], axis=1)  # [n_multi, 4]
+        through = np.where(succ >= 0, dist[:, np.maximum(succ, 0)], UNREACHABLE)  # [n_keys, n_multi, 4]
+        for out in (planned, alt):
+            best = np.argmin(through, axis=2)[..., None]
+            out[:, multi] = np.where(np.take_along_axis(through, best, axis=2) < UNREACHABLE,
+                                     np.take_along_axis(succ[None], best, axis=2), _NO_STATE)[..., 0]
+            np.put_along_axis(through, best, UNREACHABLE, axis=2)  # the alternative is the best of the other exits
+        tables = []
+        for i, key in enumerate(keys):
+            planned[i, list(key)] = _NO_STATE  # a train on its target has arrived
+            alt[i, planned[i] < 0] = _NO_STATE
+            tables.append(DistanceTable(dist[i].astype(np.int32), planned[i].copy(), alt[i].copy(), key))
+        return tables
 
     # ---------------------------------------------------------------- paths
     def follow(self, start: int, table: DistanceTable, max_len: int | None = None) -> list[int]:
@@ -219,9 +239,15 @@ class RailGraph:
         if paths is None:
             paths = []
             if self.table(key).dist[start] < UNREACHABLE:
-                paths = self._simple_paths().shortest_simple_paths(int(start), key, k)
+                paths = self._simple_paths().shortest_simple_paths(int(start), key, k, self._dist_list(key))
             self._kpaths[cache_key] = paths
         return paths
+
+    def _dist_list(self, key: tuple[int, ...]) -> list[int]:
+        dist = self._dist_lists.get(key)
+        if dist is None:
+            dist = self._dist_lists[key] = self.table(key).dist.tolist()
+        return dist
 
     def _simple_paths(self) -> SimplePaths:
         if self._yen is None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import heapq
 from itertools import count
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 
 class SimplePaths:
@@ -33,11 +33,17 @@ class SimplePaths:
             for w in outs:
                 self._pred[w].append(v)
 
-    def shortest_simple_paths(self, source: int, targets: Sequence[int], k: int) -> list[list[int]]:
+    def shortest_simple_paths(
+        self, source: int, targets: Sequence[int], k: int, distances: Optional[Sequence[int]] = None,
+    ) -> list[list[int]]:
         """Up to ``k`` loop-free paths from ``source`` to any of ``targets``, shortest first, without the sink.
 
         The same as ``list(islice(nx.shortest_simple_paths(G, source, sink), k))`` with ``G`` this graph plus
         the edges ``(t, sink)`` for ``t`` in ``targets`` (in that order), each path's sink dropped.
+
+        :param distances: per node, the edges to the nearest of ``targets`` (any value ``>= 2**31 - 1`` where none
+            is reached), if the caller has them (a distance table); otherwise found by a breadth-first search.
+            They only bound which spur searches may be skipped, so they change the cost, never the paths.
         """
         sink = self.SINK
         targets = list(dict.fromkeys(int(t) for t in targets))
@@ -65,12 +71,15 @@ class SimplePaths:
             return []
         push(len(first), first)
         prev: Optional[list[int]] = None
-        to_sink: Optional[dict[int, int]] = None
+        to_sink: Optional[Callable[[int], int]] = None  # edges from a node to the sink
+        if distances is not None:
+            to_sink = lambda w: 0 if w == sink else distances[w] + 1  # noqa: E731
         while len(found) < k:
             if prev is not None:
                 last = len(found) == k - 1
                 if last and to_sink is None:
-                    to_sink = _distances_to(pred, sink)
+                    reached = _distances_to(pred, sink)
+                    to_sink = lambda w: reached.get(w, _FAR)  # noqa: E731
                 ignore_nodes: set[int] = set()
                 ignore_edges: set[tuple[int, int]] = set()
                 for i in range(1, len(prev)):
@@ -83,7 +92,7 @@ class SimplePaths:
                         # the best so far would lose to it, so its search is skipped: every spur runs from root[-1]
                         # over an allowed successor w, and costs at least len(root) + 2 + (edges from w to the sink).
                         v = root[-1]
-                        bound = min((to_sink.get(w, _FAR) for w in succ(v) if w not in ignore_nodes and (v, w) not in ignore_edges), default=_FAR)
+                        bound = min((to_sink(w) for w in succ(v) if w not in ignore_nodes and (v, w) not in ignore_edges), default=_FAR)
                         if i + 2 + bound >= buffer[0][0]:
                             ignore_nodes.add(v)
                             continue
@@ -101,6 +110,7 @@ class SimplePaths:
 
 
 _FAR = 1 << 60
+
 
 
 def _distances_to(pred, target: int) -> dict[int, int]:

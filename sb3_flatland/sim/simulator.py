@@ -29,7 +29,7 @@ import copy
 import math
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 from flatland.core.effects_generator import find_effects_generator
@@ -57,6 +57,11 @@ _DISPATCH_MASK.flags.writeable = False
 _ROUTING_MASKS = (np.array([True, False, True]), np.array([True, True, True]))
 for _m in _ROUTING_MASKS:
     _m.flags.writeable = False
+#: bool ``[3, 3]``: the allowed answers (columns) of a dispatch decision, a routing decision without and one with
+#: Deviate (rows), as the masks above; and the answers whose Flatland action is not the automatic one
+#: (Dispatch; Deviate, Stop). Wait sends nothing to an off-map train, Planned follows the plan.
+_ALLOWED = np.array([[True, True, False], _ROUTING_MASKS[0], _ROUTING_MASKS[1]])
+_OWN_ACTION = np.array([[True, False, False], [False, True, True], [False, True, True]])
 
 
 @dataclass(frozen=True)
@@ -109,7 +114,7 @@ class Simulator:
 
         keys = [g.target_key(a.targets) for a in agents]
         unique = list(dict.fromkeys(keys))
-        tables = [g.table(k) for k in unique]
+        tables = g.tables(unique)
         #: int64 ``[n]``: row of each train's target in the stacked tables below.
         self.target_index = np.array([unique.index(k) for k in keys], dtype=np.int64)
         #: int32 ``[n_targets, n_states]`` cells to target; int64 planned / alternative successor state.
@@ -117,6 +122,7 @@ class Simulator:
         self.planned_next = np.stack([t.planned_next for t in tables])
         self.alt_next = np.stack([t.alt_next for t in tables])
         self.tables = [tables[i] for i in self.target_index]
+        self._planned_cells: dict[int, np.ndarray] = {}  # target row * n_states + state -> cells (planned_cells)
         # int8 [n_targets, n_states]: the Flatland action that follows the planned path (static per map).
         states = np.arange(g.n_states)
         self._auto_action = np.where(
@@ -130,6 +136,11 @@ class Simulator:
         start_dist = self.dist[self.target_index, self.start_state].astype(np.int64)
         #: int64 ``[n]``: timesteps from a dispatch action to arrival without any waiting.
         self.min_travel_time = np.where(start_dist < np.iinfo(np.int32).max, 1 + start_dist * self.steps_per_cell, np.iinfo(np.int64).max // 2)
+        self._last_dispatch_step = self.max_episode_steps - self.min_travel_time  # the last step a train can still arrive
+        # bool [n_targets * n_states]: the state has an alternative exit towards the target; a train's row starts at
+        # its _table_offset.
+        self._has_alt = (self.alt_next >= 0).reshape(-1)
+        self._table_offset = self.target_index * g.n_states
 
         # Flatland's default rewards log every train's arrivals, departures and states per cell, but read
         # the logs only to score intermediate stops. Without intermediate stops (line length 2, as in all
@@ -139,6 +150,9 @@ class Simulator:
         mf = find_effects_generator(env.effects_generator, MalfunctionEffectsGenerator)
         self._malfunction_gen = mf.malfunction_generator if mf is not None else None
         self._n_cells = g.height * g.width
+        #: int64 ``[n_states, 4]``: the cell behind each exit; the sentinel cell ``n_cells`` where there is none.
+        self._has_next = g.successor >= 0
+        self._next_cell = np.where(self._has_next, g.successor // 4, self._n_cells)
 
         # Dynamic tracking (all of it is in snapshots).
         self._pos = np.full(n, -1, dtype=np.int64)  # current state id, -1 off map / arrived
@@ -150,10 +164,18 @@ class Simulator:
         self._cell_exit = self.steps_per_cell == 1  # constant True for speed-1 trains
         self._departure_step = np.full(n, -1, dtype=np.int64)
         self._deadlock_step = np.full(n, -1, dtype=np.int64)
+        #: The deadlocked trains (a frozenset, replaced as it grows, so that snapshots share it).
+        self._deadlocked: frozenset[int] = frozenset()
+        # (waits, known, answer) of the last deadlocked_among call, a pure function of the two: memoised once.
+        self._deadlock_memo: tuple[Optional[dict], Optional[frozenset], set[int]] = (None, None, set())
+        self._next_cells: dict[int, list[int]] = {}  # state -> the cells behind its exits (static, filled as met)
         self.total_reward = 0.0
         self.n_decisions = 0
         self.n_timesteps_skipped = 0
         self._pending: list[Decision] = []
+        #: int64 ``[n]``: each train's row of _ALLOWED while it is pending (0 dispatch, 1 routing without Deviate,
+        #: 2 routing with it), -1 while not: what _translate checks a set of answers against in one pass.
+        self._pending_code = np.full(n, -1, dtype=np.int64)
         # Decisions are immutable and there are three per train (dispatch; routing with or without Deviate):
         # built once, asked again and again.
         self._dispatch_decisions = [Decision(h, DecisionKind.DISPATCH, _DISPATCH_MASK) for h in range(n)]
@@ -236,6 +258,24 @@ class Simulator:
         s = self._pos[handle] if self._pos[handle] >= 0 else self.start_state[handle]
         return self.graph.follow(int(s), self.tables[handle], max_len)
 
+    def planned_cells(self, handles: Sequence[int]) -> list[np.ndarray]:
+        """The flat cells of :meth:`planned_path` of each train in ``handles``: int64 arrays, read-only, cached per
+        (target, state) because the reservations of every on-map train are built from them at every timestep."""
+        hs = np.asarray(handles, dtype=np.int64)
+        pos = self._pos[hs]
+        n_states = self.graph.n_states
+        keys = (self.target_index[hs] * n_states + np.where(pos >= 0, pos, self.start_state[hs])).tolist()
+        cache = self._planned_cells
+        out = []
+        for h, key in zip(hs.tolist(), keys):
+            cells = cache.get(key)
+            if cells is None:
+                cells = np.asarray(self.graph.follow(key % n_states, self.tables[h]), dtype=np.int64) // 4
+                cells.flags.writeable = False
+                cache[key] = cells
+            out.append(cells)
+        return out
+
     def next_states(self, handle: int) -> tuple[int, int]:
         """(planned, alternative) successor state of an on-map train; -1 where none."""
         s = int(self._pos[handle])
@@ -290,6 +330,22 @@ class Simulator:
             )
 
     def _translate(self, actions: Mapping[int, int]) -> dict[int, int]:
+        # Controllers answer in the order of the pending list with plain ints: checked in one pass; anything else
+        # (another order, numpy or enum values, a bad answer) goes the long way, which names what is wrong.
+        handles, values = list(actions), list(actions.values())
+        if len(handles) == len(self._pending) and all(type(x) is int for x in handles + values):
+            if not handles:
+                return self.auto_actions()
+            h, a = np.array(handles), np.array(values)
+            # as many distinct trains as pending, every one of them pending: exactly the pending trains
+            if h.min() >= 0 and h.max() < self.n_trains and a.min() >= 0 and a.max() <= 2:
+                code = self._pending_code[h]
+                if code.min() >= 0 and _ALLOWED[code, a].all():
+                    flat = self.auto_actions()
+                    for i in np.flatnonzero(_OWN_ACTION[code, a]).tolist():
+                        flat[handles[i]] = self._flatland_action(handles[i], int(code[i]), values[i])
+                    self.n_decisions += len(values)
+                    return flat
         pending = {d.handle: d for d in self._pending}
         extra = sorted(set(map(int, actions)) - set(pending))
         missing = sorted(set(pending) - set(map(int, actions)))
@@ -317,18 +373,21 @@ class Simulator:
                 raise InvalidActionError(
                     f"train {h}: {d.kind.name.lower()} action {ai} is masked; mask={mask.astype(int).tolist()}"
                 )
-            if d.kind is dispatch:
-                if ai == DispatchAction.DISPATCH:
-                    flat[d.handle] = _FORWARD
-            elif ai == RoutingAction.STOP:
-                flat[d.handle] = _STOP
-            elif ai == RoutingAction.DEVIATE:
-                s = int(self._pos[d.handle])
-                nxt = int(self.alt_next[self.target_index[d.handle], s])
-                flat[d.handle] = int(self.graph.exit_action[s, nxt % 4])
-            # PLANNED: the automatic action already follows the plan
+            code = 0 if d.kind is dispatch else 1
+            if _OWN_ACTION[code, ai]:
+                flat[d.handle] = self._flatland_action(d.handle, code, ai)
         self.n_decisions += len(actions)
         return flat
+
+    def _flatland_action(self, handle: int, code: int, action: int) -> int:
+        """The Flatland action of an answer that is not the automatic one (_OWN_ACTION)."""
+        if code == 0:  # DISPATCH
+            return _FORWARD
+        if action == RoutingAction.STOP:
+            return _STOP
+        s = int(self._pos[handle])  # DEVIATE
+        nxt = int(self.alt_next[self.target_index[handle], s])
+        return int(self.graph.exit_action[s, nxt % 4])
 
     def _advance(self, action_dict: Mapping[int, int]) -> float:
         _, rewards, dones, _ = self.env.step(action_dict)
@@ -352,16 +411,16 @@ class Simulator:
         unit_speed, max_speed = self._unit_speed, self._max_speed
         # One pass over Flatland's agents into Python lists, then whole-array updates: item assignment into numpy
         # arrays costs more than reading the agents.
-        pos, tstate, malf = [], [], []
+        state_ids, tstate, malf = [], [], []
         cell_exit = self._cell_exit
         for h, a in enumerate(self.env.agents):
             cfg = a.current_configuration
             tstate.append(a.state_machine._state)
             if cfg is None:
-                pos.append(-1)
+                state_ids.append(-1)
             else:
                 (r, c), d = cfg
-                pos.append((r * width + c) * 4 + d)
+                state_ids.append((r * width + c) * 4 + d)
             malf.append(a.malfunction_handler._malfunction_down_counter)
             if not unit_speed[h]:  # at speed 1 every step ends at a cell exit
                 # Flatland's SpeedCounter.is_cell_exit(max_speed), distance + max_speed >= 1, in integers:
@@ -369,7 +428,7 @@ class Simulator:
                 d = a.speed_counter._distance
                 p, q = max_speed[h]
                 cell_exit[h] = d.numerator * q + p * d.denominator >= d.denominator * q
-        self._pos[:] = pos
+        self._pos[:] = state_ids
         self._tstate[:] = tstate
         self._in_malf[:] = np.asarray(malf) > 0
         pos, tstate, in_malf = self._pos, self._tstate, self._in_malf
@@ -381,48 +440,66 @@ class Simulator:
 
         # Checked every timestep: a train that has just moved can already be stuck (two trains meeting
         # head-on are deadlocked at the step they become adjacent, before either fails to move).
-        if onmap.any():
-            self._update_deadlocks(np.flatnonzero(onmap), elapsed)
+        self._update_deadlocks(state_ids, elapsed)
 
         pending: list[Decision] = []
         if not self._done:
-            ready = (tstate == _READY) | ((tstate == _MALF_OFF) & ~in_malf & (elapsed >= self.earliest_departure))
-            dispatch = ready & (elapsed + self.min_travel_time <= self.max_episode_steps)
-            where = np.where(onmap, pos, 0)
-            routing = ~ready & onmap & ~in_malf & cell_exit & self.is_decision_state[where] & (self._deadlock_step < 0)
-            alt_ok = (self.alt_next[self.target_index, where] >= 0).tolist()
+            free = ~in_malf
+            ready = (tstate == _READY) | ((tstate == _MALF_OFF) & free & (elapsed >= self.earliest_departure))
+            dispatch = ready & (elapsed <= self._last_dispatch_step)
+            # Off the map pos is -1 and indexes the last entries; routing is False there whatever they hold.
+            routing = ~ready & onmap & free & cell_exit & self.is_decision_state[pos] & (self._deadlock_step < 0)
+            alt_ok = self._has_alt[self._table_offset + pos]
+            code = np.where(dispatch, 0, np.where(routing, 1 + alt_ok, -1))
+            asked = np.flatnonzero(code >= 0)
             asked_dispatch, asked_routing = self._dispatch_decisions, self._routing_decisions
-            for h in np.flatnonzero(dispatch | routing).tolist():
-                pending.append(asked_dispatch[h] if dispatch[h] else asked_routing[alt_ok[h]][h])
+            pending = [asked_dispatch[h] if c == 0 else asked_routing[c - 1][h]
+                       for h, c in zip(asked.tolist(), code[asked].tolist())]
+            self._pending_code = code
+        else:
+            self._pending_code = np.full(self.n_trains, -1, dtype=np.int64)
         self._pending = pending
 
-    def _update_deadlocks(self, onmap: np.ndarray, elapsed: int) -> None:
-        occupant = np.full(self._n_cells + 1, -1, dtype=np.int64)  # the last cell stands for "no exit"
-        pos = self._pos
-        occupant[pos[onmap] // 4] = onmap
+    def _update_deadlocks(self, pos: list[int], elapsed: int) -> None:
+        """Find the trains newly deadlocked at this timestep, from ``pos`` (each train's state id, -1 off the map).
+
+        In plain Python over the few dozen trains on the map: at these sizes each numpy call costs more than the
+        loop it replaces.
+        """
+        occupant = {p >> 2: h for h, p in enumerate(pos) if p >= 0}
+        if not occupant:
+            return
+        known = self._deadlocked
+        next_cells = self._next_cells
         # Deadlocked trains stay deadlocked: only the others are examined (same answer, see find_deadlocked),
         # and of those only the ones with every next cell held (the others cannot be deadlocked).
-        known = self._deadlock_step[onmap] >= 0
-        succ = self.graph.successor[pos[onmap]]
-        exits = succ >= 0
-        held = occupant[np.where(exits, succ // 4, self._n_cells)]
-        candidate = ~known & ((held >= 0) | ~exits).all(axis=1) & exits.any(axis=1)
-        if not candidate.any():
+        waits: dict[int, list[int]] = {}
+        held = occupant.get
+        for h in occupant.values():
+            if h in known:
+                continue
+            s = pos[h]
+            cells = next_cells.get(s)
+            if cells is None:
+                cells = next_cells[s] = [int(c) for c in self._next_cell[s][self._has_next[s]]]
+            if cells:
+                holders = list(map(held, cells))
+                if None not in holders:
+                    waits[h] = holders
+        # A first pass of deadlocked_among's elimination: a train waiting on one that is neither waiting nor
+        # deadlocked can move (usually most of them: trains queued behind a moving one).
+        stuck = (known | waits.keys()).__contains__
+        waits = {h: hs for h, hs in waits.items() if all(map(stuck, hs))}
+        if not waits:
             return
-        # A first pass of deadlocked_among's elimination on whole arrays: candidates waiting on a train that is
-        # neither a candidate nor deadlocked can move (usually most of them: trains queued behind a moving one).
-        member = np.zeros(self.n_trains + 1, dtype=bool)  # by holder; the last entry stands for "no train"
-        member[onmap[candidate | known]] = True
-        candidate &= (member[held] | ~exits).all(axis=1)
-        if not candidate.any():
-            return
-        waits = {
-            h: [o for o, e in zip(row, ex) if e]
-            for h, row, ex in zip(onmap[candidate].tolist(), held[candidate].tolist(), exits[candidate].tolist())
-        }
-        dead = deadlocked_among(waits, set(onmap[known].tolist()))
+        # The same waits as at the last check give the same answer (often: queues standing at a signal).
+        memo_waits, memo_known, dead = self._deadlock_memo
+        if waits != memo_waits or known != memo_known:
+            dead = deadlocked_among(waits, known)
+            self._deadlock_memo = (waits, known, dead)
         if dead:
             self._deadlock_step[list(dead)] = elapsed
+            self._deadlocked = known | dead
 
     # ---------------------------------------------------------------- metrics
     def metrics(self) -> EpisodeMetrics:
@@ -459,8 +536,9 @@ class Simulator:
         malf = None if mg is None else (mg._cached_rand, mg._cached_broken, mg._rand_idx, mg._cached_random_state)
         tracking = (
             self._pos.copy(), self._tstate.copy(), self._in_malf.copy(), self._cell_exit.copy(),
-            self._departure_step.copy(), self._deadlock_step.copy(),
-            self.total_reward, self.n_decisions, self.n_timesteps_skipped, self._pending, self._done,
+            self._departure_step.copy(), self._deadlock_step.copy(), self._deadlocked,
+            self.total_reward, self.n_decisions, self.n_timesteps_skipped, self._pending, self._pending_code,
+            self._done,
         )
         return SimSnapshot(
             agents=agents,
@@ -502,8 +580,8 @@ class Simulator:
             proxy.arrivals.clear()
             proxy.departures.clear()
             proxy.states.clear()
-        (pos, tstate, in_malf, cell_exit, dep, dead, self.total_reward, self.n_decisions,
-         self.n_timesteps_skipped, self._pending, self._done) = snap.tracking
+        (pos, tstate, in_malf, cell_exit, dep, dead, self._deadlocked, self.total_reward, self.n_decisions,
+         self.n_timesteps_skipped, self._pending, self._pending_code, self._done) = snap.tracking
         self._pos[...] = pos
         self._tstate[...] = tstate
         self._in_malf[...] = in_malf
