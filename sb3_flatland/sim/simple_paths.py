@@ -43,7 +43,7 @@ class SimplePaths:
 
         :param distances: per node, the edges to the nearest of ``targets`` (any value ``>= 2**31 - 1`` where none
             is reached), if the caller has them (a distance table); otherwise found by a breadth-first search.
-            They only bound which spur searches may be skipped, so they change the cost, never the paths.
+            They must be exact (lower bounds would do): they only decide which spur searches may be skipped.
         """
         sink = self.SINK
         targets = list(dict.fromkeys(int(t) for t in targets))
