@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import os
 import platform
 import statistics
@@ -61,11 +62,16 @@ class _Recorder(Simulator):
 
 
 def bench_step(level: int, seed: int, repeats: int, decision_set: str) -> tuple[float, float]:
-    """(simulator s/timestep, raw env.step s/timestep), best of ``repeats`` episodes each."""
+    """(simulator s/timestep, raw env.step s/timestep), best of ``repeats`` episodes each.
+
+    The garbage of earlier episodes (Flatland's environments hold reference cycles) is collected before each timed
+    side, so that neither pays for the other's: without it a full collection lands in every other episode.
+    """
     sim_times, raw_times = [], []
     for _ in range(repeats):
         controller = make_controller("greedy")
         env = make_env(level, seed)
+        gc.collect()
         t0 = time.perf_counter()
         sim = _Recorder(env, decision_set=decision_set)
         controller.reset(sim)
@@ -74,6 +80,7 @@ def bench_step(level: int, seed: int, repeats: int, decision_set: str) -> tuple[
         sim_times.append((time.perf_counter() - t0) / sim.elapsed_steps)
 
         raw = make_env(level, seed)
+        gc.collect()
         t0 = time.perf_counter()
         for actions in sim.sent:
             raw.step(actions)
@@ -135,6 +142,7 @@ def _timed_per_timestep(level: int, seed: int, decision_set: str, make_builder, 
     builder = make_builder(sim)
     controller.reset(sim)
     build_t, step_t = [], []
+    gc.collect()  # earlier episodes' garbage (see bench_step)
     while not sim.done:
         pending = sim.pending
         t0 = time.perf_counter()

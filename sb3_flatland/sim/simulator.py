@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import math
+from array import array
 from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Sequence
@@ -57,11 +58,11 @@ _DISPATCH_MASK.flags.writeable = False
 _ROUTING_MASKS = (np.array([True, False, True]), np.array([True, True, True]))
 for _m in _ROUTING_MASKS:
     _m.flags.writeable = False
-#: bool ``[3, 3]``: the allowed answers (columns) of a dispatch decision, a routing decision without and one with
-#: Deviate (rows), as the masks above; and the answers whose Flatland action is not the automatic one
-#: (Dispatch; Deviate, Stop). Wait sends nothing to an off-map train, Planned follows the plan.
-_ALLOWED = np.array([[True, True, False], _ROUTING_MASKS[0], _ROUTING_MASKS[1]])
-_OWN_ACTION = np.array([[True, False, False], [False, True, True], [False, True, True]])
+#: int8 ``[4, 3]``: what each answer (column) to a dispatch decision, a routing decision without and one with Deviate,
+#: and a train not pending (rows) is: 0 not allowed (the masks above), 1 allowed with the automatic Flatland action
+#: (Wait sends nothing to an off-map train, Planned follows the plan), 2 allowed with one of its own (Dispatch;
+#: Deviate, Stop).
+_ANSWER = np.array([[2, 1, 0], [1, 0, 2], [1, 2, 2], [0, 0, 0]], dtype=np.int8)
 
 
 @dataclass(frozen=True)
@@ -123,11 +124,6 @@ class Simulator:
         self.alt_next = np.stack([t.alt_next for t in tables])
         self.tables = [tables[i] for i in self.target_index]
         self._planned_cells: dict[int, np.ndarray] = {}  # target row * n_states + state -> cells (planned_cells)
-        # int8 [n_targets, n_states]: the Flatland action that follows the planned path (static per map).
-        states = np.arange(g.n_states)
-        self._auto_action = np.where(
-            self.planned_next >= 0, g.exit_action[states[None, :], np.maximum(self.planned_next, 0) % 4], _FORWARD
-        ).astype(np.int8)
         self.start_state = np.array([g.state_id(a.initial_configuration) for a in agents], dtype=np.int64)
         self.earliest_departure = np.array([a.earliest_departure for a in agents], dtype=np.int64)
         self.latest_arrival = np.array([a.latest_arrival for a in agents], dtype=np.int64)
@@ -136,11 +132,21 @@ class Simulator:
         start_dist = self.dist[self.target_index, self.start_state].astype(np.int64)
         #: int64 ``[n]``: timesteps from a dispatch action to arrival without any waiting.
         self.min_travel_time = np.where(start_dist < np.iinfo(np.int32).max, 1 + start_dist * self.steps_per_cell, np.iinfo(np.int64).max // 2)
-        self._last_dispatch_step = self.max_episode_steps - self.min_travel_time  # the last step a train can still arrive
-        # bool [n_targets * n_states]: the state has an alternative exit towards the target; a train's row starts at
-        # its _table_offset.
-        self._has_alt = (self.alt_next >= 0).reshape(-1)
-        self._table_offset = self.target_index * g.n_states
+        # What _sync reads per train and per state in its loop, as Python lists, or as array.arrays (their items read as
+        # Python ints) for the per-map tables [n_targets * n_states], where a train's row starts at its offset:
+        # whether a state has an alternative exit towards the target, and the Flatland action that follows the planned
+        # path (static per map).
+        self._offset_list = (self.target_index * g.n_states).tolist()
+        self._has_alt = array("b", (self.alt_next >= 0).astype(np.int8).tobytes())
+        states = np.arange(g.n_states)
+        auto_action = np.where(
+            self.planned_next >= 0, g.exit_action[states[None, :], np.maximum(self.planned_next, 0) % 4], _FORWARD
+        )
+        self._auto_table = array("b", auto_action.astype(np.int8).tobytes())
+        self._auto: dict[int, int] = {}  # this timestep's automatic actions of the trains on the map
+        self._earliest_list = self.earliest_departure.tolist()
+        self._last_dispatch_list = (self.max_episode_steps - self.min_travel_time).tolist()  # the last step to arrive
+        self._is_decision_list = self.is_decision_state.tolist()
 
         # Flatland's default rewards log every train's arrivals, departures and states per cell, but read
         # the logs only to score intermediate stops. Without intermediate stops (line length 2, as in all
@@ -173,8 +179,8 @@ class Simulator:
         self.n_decisions = 0
         self.n_timesteps_skipped = 0
         self._pending: list[Decision] = []
-        #: int64 ``[n]``: each train's row of _ALLOWED while it is pending (0 dispatch, 1 routing without Deviate,
-        #: 2 routing with it), -1 while not: what _translate checks a set of answers against in one pass.
+        #: int64 ``[n]``: each train's row of _ANSWER while it is pending (0 dispatch, 1 routing without Deviate,
+        #: 2 routing with it), -1 (its last row) while not: what _translate checks a set of answers against in one pass.
         self._pending_code = np.full(n, -1, dtype=np.int64)
         # Decisions are immutable and there are three per train (dispatch; routing with or without Deviate):
         # built once, asked again and again.
@@ -318,10 +324,7 @@ class Simulator:
 
     def auto_actions(self) -> dict[int, int]:
         """Flatland actions the simulator gives trains nobody is asked about: follow the planned path on the map."""
-        onmap = np.flatnonzero(self._pos >= 0)
-        if onmap.size == 0:
-            return {}
-        return dict(zip(onmap.tolist(), self._auto_action[self.target_index[onmap], self._pos[onmap]].tolist()))
+        return dict(self._auto)
 
     def _check_not_done(self) -> None:
         if self._done:
@@ -333,16 +336,17 @@ class Simulator:
         # Controllers answer in the order of the pending list with plain ints: checked in one pass; anything else
         # (another order, numpy or enum values, a bad answer) goes the long way, which names what is wrong.
         handles, values = list(actions), list(actions.values())
-        if len(handles) == len(self._pending) and all(type(x) is int for x in handles + values):
+        if len(handles) == len(self._pending) and set(map(type, handles + values)) <= {int}:
             if not handles:
                 return self.auto_actions()
-            h, a = np.array(handles), np.array(values)
-            # as many distinct trains as pending, every one of them pending: exactly the pending trains
-            if h.min() >= 0 and h.max() < self.n_trains and a.min() >= 0 and a.max() <= 2:
-                code = self._pending_code[h]
-                if code.min() >= 0 and _ALLOWED[code, a].all():
+            # As many distinct trains as pending, every one of them pending (a train not pending reads row -1, all
+            # 0): exactly the pending trains.
+            if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 0 and max(values) <= 2:
+                code = self._pending_code[handles]
+                answer = _ANSWER[code, values]
+                if answer.all():
                     flat = self.auto_actions()
-                    for i in np.flatnonzero(_OWN_ACTION[code, a]).tolist():
+                    for i in np.flatnonzero(answer == 2).tolist():
                         flat[handles[i]] = self._flatland_action(handles[i], int(code[i]), values[i])
                     self.n_decisions += len(values)
                     return flat
@@ -373,14 +377,14 @@ class Simulator:
                 raise InvalidActionError(
                     f"train {h}: {d.kind.name.lower()} action {ai} is masked; mask={mask.astype(int).tolist()}"
                 )
-            code = 0 if d.kind is dispatch else 1
-            if _OWN_ACTION[code, ai]:
+            code = 0 if d.kind is dispatch else 2
+            if _ANSWER[code, ai] == 2:
                 flat[d.handle] = self._flatland_action(d.handle, code, ai)
         self.n_decisions += len(actions)
         return flat
 
     def _flatland_action(self, handle: int, code: int, action: int) -> int:
-        """The Flatland action of an answer that is not the automatic one (_OWN_ACTION)."""
+        """The Flatland action of an answer that is not the automatic one (2 in _ANSWER)."""
         if code == 0:  # DISPATCH
             return _FORWARD
         if action == RoutingAction.STOP:
@@ -406,67 +410,86 @@ class Simulator:
 
     # ------------------------------------------------------------------- sync
     def _sync(self) -> None:
-        """Read the trains' state after a timestep; update departures, deadlocks and pending decisions."""
+        """Read the trains' state after a timestep; update departures, deadlocks and pending decisions.
+
+        One pass in plain Python over Flatland's agents, which also finds the trains that may be asked, then
+        whole-array updates: at these sizes (80 trains) each numpy call costs more than its share of the loop.
+        """
         width = self.graph.width
-        unit_speed, max_speed = self._unit_speed, self._max_speed
-        # One pass over Flatland's agents into Python lists, then whole-array updates: item assignment into numpy
-        # arrays costs more than reading the agents.
+        elapsed = self.elapsed_steps
+        unit_speed, max_speed, cell_exit = self._unit_speed, self._max_speed, self._cell_exit
+        is_decision, earliest, last_dispatch = self._is_decision_list, self._earliest_list, self._last_dispatch_list
+        auto_table, offset = self._auto_table, self._offset_list
         state_ids, tstate, malf = [], [], []
-        cell_exit = self._cell_exit
+        occupant: dict[int, int] = {}  # cell -> train, in handle order
+        auto: dict[int, int] = {}  # the automatic Flatland action of every train on the map
+        asked: list[tuple[int, bool]] = []  # (handle, dispatch?) in handle order; routing ones until found deadlocked
         for h, a in enumerate(self.env.agents):
             cfg = a.current_configuration
-            tstate.append(a.state_machine._state)
+            st = a.state_machine._state
+            down = a.malfunction_handler._malfunction_down_counter
+            tstate.append(st)
+            malf.append(down)
+            ready = st == _READY or (st == _MALF_OFF and down <= 0 and elapsed >= earliest[h])
+            at_exit = True  # at speed 1 every step ends at a cell exit
+            if not unit_speed[h]:
+                # Flatland's SpeedCounter.is_cell_exit(max_speed), distance + max_speed >= 1, in integers:
+                # its cache hashes Fractions, which costs more than the comparison.
+                dist = a.speed_counter._distance
+                p, q = max_speed[h]
+                at_exit = cell_exit[h] = dist.numerator * q + p * dist.denominator >= dist.denominator * q
             if cfg is None:
                 state_ids.append(-1)
             else:
                 (r, c), d = cfg
-                state_ids.append((r * width + c) * 4 + d)
-            malf.append(a.malfunction_handler._malfunction_down_counter)
-            if not unit_speed[h]:  # at speed 1 every step ends at a cell exit
-                # Flatland's SpeedCounter.is_cell_exit(max_speed), distance + max_speed >= 1, in integers:
-                # its cache hashes Fractions, which costs more than the comparison.
-                d = a.speed_counter._distance
-                p, q = max_speed[h]
-                cell_exit[h] = d.numerator * q + p * d.denominator >= d.denominator * q
+                s = (r * width + c) * 4 + d
+                state_ids.append(s)
+                occupant[s >> 2] = h
+                auto[h] = auto_table[offset[h] + s]
+                if not ready and down <= 0 and at_exit and is_decision[s]:
+                    asked.append((h, False))
+            if ready and elapsed <= last_dispatch[h]:
+                asked.append((h, True))
         self._pos[:] = state_ids
         self._tstate[:] = tstate
         self._in_malf[:] = np.asarray(malf) > 0
-        pos, tstate, in_malf = self._pos, self._tstate, self._in_malf
-        elapsed = self.elapsed_steps
-        onmap = pos >= 0
-        new = onmap & (self._departure_step < 0)
+        new = (self._pos >= 0) & (self._departure_step < 0)
         self._departure_step[new] = elapsed
         self._done = bool(self.env.dones["__all__"])
+        self._auto = auto
 
         # Checked every timestep: a train that has just moved can already be stuck (two trains meeting
         # head-on are deadlocked at the step they become adjacent, before either fails to move).
-        self._update_deadlocks(state_ids, elapsed)
+        self._update_deadlocks(state_ids, occupant, elapsed)
 
         pending: list[Decision] = []
-        if not self._done:
-            free = ~in_malf
-            ready = (tstate == _READY) | ((tstate == _MALF_OFF) & free & (elapsed >= self.earliest_departure))
-            dispatch = ready & (elapsed <= self._last_dispatch_step)
-            # Off the map pos is -1 and indexes the last entries; routing is False there whatever they hold.
-            routing = ~ready & onmap & free & cell_exit & self.is_decision_state[pos] & (self._deadlock_step < 0)
-            alt_ok = self._has_alt[self._table_offset + pos]
-            code = np.where(dispatch, 0, np.where(routing, 1 + alt_ok, -1))
-            asked = np.flatnonzero(code >= 0)
+        code = np.full(self.n_trains, -1, dtype=np.int64)
+        if not self._done and asked:
+            dead, has_alt = self._deadlocked, self._has_alt
             asked_dispatch, asked_routing = self._dispatch_decisions, self._routing_decisions
-            pending = [asked_dispatch[h] if c == 0 else asked_routing[c - 1][h]
-                       for h, c in zip(asked.tolist(), code[asked].tolist())]
-            self._pending_code = code
-        else:
-            self._pending_code = np.full(self.n_trains, -1, dtype=np.int64)
+            handles, codes = [], []
+            for h, is_dispatch in asked:
+                if is_dispatch:
+                    pending.append(asked_dispatch[h])
+                    codes.append(0)
+                elif h not in dead:
+                    alt = has_alt[offset[h] + state_ids[h]]
+                    pending.append(asked_routing[alt][h])
+                    codes.append(1 + alt)
+                else:
+                    continue
+                handles.append(h)
+            code[handles] = codes
+        self._pending_code = code
         self._pending = pending
 
-    def _update_deadlocks(self, pos: list[int], elapsed: int) -> None:
-        """Find the trains newly deadlocked at this timestep, from ``pos`` (each train's state id, -1 off the map).
+    def _update_deadlocks(self, pos: list[int], occupant: dict[int, int], elapsed: int) -> None:
+        """Find the trains newly deadlocked at this timestep, from ``pos`` (each train's state id, -1 off the map) and
+        ``occupant`` (the train in each occupied cell, in handle order).
 
         In plain Python over the few dozen trains on the map: at these sizes each numpy call costs more than the
         loop it replaces.
         """
-        occupant = {p >> 2: h for h, p in enumerate(pos) if p >= 0}
         if not occupant:
             return
         known = self._deadlocked
@@ -536,7 +559,7 @@ class Simulator:
         malf = None if mg is None else (mg._cached_rand, mg._cached_broken, mg._rand_idx, mg._cached_random_state)
         tracking = (
             self._pos.copy(), self._tstate.copy(), self._in_malf.copy(), self._cell_exit.copy(),
-            self._departure_step.copy(), self._deadlock_step.copy(), self._deadlocked,
+            self._departure_step.copy(), self._deadlock_step.copy(), self._deadlocked, self._auto,
             self.total_reward, self.n_decisions, self.n_timesteps_skipped, self._pending, self._pending_code,
             self._done,
         )
@@ -580,7 +603,7 @@ class Simulator:
             proxy.arrivals.clear()
             proxy.departures.clear()
             proxy.states.clear()
-        (pos, tstate, in_malf, cell_exit, dep, dead, self._deadlocked, self.total_reward, self.n_decisions,
+        (pos, tstate, in_malf, cell_exit, dep, dead, self._deadlocked, self._auto, self.total_reward, self.n_decisions,
          self.n_timesteps_skipped, self._pending, self._pending_code, self._done) = snap.tracking
         self._pos[...] = pos
         self._tstate[...] = tstate
