@@ -364,7 +364,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--level", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--repeats", type=int, default=3, help="episodes per side; the best is kept")
+    parser.add_argument("--repeats", type=int, default=5, help="episodes per side; the best is kept")
     parser.add_argument("--decision-set", default="signals", help="decision set of the simulator and observation timings")
     parser.add_argument("--only-mcts", action="store_true", help="only the MCTS lines (item 8)")
     parser.add_argument("--only-graph", action="store_true", help="only the conflict-graph line (item 3b)")

@@ -333,8 +333,8 @@ class Simulator:
             )
 
     def _translate(self, actions: Mapping[int, int]) -> dict[int, int]:
-        # Controllers answer in the order of the pending list with plain ints: checked in one pass; anything else
-        # (another order, numpy or enum values, a bad answer) goes the long way, which names what is wrong.
+        # Controllers answer with plain ints (in any order): checked in one pass; anything else (numpy or enum values,
+        # a bad answer) goes the long way, which names what is wrong.
         handles, values = list(actions), list(actions.values())
         if len(handles) == len(self._pending) and set(map(type, handles + values)) <= {int}:
             if not handles:
