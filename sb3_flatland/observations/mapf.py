@@ -431,15 +431,19 @@ class MapfObservation:
             return out
         ctx = self._context()
         n = self.n_trains
-        # The trains met first on each branch are found before any vector is built, so that one _vectors pass
-        # (its cost is per call, not per train, at these sizes) covers the deciding trains and those they meet.
-        met = self._met(ctx, handles)
         lookup = np.full(n + 1, -1, dtype=np.int64)
         lookup[handles] = np.arange(m)
-        need = np.unique(met[met < n])
-        extra = need[lookup[need] < 0]
-        lookup[extra] = m + np.arange(extra.size)
-        vec, _ = self._vectors(ctx, np.concatenate([handles, extra]) if extra.size else handles)
+        # One _vectors pass (its cost is per call, not per train, at these sizes) covers the deciding trains and those
+        # they meet. Those met are trains on the map: when all of them are deciding (the conflict graph), the pass
+        # over the deciding trains is all; otherwise the trains met are found first, without building any vector.
+        if (lookup[np.flatnonzero(ctx.pos >= 0)] >= 0).all():
+            vec, met = self._vectors(ctx, handles)
+        else:
+            met = self._met(ctx, handles)
+            need = np.unique(met[met < n])
+            extra = need[lookup[need] < 0]
+            lookup[extra] = m + np.arange(extra.size)
+            vec, _ = self._vectors(ctx, np.concatenate([handles, extra]) if extra.size else handles)
         out[:, 0] = vec[:m]
         table = np.concatenate([vec, np.zeros((1, N_FEATURES), dtype=np.float32)], axis=0)
         lookup[n] = table.shape[0] - 1  # no train met: zero row
