@@ -155,10 +155,6 @@ class Simulator:
         self._reward_logs_matter = any(len(a.waypoints) > 2 for a in agents) or _reward_proxy(env.rewards) is None
         mf = find_effects_generator(env.effects_generator, MalfunctionEffectsGenerator)
         self._malfunction_gen = mf.malfunction_generator if mf is not None else None
-        self._n_cells = g.height * g.width
-        #: int64 ``[n_states, 4]``: the cell behind each exit; the sentinel cell ``n_cells`` where there is none.
-        self._has_next = g.successor >= 0
-        self._next_cell = np.where(self._has_next, g.successor // 4, self._n_cells)
 
         # Dynamic tracking (all of it is in snapshots).
         self._pos = np.full(n, -1, dtype=np.int64)  # current state id, -1 off map / arrived
@@ -504,7 +500,7 @@ class Simulator:
             s = pos[h]
             cells = next_cells.get(s)
             if cells is None:
-                cells = next_cells[s] = [int(c) for c in self._next_cell[s][self._has_next[s]]]
+                cells = next_cells[s] = [t >> 2 for t in self.graph.successor[s].tolist() if t >= 0]
             if cells:
                 holders = list(map(held, cells))
                 if None not in holders:
