@@ -52,6 +52,13 @@ def add_decision_set_option(parser: argparse.ArgumentParser, note: str = "") -> 
                         + f" (default {DEFAULT_DECISION_SET}{note})")
 
 
+def add_shield_option(parser: argparse.ArgumentParser) -> None:
+    """``--shield``: run the simulator under the shield (:mod:`sb3_flatland.sim.shield`)."""
+    parser.add_argument("--shield", action="store_true",
+                        help="run under the shield: moves onto track an oncoming train will use before the mover can be "
+                        "held again are masked (records are named CONTROLLER@shield)")
+
+
 def check_decision_set_option(prog: str, name: str) -> None:
     """Exit 2 with one line for an unknown ``--decision-set``."""
     from sb3_flatland.sim.decision_sets import DECISION_SETS

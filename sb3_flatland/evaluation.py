@@ -21,8 +21,9 @@ from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.parallel import check_backend, init_worker, run_tasks
 from sb3_flatland.reporting import git_revision
-from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.metrics import EpisodeMetrics
+from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
 
 ControllerSpec = Union[str, Controller, Callable[[], Controller]]
@@ -48,21 +49,21 @@ class EpisodeRecord:
         }
 
 
-def controller_name(spec: ControllerSpec, decision_set: str = DEFAULT_DECISION_SET) -> str:
-    """The ``controller`` column of a record: the spec, with ``@SET`` appended under a non-default decision set."""
+def controller_name(spec: ControllerSpec, decision_set: str = DEFAULT_DECISION_SET, shield: bool = False) -> str:
+    """The ``controller`` column of a record: the spec, with the simulator's options appended when they are not the
+    defaults (``NAME@SET``, ``NAME@shield``, ``NAME@SET,shield``; :class:`~sb3_flatland.sim.options.SimOptions`)."""
     if isinstance(spec, str):
         name = spec
     elif isinstance(spec, Controller):
         name = spec.name
     else:
         name = getattr(spec, "__name__", "controller")
-    return name if decision_set == DEFAULT_DECISION_SET else f"{name}@{decision_set}"
+    return SimOptions(decision_set, shield).name(name)
 
 
-def split_controller_name(name: str) -> tuple[str, str]:
-    """``(spec, decision set)`` of a record's ``controller`` column (the inverse of :func:`controller_name`)."""
-    spec, sep, decision_set = name.rpartition("@")
-    return (spec, decision_set) if sep and decision_set in DECISION_SETS else (name, DEFAULT_DECISION_SET)
+def split_controller_name(name: str) -> tuple[str, SimOptions]:
+    """``(spec, simulator options)`` of a record's ``controller`` column (the inverse of :func:`controller_name`)."""
+    return SimOptions.split(name)
 
 
 def _build(spec: ControllerSpec) -> Controller:
@@ -95,24 +96,32 @@ def run_episode(controller: Controller, sim: Simulator, on_step: Callable[[Simul
 
 def make_simulator(
     controller: Controller, level: LevelLike, seed: int, skip_steps: bool | None = None,
-    decision_set: str = DEFAULT_DECISION_SET,
+    decision_set: str = DEFAULT_DECISION_SET, shield: bool = False,
 ) -> Simulator:
-    """The simulator for one episode; Flatland-level controllers see every timestep."""
+    """The simulator for one episode; Flatland-level controllers see every timestep (and no shield: it masks
+    decisions, which they do not answer)."""
     if skip_steps is None:
         skip_steps = not isinstance(controller, FlatlandController)
-    return Simulator(make_env(level, seed), skip_steps=skip_steps, decision_set=decision_set)
+    return Simulator(make_env(level, seed), skip_steps=skip_steps, decision_set=decision_set, shield=shield)
 
 
-def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision_set: str = DEFAULT_DECISION_SET) -> EpisodeRecord:
-    """Build the controller and the (level, seed) env, play the episode, return its record."""
+def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision_set: str = DEFAULT_DECISION_SET,
+                     shield: bool = False) -> EpisodeRecord:
+    """Build the controller and the (level, seed) env, play the episode, return its record.
+
+    :raises ValueError: for the shield with a Flatland-level controller (it answers no decisions to mask).
+    """
     controller = _build(spec)
     lvl = get_level(level)
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = make_simulator(controller, lvl, seed, decision_set=decision_set)
+        if shield and isinstance(controller, FlatlandController):
+            raise ValueError(f"{controller.name} acts on Flatland actions, not decisions: the shield cannot guard it")
+        sim = make_simulator(controller, lvl, seed, decision_set=decision_set, shield=shield)
         metrics = run_episode(controller, sim)
-    return EpisodeRecord(controller_name(spec, decision_set), lvl.name, int(seed), metrics, time.perf_counter() - start)
+    return EpisodeRecord(controller_name(spec, decision_set, shield), lvl.name, int(seed), metrics,
+                         time.perf_counter() - start)
 
 
 def _evaluate_task(task: tuple) -> EpisodeRecord:
@@ -135,6 +144,9 @@ def read_records(path: Path) -> list[dict]:
             except (TypeError, ValueError):
                 pass
         r["seed"] = int(r["seed"])
+        if "n_in_transit" in r and (r.get("stuck_rate") in (None, "") or r["stuck_rate"] != r["stuck_rate"]):
+            # Records of an earlier version: the rate is derived from the counts they have.
+            r["stuck_rate"] = float(r["n_in_transit"]) / float(r["n_trains"])
     return rows
 
 
@@ -165,6 +177,7 @@ def evaluate(
     workers: int = 1,
     progress: bool = True,
     decision_set: str = DEFAULT_DECISION_SET,
+    shield: bool = False,
     backend: str = "local",
     address: Optional[str] = None,
 ) -> list[dict]:
@@ -176,6 +189,7 @@ def evaluate(
     :param decision_set: the simulator's decision set (a name of
         :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS`); records of another than the default carry it in
         their controller name (``NAME@SET``).
+    :param shield: run under the shield (:mod:`sb3_flatland.sim.shield`); records are named ``NAME@shield``.
     :param backend: where the episodes run (:data:`~sb3_flatland.parallel.BACKENDS`): ``local`` processes or
         ``ray``; the records are the same, only the order of the rows differs.
     :param address: ``ray``: the cluster's ``HOST:PORT`` (None: a local Ray instance of ``workers`` CPUs).
@@ -183,21 +197,23 @@ def evaluate(
     :raises UnknownNameError: for an unknown controller or decision set.
     :raises BackendError: for an unknown backend, Ray not installed or a cluster that cannot be reached.
     """
-    check_decision_set(decision_set)
+    options = SimOptions(decision_set, shield)  # checked once
     check_backend(backend, address)
     out_csv = Path(out_csv)
     seeds = [check_seed(s) for s in seeds]
     lvls = [get_level(lv) for lv in levels]
     for spec in controllers:
         if isinstance(spec, str):
-            make_controller(spec)  # fail fast on unknown names
+            built = make_controller(spec)  # fail fast on unknown names
+            if shield and isinstance(built, FlatlandController):
+                raise ValueError(f"{spec} acts on Flatland actions, not decisions: the shield cannot guard it")
     done = {(r["controller"], str(r["level"]), int(r["seed"])) for r in read_records(out_csv)}
     tasks = [
-        (spec, lvl, seed, decision_set)
+        (spec, lvl, seed, options.decision_set, options.shield)
         for lvl in lvls
         for spec in controllers
         for seed in seeds
-        if (controller_name(spec, decision_set), lvl.name, seed) not in done
+        if (controller_name(spec, decision_set, shield), lvl.name, seed) not in done
     ]
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     new_file = not out_csv.exists() or out_csv.stat().st_size == 0
@@ -205,7 +221,7 @@ def evaluate(
         with out_csv.open(newline="") as f:
             header = next(csv.reader(f), [])
         if header != RECORD_FIELDS:
-            raise ResultsFileError(f"{out_csv} has other columns than this version writes; choose another output path")
+            _add_columns(out_csv, header)
     # Longest episodes (big levels) first keeps the workers busy until the end. Started before the file is
     # touched: a missing Ray or an unreachable cluster fails here.
     results = run_tasks(_evaluate_task, tasks, workers, backend=backend, address=address, initializer=init_worker,
@@ -221,6 +237,29 @@ def evaluate(
             f.flush()
             os.fsync(f.fileno())
     return read_records(out_csv)
+
+
+#: Columns this version added to the records: a file of the version before, with all columns but these, is rewritten
+#: with them (empty) rather than refused.
+_ADDED_COLUMNS = ("n_shield_holds", "stuck_rate")
+
+
+def _add_columns(path: Path, header: list[str]) -> None:
+    """Rewrite a records file of the version before this one (its columns are this version's but the added ones) with
+    this version's columns, the added ones empty in its rows (they were not measured).
+
+    :raises ResultsFileError: for a file with other columns.
+    """
+    if header != [c for c in RECORD_FIELDS if c not in _ADDED_COLUMNS]:
+        raise ResultsFileError(f"{path} has other columns than this version writes; choose another output path")
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=RECORD_FIELDS, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
 
 
 def _progress(it: Iterator[EpisodeRecord], total: int, enabled: bool, skipped: int) -> Iterator[EpisodeRecord]:

@@ -24,12 +24,14 @@ SUMMARY_METRICS = {
     "deadlock_rate": "deadlock",
     "cancelled_rate": "cancelled",
     "arrival_delay": "delay [steps]",
+    "stuck_rate": "stuck",
     "normalized_reward": "norm. reward",
 }
 #: Further per-episode columns that summaries can show on request (``scripts/compare.py --metrics``).
 EXTRA_METRICS = {
     "n_decisions": "decisions per episode",
     "n_arrived": "trains arrived",
+    "n_shield_holds": "shield holds per episode",
     # The machine's and its load's as much as the controller's: compare rows run side by side.
     "wall_time_s": "wall time per episode [s]",
 }
@@ -41,7 +43,7 @@ def metric_label(metric: str) -> str:
 
 
 def _digits(metric: str) -> int:
-    return {"arrival_delay": 1, "n_decisions": 0, "n_arrived": 1, "wall_time_s": 1}.get(metric, 2)
+    return {"arrival_delay": 1, "n_decisions": 0, "n_arrived": 1, "n_shield_holds": 0, "wall_time_s": 1}.get(metric, 2)
 
 
 def bootstrap_ci(values: Sequence[float], n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:

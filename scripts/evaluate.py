@@ -18,8 +18,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sb3_flatland.cli import (  # noqa: E402
-    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, interrupt_on_termination,
-    level_option, non_negative_int, positive_int,
+    ArgumentParser, add_decision_set_option, add_shield_option, check_decision_set_option, command_line, fail,
+    interrupt_on_termination, level_option, non_negative_int, positive_int,
 )
 from sb3_flatland.parallel import BACKENDS  # noqa: E402
 
@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
     add_decision_set_option(parser, "; records of another set are named CONTROLLER@SET")
+    add_shield_option(parser)
     parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -58,9 +59,11 @@ def main(argv: list[str] | None = None) -> int:
 
     for spec in args.controller:
         try:
-            make_controller(spec)
+            built = make_controller(spec)
         except Sb3FlatlandError as exc:
             fail(parser.prog, str(exc))
+        if args.shield and not built.uses_decisions:
+            fail(parser.prog, f"--shield: {spec} acts on Flatland actions, not decisions, so the shield cannot guard it")
     check_decision_set_option(parser.prog, args.decision_set)
     levels = level_option(parser.prog, args.levels)
     if args.render and not args.render.lower().endswith(".gif"):
@@ -73,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
         rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
-                        decision_set=args.decision_set, backend=args.backend, address=args.address)
+                        decision_set=args.decision_set, shield=args.shield, backend=args.backend, address=args.address)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:
@@ -81,13 +84,13 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     from sb3_flatland.evaluation import controller_name
 
-    wanted = {(controller_name(c, args.decision_set), str(lv)) for c in args.controller for lv in levels}
+    wanted = {(controller_name(c, args.decision_set, args.shield), str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
     command = command_line(__file__, argv)
     table = write_report(
         rows, out,
         heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}"
-        f", decision set {args.decision_set}",
+        f", decision set {args.decision_set}" + (", shielded" if args.shield else ""),
         intro="Mean over episodes with 95% bootstrap confidence interval.",
         command=command,
         figure_title=f"Mean over {args.seeds} seeds per level (95% CI)",
@@ -98,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.render:
         from sb3_flatland.rendering import render_episode
 
-        m = render_episode(make_controller(args.controller[0]), levels[0], seeds.start, args.render)
+        m = render_episode(make_controller(args.controller[0]), levels[0], seeds.start, args.render,
+                           decision_set=args.decision_set, shield=args.shield)
         print(f"rendered {args.controller[0]} on level {levels[0]} seed {seeds.start} to {args.render} (success {m.success_rate:.2f})")
     return 0
 

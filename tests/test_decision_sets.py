@@ -15,6 +15,7 @@ import pytest
 from sb3_flatland.controllers import PPDecisionController, make_controller
 from sb3_flatland.errors import InvalidActionError, UnknownNameError
 from sb3_flatland.evaluation import controller_name, run_episode, split_controller_name
+from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.decision_sets import DECISION_SETS, decision_states, holding_states
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
@@ -86,8 +87,11 @@ def test_unknown_decision_set_is_refused_with_the_known_ones():
 def test_records_of_another_set_carry_its_name():
     assert controller_name("pp_decisions") == "pp_decisions"
     assert controller_name("pp_decisions", "decision_points") == "pp_decisions@decision_points"
-    assert split_controller_name("pp_decisions@decision_points") == ("pp_decisions", "decision_points")
-    assert split_controller_name("logs/a@b/model.zip") == ("logs/a@b/model.zip", "signals")
+    assert split_controller_name("pp_decisions@decision_points") == ("pp_decisions", SimOptions("decision_points"))
+    assert split_controller_name("logs/a@b/model.zip") == ("logs/a@b/model.zip", SimOptions())
+    assert controller_name("maze", "single_signals", shield=True) == "maze@single_signals,shield"
+    assert split_controller_name("maze@single_signals,shield") == ("maze", SimOptions("single_signals", shield=True))
+    assert split_controller_name("conflict_aware@shield") == ("conflict_aware", SimOptions(shield=True))
 
 
 # ------------------------------------------------------------------------- holding leaves the switch free

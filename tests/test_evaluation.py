@@ -130,9 +130,9 @@ def test_summary_does_not_depend_on_the_order_of_the_records(tmp_path):
 
 def test_summary_table_and_plot(tmp_path):
     rows = [
-        {"controller": "b", "level": "1", "success_rate": 1.0, "deadlock_rate": 0.0, "cancelled_rate": 0.0, "arrival_delay": 2.0, "normalized_reward": 1.0},
-        {"controller": "b", "level": "1", "success_rate": 0.0, "deadlock_rate": 1.0, "cancelled_rate": 0.0, "arrival_delay": float("nan"), "normalized_reward": 0.5},
-        {"controller": "a", "level": "0", "success_rate": 0.5, "deadlock_rate": 0.0, "cancelled_rate": 0.5, "arrival_delay": 1.0, "normalized_reward": 0.9},
+        {"controller": "b", "level": "1", "success_rate": 1.0, "deadlock_rate": 0.0, "cancelled_rate": 0.0, "arrival_delay": 2.0, "normalized_reward": 1.0, "stuck_rate": 0.0},
+        {"controller": "b", "level": "1", "success_rate": 0.0, "deadlock_rate": 1.0, "cancelled_rate": 0.0, "arrival_delay": float("nan"), "normalized_reward": 0.5, "stuck_rate": 0.0},
+        {"controller": "a", "level": "0", "success_rate": 0.5, "deadlock_rate": 0.0, "cancelled_rate": 0.5, "arrival_delay": 1.0, "normalized_reward": 0.9, "stuck_rate": 0.0},
     ]
     summary = summarize(rows)
     assert [(s["level"], s["controller"], s["n"]) for s in summary] == [("0", "a", 1), ("1", "b", 2)]
@@ -184,3 +184,22 @@ def test_records_carry_git_revision_and_foreign_csv_is_refused(tmp_path):
     foreign.write_text("controller,level,seed\ngreedy,0,0\n")
     with pytest.raises(ResultsFileError, match="other columns"):
         evaluate(["greedy"], [0], [1], foreign, progress=False)
+
+
+def test_records_of_the_version_before_gain_the_new_columns(tmp_path):
+    # A file written before the shield's columns existed: its rows are kept, the new columns empty there, the stuck
+    # rate derived from the counts; new rows have every column.
+    new = evaluate(["greedy"], [0], [0], tmp_path / "new.csv", progress=False)[0]
+    old = tmp_path / "old.csv"
+    legacy = [c for c in RECORD_FIELDS if c not in ("n_shield_holds", "stuck_rate")]
+    with old.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=legacy, extrasaction="ignore")
+        w.writeheader()
+        w.writerow({**new, "seed": 7})
+    rows = evaluate(["greedy"], [0], [0, 7], old, progress=False)
+    with old.open() as f:
+        assert next(csv.reader(f)) == RECORD_FIELDS
+    by_seed = {r["seed"]: r for r in rows}
+    assert sorted(by_seed) == [0, 7]  # seed 7 was already there: not run again
+    assert math.isnan(by_seed[7]["n_shield_holds"]) and by_seed[0]["n_shield_holds"] == 0
+    assert by_seed[7]["stuck_rate"] == by_seed[7]["n_in_transit"] / by_seed[7]["n_trains"]

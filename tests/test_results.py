@@ -49,11 +49,11 @@ def _learned_controllers() -> list[str]:
 @pytest.mark.parametrize("controller", _learned_controllers())
 def test_learned_baseline_rows_reproduce_from_the_committed_checkpoints(controller):
     # Specs name checkpoints relative to the repository root; evaluate from anywhere.
-    spec, decision_set = split_controller_name(controller.replace("results/", f"{RESULTS}/"))
+    spec, options = split_controller_name(controller.replace("results/", f"{RESULTS}/"))
     rows = read_records(RESULTS / "learned_baselines.csv")
     for level, seed in ((0, 3), (1, 0)):
         row = _row(rows, controller, level, seed)
-        m = evaluate_episode(spec, level, seed, decision_set).metrics.as_dict()
+        m = evaluate_episode(spec, level, seed, **options.simulator_kwargs()).metrics.as_dict()
         for k in METRICS:
             assert _same(float(row[k]), float(m[k])), (controller, level, seed, k, row[k], m[k])
 
@@ -65,7 +65,8 @@ def test_pp_decisions_rows_reproduce(controller):
     from sb3_flatland.controllers import PPDecisionController
     from sb3_flatland.sim.simulator import Simulator
 
-    spec, decision_set = split_controller_name(controller)
+    spec, options = split_controller_name(controller)
+    decision_set = options.decision_set
     rows = [r for r in read_records(RESULTS / "pp_decisions.csv")
             if r["controller"] == controller and r["level"] == "1" and r["n_malfunctions"] > 0]
     for row in rows:

@@ -56,7 +56,7 @@ class ConflictAwareDispatcher(Controller):
         return bool(hit.all() if self.require_all else hit.any())
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        return self.gate(sim, {d.handle: int(DispatchAction.DISPATCH) for d in decisions})
+        return self.gate(sim, {d.handle: d.or_hold(DispatchAction.DISPATCH) for d in decisions})
 
     def gate(self, sim: Simulator, wanted: dict[int, int], hits: dict | None = None) -> dict[int, int]:
         """``wanted`` dispatch answers (handle order) with every Dispatch this rule holds back turned into Wait;

@@ -12,22 +12,23 @@ _DISPATCH, _PLANNED = int(DispatchAction.DISPATCH), int(RoutingAction.PLANNED)
 
 
 class GreedyDispatcher(Controller):
-    """Dispatch every train as soon as it is asked (it is asked only when it can still arrive in time)."""
+    """Dispatch every train as soon as it is asked (it is asked only when it can still arrive in time) and the mask
+    allows it (under the shield it may not)."""
 
     kinds = frozenset({DecisionKind.DISPATCH})
     name = "greedy_dispatch"
     stateless = True
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        return dict.fromkeys([d.handle for d in decisions], _DISPATCH)
+        return {d.handle: d.or_hold(_DISPATCH) for d in decisions}
 
 
 class GreedyRouter(Controller):
-    """Always take the planned shortest path; never deviate, never stop."""
+    """Always take the planned shortest path; never deviate, and stop only where the mask (the shield) forbids it."""
 
     kinds = frozenset({DecisionKind.ROUTING})
     name = "greedy_route"
     stateless = True
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        return dict.fromkeys([d.handle for d in decisions], _PLANNED)
+        return {d.handle: d.or_hold(_PLANNED) for d in decisions}

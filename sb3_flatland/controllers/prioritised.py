@@ -431,12 +431,12 @@ class PrioritisedPlanningController(FlatlandController):
         h = decision.handle
         nxt = self._moves_to.get(h)
         if decision.kind == DecisionKind.DISPATCH:
-            return int(DispatchAction.DISPATCH if nxt is not None else DispatchAction.WAIT)
+            return decision.or_hold(DispatchAction.DISPATCH) if nxt is not None else int(DispatchAction.WAIT)
         if nxt is None:
             return int(RoutingAction.STOP)
         planned, alt = sim.next_states(h)
         if nxt == planned:
-            return int(RoutingAction.PLANNED)
-        if nxt == alt and decision.mask[RoutingAction.DEVIATE]:
-            return int(RoutingAction.DEVIATE)
+            return decision.or_hold(RoutingAction.PLANNED)
+        if nxt == alt:
+            return decision.or_hold(RoutingAction.DEVIATE)
         return int(RoutingAction.STOP)

@@ -60,3 +60,12 @@ class Decision:
     def allowed(self) -> list[int]:
         """Indices of the allowed actions."""
         return [int(i) for i in np.flatnonzero(self.mask)]
+
+    def or_hold(self, action: int) -> int:
+        """``action`` if the mask allows it, else the hold of its kind (Wait, Stop), which is never masked: how a
+        controller with a fixed preference answers under the shield."""
+        return int(action) if self.mask[action] else HOLD[self.kind]
+
+
+#: The action of each kind that keeps a train where it is; no mask ever removes it.
+HOLD = {DecisionKind.DISPATCH: int(DispatchAction.WAIT), DecisionKind.ROUTING: int(RoutingAction.STOP)}

@@ -3,6 +3,8 @@
 - success rate: arrived trains / trains.
 - deadlock rate: trains that ended deadlocked (could never move again) / trains.
 - cancelled rate: trains that never entered the map / trains.
+- stuck rate: trains still on the map at the end, neither arrived nor deadlocked / trains (late, or waiting for
+  each other: under the shield, trains it holds that never get a free track).
 - arrival delay: mean over arrived trains of ``max(0, arrival_step - latest_arrival)``, in steps;
   bounded by the episode length T_max. NaN when no train arrived.
 - normalised reward: ``1 + sum of all per-step rewards / (T_max * n_trains)``, as Flatland's
@@ -41,6 +43,7 @@ class EpisodeMetrics:
     :param normalized_reward: Flatland's normalised reward (1 is perfect).
     :param n_decisions: decisions asked of controllers (dispatch + routing).
     :param n_malfunctions: malfunctions that started during the episode.
+    :param n_shield_holds: decisions whose move the shield masked (0 unshielded; :mod:`sb3_flatland.sim.shield`).
     """
 
     n_trains: int
@@ -55,6 +58,7 @@ class EpisodeMetrics:
     normalized_reward: float
     n_decisions: int
     n_malfunctions: int
+    n_shield_holds: int = 0
 
     @property
     def success_rate(self) -> float:
@@ -68,15 +72,20 @@ class EpisodeMetrics:
     def cancelled_rate(self) -> float:
         return self.n_cancelled / self.n_trains
 
+    @property
+    def stuck_rate(self) -> float:
+        return self.n_in_transit / self.n_trains
+
     def as_dict(self) -> dict:
-        """All fields plus the three rates, for CSV rows."""
+        """All fields plus the four rates, for CSV rows."""
         d = asdict(self)
-        d.update(success_rate=self.success_rate, deadlock_rate=self.deadlock_rate, cancelled_rate=self.cancelled_rate)
+        d.update(success_rate=self.success_rate, deadlock_rate=self.deadlock_rate, cancelled_rate=self.cancelled_rate,
+                 stuck_rate=self.stuck_rate)
         return d
 
     @classmethod
     def field_names(cls) -> list[str]:
-        return [f.name for f in fields(cls)] + ["success_rate", "deadlock_rate", "cancelled_rate"]
+        return [f.name for f in fields(cls)] + ["success_rate", "deadlock_rate", "cancelled_rate", "stuck_rate"]
 
 
 def compute_metrics(
@@ -90,6 +99,7 @@ def compute_metrics(
     total_reward: float,
     n_decisions: int,
     n_malfunctions: int,
+    n_shield_holds: int = 0,
 ) -> EpisodeMetrics:
     """Compute :class:`EpisodeMetrics` from per-train outcome arrays.
 
@@ -119,4 +129,5 @@ def compute_metrics(
         normalized_reward=1.0 + float(total_reward) / (max_episode_steps * n),
         n_decisions=int(n_decisions),
         n_malfunctions=int(n_malfunctions),
+        n_shield_holds=int(n_shield_holds),
     )

@@ -47,22 +47,29 @@ from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, decision_states
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.metrics import EpisodeMetrics, compute_metrics
 from sb3_flatland.sim.rail_graph import RailGraph
+from sb3_flatland.sim.shield import Shield
 
 _WAITING, _READY, _MALF_OFF, _MOVING, _STOPPED, _MALF, _DONE = (int(s) for s in TrainState)
 _ON_MAP = (_MOVING, _STOPPED, _MALF)
 _FORWARD = RailEnvActions.MOVE_FORWARD.value
 _STOP = RailEnvActions.STOP_MOVING.value
-_DISPATCH_MASK = np.ones(len(DispatchAction), dtype=bool)
-_DISPATCH_MASK.flags.writeable = False
-#: Routing masks (Planned, Deviate, Stop) by whether the state has an alternative exit; shared, read-only.
-_ROUTING_MASKS = (np.array([True, False, True]), np.array([True, True, True]))
-for _m in _ROUTING_MASKS:
+#: The masks a pending decision can have, by its *code*: 0 dispatch, 1 routing without Deviate (Planned, Stop), 2 routing
+#: with it; under the shield (:mod:`sb3_flatland.sim.shield`) also 3 dispatch with Wait only, 4 routing with Stop only,
+#: 5 routing with Deviate and Stop (Planned masked). Shared, read-only.
+_MASKS = tuple(
+    np.array(m, dtype=bool)
+    for m in ([1, 1], [1, 0, 1], [1, 1, 1], [0, 1], [0, 0, 1], [0, 1, 1])
+)
+for _m in _MASKS:
     _m.flags.writeable = False
-#: int8 ``[4, 3]``: what each answer (column) to a dispatch decision, a routing decision without and one with Deviate,
-#: and a train not pending (rows) is: 0 not allowed (the masks above), 1 allowed with the automatic Flatland action
-#: (Wait sends nothing to an off-map train, Planned follows the plan), 2 allowed with one of its own (Dispatch;
-#: Deviate, Stop).
-_ANSWER = np.array([[2, 1, 0], [1, 0, 2], [1, 2, 2], [0, 0, 0]], dtype=np.int8)
+_DISPATCH_CODES = (0, 3)
+#: int8 ``[7, 3]``: what each answer (column) to a decision of each code (rows; the last row: a train not pending) is:
+#: 0 not allowed (the masks above), 1 allowed with the automatic Flatland action (Wait sends nothing to an off-map
+#: train, Planned follows the plan), 2 allowed with one of its own (Dispatch; Deviate, Stop).
+_ANSWER = np.zeros((len(_MASKS) + 1, 3), dtype=np.int8)
+for _code, _m in enumerate(_MASKS):
+    _own = (2, 1) if _code in _DISPATCH_CODES else (1, 2, 2)
+    _ANSWER[_code, : len(_m)] = np.where(_m, _own, 0)
 
 
 @dataclass(frozen=True)
@@ -92,15 +99,18 @@ class Simulator:
     :param graph: a :class:`RailGraph` of this env's rail to reuse; built if omitted.
     :param decision_set: where on-map trains are asked, a name of
         :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``).
+    :param shield: mask moves onto track an oncoming train will use before the mover can be held again
+        (:mod:`sb3_flatland.sim.shield`); Stop and Wait are never masked.
     :raises UnknownNameError: for an unknown decision set.
 
     :ivar decision_set: the decision set's name.
+    :ivar shield: the :class:`~sb3_flatland.sim.shield.Shield`, or None when the simulator runs unshielded.
     :ivar is_decision_state: bool ``[n_states]``, the states of the decision set (read-only).
     """
 
     def __init__(
         self, env: RailEnv, *, skip_steps: bool = True, graph: RailGraph | None = None,
-        decision_set: str = DEFAULT_DECISION_SET,
+        decision_set: str = DEFAULT_DECISION_SET, shield: bool = False,
     ) -> None:
         self.env = env
         self.skip_steps = skip_steps
@@ -180,8 +190,13 @@ class Simulator:
         self._pending_code = np.full(n, -1, dtype=np.int64)
         # Decisions are immutable and there are three per train (dispatch; routing with or without Deviate):
         # built once, asked again and again.
-        self._dispatch_decisions = [Decision(h, DecisionKind.DISPATCH, _DISPATCH_MASK) for h in range(n)]
-        self._routing_decisions = tuple([Decision(h, DecisionKind.ROUTING, m) for h in range(n)] for m in _ROUTING_MASKS)
+        #: Per code of _MASKS, the decision of each train with that mask.
+        self._decisions = tuple(
+            [Decision(h, DecisionKind.DISPATCH if code in _DISPATCH_CODES else DecisionKind.ROUTING, m) for h in range(n)]
+            for code, m in enumerate(_MASKS)
+        )
+        self.n_shield_holds = 0
+        self.shield = Shield(self) if shield else None
         self._done = False
         self._sync()
         if self.skip_steps:
@@ -373,7 +388,7 @@ class Simulator:
                 raise InvalidActionError(
                     f"train {h}: {d.kind.name.lower()} action {ai} is masked; mask={mask.astype(int).tolist()}"
                 )
-            code = 0 if d.kind is dispatch else 2
+            code = 0 if d.kind is dispatch else 2  # the unmasked rows: the mask was checked above
             if _ANSWER[code, ai] == 2:
                 flat[d.handle] = self._flatland_action(d.handle, code, ai)
         self.n_decisions += len(actions)
@@ -381,7 +396,7 @@ class Simulator:
 
     def _flatland_action(self, handle: int, code: int, action: int) -> int:
         """The Flatland action of an answer that is not the automatic one (2 in _ANSWER)."""
-        if code == 0:  # DISPATCH
+        if code in _DISPATCH_CODES:
             return _FORWARD
         if action == RoutingAction.STOP:
             return _STOP
@@ -462,20 +477,23 @@ class Simulator:
         code = np.full(self.n_trains, -1, dtype=np.int64)
         if not self._done and asked:
             dead, has_alt = self._deadlocked, self._has_alt
-            asked_dispatch, asked_routing = self._dispatch_decisions, self._routing_decisions
-            handles, codes = [], []
-            for h, is_dispatch in asked:
-                if is_dispatch:
-                    pending.append(asked_dispatch[h])
-                    codes.append(0)
-                elif h not in dead:
-                    alt = has_alt[offset[h] + state_ids[h]]
-                    pending.append(asked_routing[alt][h])
-                    codes.append(1 + alt)
-                else:
-                    continue
-                handles.append(h)
-            code[handles] = codes
+            # (handle, dispatch?, has Deviate?) of every decision asked, in handle order
+            entries = [(h, True, False) if is_dispatch else (h, False, bool(has_alt[offset[h] + state_ids[h]]))
+                       for h, is_dispatch in asked if is_dispatch or h not in dead]
+            codes = [0 if is_dispatch else 1 + alt for _, is_dispatch, alt in entries]
+            if self.shield is not None and entries:
+                for i, (move, deviate) in enumerate(self.shield.allowed(state_ids, entries)):
+                    c = codes[i]
+                    if c == 0 and not move:
+                        codes[i] = 3
+                    elif c == 1 and not move:
+                        codes[i] = 4
+                    elif c == 2 and not (move and deviate):
+                        codes[i] = 1 if move else (5 if deviate else 4)
+                    self.n_shield_holds += codes[i] != c
+            decisions = self._decisions
+            pending = [decisions[c][e[0]] for e, c in zip(entries, codes)]
+            code[[e[0] for e in entries]] = codes
         self._pending_code = code
         self._pending = pending
 
@@ -535,6 +553,7 @@ class Simulator:
             total_reward=self.total_reward,
             n_decisions=self.n_decisions,
             n_malfunctions=sum(a.malfunction_handler.num_malfunctions for a in agents),
+            n_shield_holds=self.n_shield_holds,
         )
 
     # ------------------------------------------------------- snapshot/restore
@@ -557,7 +576,7 @@ class Simulator:
             self._pos.copy(), self._tstate.copy(), self._in_malf.copy(), self._cell_exit.copy(),
             self._departure_step.copy(), self._deadlock_step.copy(), self._deadlocked, self._auto,
             self.total_reward, self.n_decisions, self.n_timesteps_skipped, self._pending, self._pending_code,
-            self._done,
+            self._done, self.n_shield_holds,
         )
         return SimSnapshot(
             agents=agents,
@@ -600,7 +619,7 @@ class Simulator:
             proxy.departures.clear()
             proxy.states.clear()
         (pos, tstate, in_malf, cell_exit, dep, dead, self._deadlocked, self._auto, self.total_reward, self.n_decisions,
-         self.n_timesteps_skipped, self._pending, self._pending_code, self._done) = snap.tracking
+         self.n_timesteps_skipped, self._pending, self._pending_code, self._done, self.n_shield_holds) = snap.tracking
         self._pos[...] = pos
         self._tstate[...] = tstate
         self._in_malf[...] = in_malf
