@@ -287,25 +287,26 @@ def ring() -> Rail:
 
 # ---------------------------------------------------------------------------------------------------
 # (c') A switch facing two opposing trains, one on each branch.
-def fork() -> Rail:
-    """A stem from the west that splits at ``F`` = (1, 2) into an upper and a lower line::
+def fork(stem: int = 2) -> Rail:
+    """A stem from the west that splits at ``F`` = (1, ``stem``) into an upper and a lower line::
 
-        col:  0   1   2   3   4
+        col:  0   1   2   3   4          (stem = 2)
         row 0         +---+---|
         row 1 |---+---F
         row 2         +---+---|
 
     Heading east at ``F`` a train may turn left (north) or right (south). Coming back west along either
-    branch it merges into the stem.
+    branch it merges into the stem. ``stem`` (>= 2) is the number of stem cells west of ``F``.
     """
     e = EMPTY
     h = HORIZONTAL
     fork_f = cell((E, N), (E, S), (S, W), (N, W))  # symmetric switch facing east
-    up = cell((N, E), (W, S))  # (0, 2): from F going north turn east; from the east turn south
-    down = cell((S, E), (W, N))  # (2, 2): from F going south turn east; from the east turn north
+    up = cell((N, E), (W, S))  # (0, stem): from F going north turn east; from the east turn south
+    down = cell((S, E), (W, N))  # (2, stem): from F going south turn east; from the east turn north
+    pad = [e] * stem
     grid = _grid([
-        [e, e, up, h, DEAD_END_EAST],
-        [DEAD_END_WEST, h, fork_f, e, e],
-        [e, e, down, h, DEAD_END_EAST],
+        pad + [up, h, DEAD_END_EAST],
+        [DEAD_END_WEST] + [h] * (stem - 1) + [fork_f, e, e],
+        pad + [down, h, DEAD_END_EAST],
     ])
-    return Rail(grid, fork.__doc__, {"F": (1, 2)})
+    return Rail(grid, fork.__doc__, {"F": (1, stem)})

@@ -43,7 +43,8 @@ class EpisodeMetrics:
     :param normalized_reward: Flatland's normalised reward (1 is perfect).
     :param n_decisions: decisions asked of controllers (dispatch + routing).
     :param n_malfunctions: malfunctions that started during the episode.
-    :param n_shield_holds: decisions whose move the shield masked (0 unshielded; :mod:`sb3_flatland.sim.shield`).
+    :param n_shield_holds: decisions the shield left with no move (only Wait or Stop) where the decision set allowed
+        one (0 unshielded; :mod:`sb3_flatland.sim.shield`).
     """
 
     n_trains: int

@@ -31,7 +31,7 @@ same timestep exactly one gets it. Stop and Wait are never masked, so a decision
 What the rule cannot prevent is counted, not hidden: circular waits through a full passing place, and trains
 that wait for each other because their routes run the whole way along each other's (two trains that must pass
 on a line with no passing place: only a Deviate can resolve that). The episode metrics count the decisions the
-shield masked (``n_shield_holds``) and the trains left on the map at the end (``n_in_transit``, "stuck").
+shield left with no move (``n_shield_holds``) and the trains left on the map at the end (``n_in_transit``, "stuck").
 
 Cost: one set intersection per move (its route's reversed edges against every commitment of the timestep), then
 a few set look-ups per train met; the commitments are rebuilt once per timestep with decisions from per-map caches
@@ -77,7 +77,6 @@ class Shield:
 
     :param sim: the simulator it guards; its rail graph, distance tables and decision set are read, not copied.
 
-    :ivar n_holds: decisions whose move the shield has masked so far (restored with the simulator's snapshots).
     """
 
     def __init__(self, sim: "Simulator") -> None:

@@ -490,7 +490,7 @@ class Simulator:
                         codes[i] = 4
                     elif c == 2 and not (move and deviate):
                         codes[i] = 1 if move else (5 if deviate else 4)
-                    self.n_shield_holds += codes[i] != c
+                    self.n_shield_holds += codes[i] != c and codes[i] in (3, 4)  # no move left: the train holds
             decisions = self._decisions
             pending = [decisions[c][e[0]] for e, c in zip(entries, codes)]
             code[[e[0] for e in entries]] = codes
