@@ -17,6 +17,9 @@ On one level-4 instance (80 trains):
    both layers (planning, simulation and observations included; absolute, for orientation).
 7. behavioural cloning: training samples per second of the routing MLP (256, 256) on four level-2 episodes,
    one torch thread (absolute, for orientation).
+3c. the shield (``Simulator(shield=True)``, sim/shield.py): its time per simulated timestep (every call of its rule
+   in a shielded greedy episode, route caches filled as met) against a raw step replaying the same Flatland actions,
+   at level 4 (target <= 0.2) and on a larger network of 320 trains, 70 x 70 cells, 20 cities (target <= 0.5).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
    inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
    the shipped priors). The search replays timesteps it has already simulated (``MCTSConfig.reuse``); the same
@@ -44,7 +47,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from sb3_flatland.controllers import make_controller  # noqa: E402
-from sb3_flatland.levels import make_env  # noqa: E402
+from sb3_flatland.levels import Level, LevelLike, make_env  # noqa: E402
 from sb3_flatland.sim.simulator import Simulator  # noqa: E402
 
 
@@ -180,6 +183,49 @@ def bench_conflict_graph(level: int, seed: int, decision_set: str) -> tuple[floa
     from sb3_flatland.observations.conflict_graph import ConflictGraph
 
     return _timed_per_timestep(level, seed, decision_set, ConflictGraph, lambda graph, pending: graph.build(pending))
+
+
+#: The larger network of the shield's bench line (the shield issue's: 320 trains, 70 x 70, 20 cities).
+LARGE = Level(n_trains=320, width=70, height=70, n_cities=20, malfunction_interval=7200, name="large")
+
+
+def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str) -> tuple[float, float]:
+    """(shield s/timestep, raw env.step s/timestep), best of ``repeats`` shielded greedy episodes each: the shield's
+    rule timed inside the simulator, the raw step replaying the actions the simulator sent on a fresh env."""
+    shield_times, raw_times = [], []
+    for _ in range(repeats):
+        controller = make_controller("greedy")
+        env = make_env(level, seed)
+        gc.collect()
+        sim = _Recorder(env, decision_set=decision_set, shield=True)
+        rule, spent = sim.shield.allowed, [0.0]
+
+        def timed(*args, rule=rule, spent=spent):
+            t0 = time.perf_counter()
+            out = rule(*args)
+            spent[0] += time.perf_counter() - t0
+            return out
+
+        sim.shield.allowed = timed
+        controller.reset(sim)
+        while not sim.done:
+            sim.step(controller.act(sim, sim.pending))
+        shield_times.append(spent[0] / sim.elapsed_steps)
+        raw = make_env(level, seed)
+        gc.collect()
+        t0 = time.perf_counter()
+        for actions in sim.sent:
+            raw.step(actions)
+        raw_times.append((time.perf_counter() - t0) / len(sim.sent))
+    return min(shield_times), min(raw_times)
+
+
+def print_shield(level: int, seed: int, repeats: int, ds: str) -> None:
+    for lvl, target, reps in ((level, 0.2, repeats), (LARGE, 0.5, max(1, repeats // 2))):
+        shield_t, raw_t = bench_shield(lvl, seed, reps, ds)
+        name = f"level {lvl}" if isinstance(lvl, int) else f"{LARGE.n_trains} trains, {LARGE.width}x{LARGE.height}, {LARGE.n_cities} cities"
+        print(f"shield ({name}, greedy) {shield_t * 1e3:.3f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
+        print(f"  ratio shield / step             = {shield_t / raw_t:.2f}  (target <= {target})")
 
 
 def print_conflict_graph(level: int, seed: int, ds: str) -> None:
@@ -368,6 +414,7 @@ def main() -> int:
     parser.add_argument("--decision-set", default="signals", help="decision set of the simulator and observation timings")
     parser.add_argument("--only-mcts", action="store_true", help="only the MCTS lines (item 8)")
     parser.add_argument("--only-graph", action="store_true", help="only the conflict-graph line (item 3b)")
+    parser.add_argument("--only-shield", action="store_true", help="only the shield's lines (item 3c)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     print(f"machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
@@ -377,6 +424,9 @@ def main() -> int:
         return 0
     if args.only_graph:
         print_conflict_graph(args.level, args.seed, ds)
+        return 0
+    if args.only_shield:
+        print_shield(args.level, args.seed, args.repeats, ds)
         return 0
     sim_t, raw_t = bench_step(args.level, args.seed, args.repeats, ds)
     print(f"level {args.level} seed {args.seed}, decision set {ds}: simulator {sim_t * 1e3:.2f} ms/timestep, raw RailEnv.step {raw_t * 1e3:.2f} ms/timestep")
@@ -389,6 +439,7 @@ def main() -> int:
     print(f"observations of all pending trains {obs_t * 1e3:.2f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
     print(f"  ratio observations / step       = {obs_t / raw_t:.2f}  (target <= 1.2)")
     print_conflict_graph(args.level, args.seed, ds)
+    print_shield(args.level, args.seed, args.repeats, ds)
     pp_t, pp0_t, step_t = bench_pp_planning(args.level, range(args.seed, args.seed + 5))
     print(f"prioritised planning of a level-{args.level} instance (5 seeds): {pp_t:.3f} s with LNS, {pp0_t:.3f} s without")
     rep_t, rep_n, full_t, full_n = bench_repair(args.level, range(args.seed, args.seed + 3))

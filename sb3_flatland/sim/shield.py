@@ -90,7 +90,7 @@ class Shield:
     def route(self, handle: int, state: int) -> Route:
         """The planned route of train ``handle`` from ``state`` (cached per target and state)."""
         sim = self.sim
-        key = int(sim.target_index[handle]) * sim.graph.n_states + state
+        key = sim._offset_list[handle] + state
         r = self._routes.get(key)
         if r is None:
             path = sim.graph.follow(state, sim.tables[handle])
@@ -100,11 +100,11 @@ class Shield:
     def deviation(self, handle: int, state: int) -> Route:
         """The route of train ``handle`` at decision point ``state`` through its alternative exit (Deviate)."""
         sim = self.sim
-        t = int(sim.target_index[handle])
-        key = t * sim.graph.n_states + state
+        key = sim._offset_list[handle] + state
         r = self._deviations.get(key)
         if r is None:
-            path = [state] + sim.graph.follow(int(sim.alt_next[t, state]), sim.tables[handle])
+            alt = int(sim.alt_next[sim.target_index[handle], state])
+            path = [state] + sim.graph.follow(alt, sim.tables[handle])
             r = self._deviations[key] = Route([s >> 2 for s in path], [self._is_hold[s] for s in path], self.n_cells)
         return r
 
@@ -117,50 +117,70 @@ class Shield:
         :return: per entry of ``asked``: ``(Dispatch or Planned allowed, Deviate allowed)``; Wait and Stop always are.
         """
         # Every train on the map is committed to its stretch, or stands at a hold facing onward; those asked now
-        # stand until they are served.
-        commit: dict[int, list[int]] = {}  # edge -> trains committed to running over it
-        routes: dict[int, list[frozenset]] = {}  # train -> edge sets of its possible routes
-        is_hold = self._is_hold
+        # stand until they are served. In plain Python over the trains (at 80 of them each numpy call costs more).
+        is_hold, offset, cache = self._is_hold, self.sim._offset_list, self._routes
         asked_now = {h for h, _, _ in asked}
+        keys: set[int] = set()  # every committed edge
+        commits: list[tuple[int, tuple]] = []  # (train, its committed edges)
+        route_of: dict[int, tuple] = {}  # train -> edge sets of its possible routes
         for h, s in enumerate(positions):
             if s < 0:
                 continue
-            r = self.route(h, s)
-            routes[h] = [r.edge_set]
-            for e in (r.standing if (is_hold[s] or h in asked_now) else r.stretch):
-                commit.setdefault(e, []).append(h)
+            r = cache.get(offset[h] + s) or self.route(h, s)
+            route_of[h] = (r.edge_set,)
+            c = r.standing if (is_hold[s] or h in asked_now) else r.stretch
+            keys.update(c)
+            commits.append((h, c))
 
-        keys = set(commit)  # a set: intersections with a set iterate over the smaller side, with a dict over the dict
-        start = self.sim.start_state
+        start = self.sim._start_list
+        owner: dict[int, list[int]] = {}  # edge -> trains committed to it, built at the first edge met
+        memo: dict[int, tuple[int, bool]] = {}  # id of a dispatch route -> (grants so far, its answer then)
+        n_granted = 0
         order = sorted(range(len(asked)), key=lambda i: (asked[i][1], asked[i][0]))  # on the map first, by handle
         out: list[tuple[bool, bool]] = [(True, True)] * len(asked)
         for i in order:
             h, dispatch, has_alt = asked[i]
-            s = int(start[h]) if dispatch else positions[h]
-            options = [self.route(h, s)]
+            s = start[h] if dispatch else positions[h]
+            options = [cache.get(offset[h] + s) or self.route(h, s)]
             if has_alt:
                 options.append(self.deviation(h, s))
-            ok = [not self._meets(h, r, commit, keys, routes) for r in options]
+            ok = []
+            for r in options:
+                # Trains waiting at one start for one target ask the same question: answered once per grant.
+                seen = memo.get(id(r))
+                if seen is not None and seen[0] == n_granted:
+                    ok.append(seen[1])
+                    continue
+                met = r.rev_set.intersection(keys)  # committed edges running the other way over r
+                if met and not owner:
+                    for b, c in commits:
+                        for e in c:
+                            owner.setdefault(e, []).append(b)
+                good = not (met and _meets(h, r.stretch_rev, met, owner, route_of))
+                if dispatch:  # off the map: the train is committed to nothing, so the answer is its route's alone
+                    memo[id(r)] = (n_granted, good)
+                ok.append(good)
             out[i] = (ok[0], len(ok) > 1 and ok[1])
             granted = [r for r, good in zip(options, ok) if good]
             if granted:
-                sets = routes.setdefault(h, [])
-                sets[:] = [r.edge_set for r in granted]
+                n_granted += 1
+                route_of[h] = tuple(r.edge_set for r in granted)
                 for r in granted:
-                    for e in (r.standing if dispatch and is_hold[s] else r.stretch):
-                        commit.setdefault(e, []).append(h)
-                        keys.add(e)
+                    c = r.standing if dispatch and is_hold[s] else r.stretch
+                    keys.update(c)
+                    commits.append((h, c))
+                    if owner:
+                        for e in c:
+                            owner.setdefault(e, []).append(h)
         return out
 
-    @staticmethod
-    def _meets(h: int, r: Route, commit: dict[int, list[int]], keys: set[int], routes: dict[int, list[frozenset]]) -> bool:
-        """Whether a move of train ``h`` along ``r`` meets a committed train head-on (the rule above)."""
-        met = r.rev_set.intersection(keys)
-        if not met:
-            return False
-        stretch_rev = r.stretch_rev
-        for e in met:
-            for b in commit[e]:
-                if b != h and any(not stretch_rev.isdisjoint(es) for es in routes[b]):
-                    return True
-        return False
+
+def _meets(h: int, stretch_rev: frozenset, met: set[int], owner: dict[int, list[int]], route_of: dict[int, tuple]) -> bool:
+    """Whether a move of train ``h`` meets a committed train head-on (the rule of the module docstring): ``met`` are the
+    committed edges running the other way over the move's route, ``stretch_rev`` its stretch reversed, ``owner`` the
+    trains committed to each edge and ``route_of`` each train's possible routes."""
+    for e in met:
+        for b in owner[e]:
+            if b != h and any(not stretch_rev.isdisjoint(es) for es in route_of[b]):
+                return True
+    return False

@@ -155,6 +155,7 @@ class Simulator:
         self._auto_table = array("b", auto_action.astype(np.int8).tobytes())
         self._auto: dict[int, int] = {}  # this timestep's automatic actions of the trains on the map
         self._earliest_list = self.earliest_departure.tolist()
+        self._start_list = self.start_state.tolist()
         self._last_dispatch_list = (self.max_episode_steps - self.min_travel_time).tolist()  # the last step to arrive
         self._is_decision_list = self.is_decision_state.tolist()
 
