@@ -40,6 +40,14 @@ MCTS_ONLINE := "mcts(2,10,0.9):maze" "mcts(4,10,0.9):maze"
 DISPATCHER := results/hierarchical_level1/best_model.zip
 tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines --no-progress
+	# The shield (sim/shield.py): the heuristics and random under it, random without it, beside the unshielded baselines.
+	$(PY) scripts/evaluate.py --controller greedy conflict_aware random --shield --levels 0-4 --seeds 50 --workers 2 --out results/shield --no-progress
+	$(PY) scripts/evaluate.py --controller random --levels 0-4 --seeds 50 --workers 2 --out results/shield --no-progress
+	$(PY) scripts/compare.py --records results/baselines.csv results/shield.csv \
+	  --controllers greedy greedy@shield conflict_aware conflict_aware@shield random random@shield \
+	  --metrics success_rate deadlock_rate cancelled_rate stuck_rate n_shield_holds \
+	  --label "greedy@shield=greedy, shielded" --label "conflict_aware@shield=conflict-aware + greedy, shielded" \
+	  --label "random@shield=random, shielded" --out results/shield_comparison
 	$(PY) scripts/evaluate.py --controller pp --levels 0-4 --seeds 50 --workers 2 --out results/pp --no-progress
 	# pp's plans carried out through decisions, under every decision set (the default, signals, last: its table is OUT.md).
 	for set in decision_points single_signals every_cell signals; do \

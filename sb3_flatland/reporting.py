@@ -80,7 +80,8 @@ def summarize(rows: Sequence[dict], metrics: Sequence[str] = tuple(SUMMARY_METRI
         rs = sorted(rs, key=lambda r: tuple(_order_key(r.get(k)) for k in ("seed", *metrics)))
         row = {"level": level, "controller": ctrl, "n": len(rs)}
         for m in metrics:
-            mean, lo, hi = bootstrap_ci([float(r[m]) for r in rs])
+            # a column an older records file lacks (e.g. n_shield_holds) is NaN there, left out of the mean
+            mean, lo, hi = bootstrap_ci([float(r.get(m, math.nan)) for r in rs])
             row[f"{m}_mean"], row[f"{m}_lo"], row[f"{m}_hi"] = mean, lo, hi
         out.append(row)
     return out
