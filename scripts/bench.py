@@ -81,14 +81,18 @@ def bench_step(level: int, seed: int, repeats: int, decision_set: str) -> tuple[
         while not sim.done:
             sim.step(controller.act(sim, sim.pending))
         sim_times.append((time.perf_counter() - t0) / sim.elapsed_steps)
-
-        raw = make_env(level, seed)
-        gc.collect()
-        t0 = time.perf_counter()
-        for actions in sim.sent:
-            raw.step(actions)
-        raw_times.append((time.perf_counter() - t0) / len(sim.sent))
+        raw_times.append(raw_step_time(level, seed, sim.sent))
     return min(sim_times), min(raw_times)
+
+
+def raw_step_time(level: LevelLike, seed: int, sent: list[dict]) -> float:
+    """Seconds per raw ``RailEnv.step`` replaying the Flatland actions ``sent`` (one dict per timestep) on a fresh env."""
+    raw = make_env(level, seed)
+    gc.collect()
+    t0 = time.perf_counter()
+    for actions in sent:
+        raw.step(actions)
+    return (time.perf_counter() - t0) / len(sent)
 
 
 def bench_snapshot(level: int, seed: int, reps: int) -> tuple[float, float, float]:
@@ -211,12 +215,7 @@ def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str) -
         while not sim.done:
             sim.step(controller.act(sim, sim.pending))
         shield_times.append(spent[0] / sim.elapsed_steps)
-        raw = make_env(level, seed)
-        gc.collect()
-        t0 = time.perf_counter()
-        for actions in sim.sent:
-            raw.step(actions)
-        raw_times.append((time.perf_counter() - t0) / len(sim.sent))
+        raw_times.append(raw_step_time(level, seed, sim.sent))
     return min(shield_times), min(raw_times)
 
 

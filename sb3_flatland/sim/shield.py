@@ -76,7 +76,6 @@ class Shield:
     """The interlocking rule of one :class:`~sb3_flatland.sim.simulator.Simulator` (see the module docstring).
 
     :param sim: the simulator it guards; its rail graph, distance tables and decision set are read, not copied.
-
     """
 
     def __init__(self, sim: "Simulator") -> None:
