@@ -81,7 +81,7 @@ class Shield:
     def __init__(self, sim: "Simulator") -> None:
         self.sim = sim
         self.n_cells = sim.graph.height * sim.graph.width
-        self._is_hold = sim.is_decision_state.tolist()
+        self._is_hold = sim._is_decision_list  # the decision set's states, as the simulator's loop reads them
         self._routes: dict[int, Route] = {}  # target row * n_states + state -> the planned route from there
         self._deviations: dict[int, Route] = {}  # the same key -> the route through the alternative exit
 

@@ -189,8 +189,7 @@ class Simulator:
         #: int64 ``[n]``: each train's row of _ANSWER while it is pending (0 dispatch, 1 routing without Deviate,
         #: 2 routing with it), -1 (its last row) while not: what _translate checks a set of answers against in one pass.
         self._pending_code = np.full(n, -1, dtype=np.int64)
-        # Decisions are immutable and there are three per train (dispatch; routing with or without Deviate):
-        # built once, asked again and again.
+        # Decisions are immutable and there are six per train (one per mask of _MASKS): built once, asked again and again.
         #: Per code of _MASKS, the decision of each train with that mask.
         self._decisions = tuple(
             [Decision(h, DecisionKind.DISPATCH if code in _DISPATCH_CODES else DecisionKind.ROUTING, m) for h in range(n)]
