@@ -60,7 +60,8 @@ def test_route_stretch_runs_to_the_edge_out_of_the_first_hold():
     assert route.stretch == edges[:4]
     assert route.standing == edges[:1]
     assert route.rev_set == {flat(*b) * n + flat(*a) for a, b in zip(cells[:-1], cells[1:])}
-    assert route.stretch_rev == {flat(*b) * n + flat(*a) for a, b in zip(cells[:4], cells[1:5])}
+    assert route.rev == tuple(flat(*b) * n + flat(*a) for a, b in zip(cells[:-1], cells[1:]))
+    assert route.index == {e: i for i, e in enumerate(edges)}
 
 
 def test_route_without_a_hold_ahead_runs_to_the_end():

@@ -40,6 +40,8 @@ class PPDecisionController(Controller):
         if not sim.skip_steps:
             raise ValueError("pp_decisions answers decisions: give it a step-skipping Simulator (skip_steps=True)")
         self.planner.reset(sim)
+        if sim.shield is not None and DecisionKind.ROUTING in self.kinds:
+            sim.shield.route_source = self.planner.intended_route  # the shield checks the routes the plan takes
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         return {d.handle: self.planner.decision_action(sim, d) for d in decisions}

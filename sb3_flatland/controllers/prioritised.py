@@ -189,6 +189,19 @@ class PrioritisedPlanningController(FlatlandController):
         """The current plan: per train its path from its current state (None: arrived, cancelled or parked)."""
         return list(self.schedule.paths) if self.schedule is not None else []
 
+    def intended_route(self, handle: int, state: int) -> Optional[tuple[list[int], int]]:
+        """Train ``handle``'s planned states and the index of ``state`` among them, from its progress on (None: its plan
+        does not pass there). The shield's :attr:`~sb3_flatland.sim.shield.Shield.route_source` while this plan
+        routes the trains."""
+        sched = self.schedule
+        p = sched.paths[handle] if sched is not None else None
+        if p is None:
+            return None
+        try:
+            return p.states, p.states.index(state, max(sched.progress[handle], 0))
+        except ValueError:
+            return None
+
     def _install(self, paths: list[Optional[TimedPath]]) -> None:
         # Every path starts where its train stands now: index 0 on the map, -1 (not entered yet) off it.
         progress = [0 if (p is not None and not p.from_off_map) else -1 for p in paths]

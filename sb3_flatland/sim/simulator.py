@@ -63,6 +63,7 @@ _MASKS = tuple(
 for _m in _MASKS:
     _m.flags.writeable = False
 _DISPATCH_CODES = (0, 3)
+_MOVE_CODES = (0, 1, 2, 5)  # codes whose mask allows a move
 #: int8 ``[7, 3]``: what each answer (column) to a decision of each code (rows; the last row: a train not pending) is:
 #: 0 not allowed (the masks above), 1 allowed with the automatic Flatland action (Wait sends nothing to an off-map
 #: train, Planned follows the plan), 2 allowed with one of its own (Dispatch; Deviate, Stop).
@@ -461,6 +462,9 @@ class Simulator:
                     asked.append((h, False))
             if ready and elapsed <= last_dispatch[h]:
                 asked.append((h, True))
+        if self.shield is not None:
+            # Trains allowed a move at the previous decision that still stand where they were asked declined it.
+            before, last = self._pos.tolist(), self._pending_code.tolist()
         self._pos[:] = state_ids
         self._tstate[:] = tstate
         self._in_malf[:] = np.asarray(malf) > 0
@@ -482,7 +486,8 @@ class Simulator:
                        for h, is_dispatch in asked if is_dispatch or h not in dead]
             codes = [0 if is_dispatch else 1 + alt for _, is_dispatch, alt in entries]
             if self.shield is not None and entries:
-                for i, (move, deviate) in enumerate(self.shield.allowed(state_ids, entries)):
+                declined = {h for h, _, _ in entries if last[h] in _MOVE_CODES and before[h] == state_ids[h]}
+                for i, (move, deviate) in enumerate(self.shield.allowed(state_ids, entries, declined)):
                     c = codes[i]
                     if c == 0 and not move:
                         codes[i] = 3
