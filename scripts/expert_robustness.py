@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int  # noqa: E402
+from sb3_flatland.cli import ArgumentParser, add_shield_option, command_line, fail, non_negative_int, positive_int  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,13 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0, the test seeds)")
     parser.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
     parser.add_argument("--out", default="results/expert_robustness", help="output prefix: OUT.csv, OUT.md, OUT.png")
+    add_shield_option(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
     from sb3_flatland.analysis.robustness import plot_robustness, robustness_specs, robustness_summary, robustness_table
     from sb3_flatland.cli import level_option
     from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.evaluation import evaluate, split_controller_name
     from sb3_flatland.reporting import provenance
 
     levels = level_option(parser.prog, args.levels)
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
         rows = evaluate([s["spec"] for s in specs], levels, seeds, out.with_suffix(".csv"), workers=args.workers,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, shield=args.shield)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:
@@ -67,11 +68,17 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     wanted = {str(lv) for lv in levels}
     rows = [r for r in rows if str(r["level"]) in wanted and args.seed_start <= int(r["seed"]) < args.seed_start + args.seeds]
+    # Records are named by spec and simulator options; keep this run's options and summarise by spec.
+    named = [(split_controller_name(r["controller"]), r) for r in rows]
+    rows = [{**r, "controller": spec} for (spec, options), r in named if options.shield == args.shield]
+    if args.shield:
+        for s in specs:
+            s["controller"] += "@shield"
     summary = robustness_summary(rows, specs)
     table = robustness_table(summary)
-    plot_robustness(summary, out.with_suffix(".png"), title=f"foreign answers ({args.mode}, layers {args.layers})")
+    plot_robustness(summary, out.with_suffix(".png"), title=f"foreign answers ({args.mode}, layers {args.layers}{', shielded' if args.shield else ''})")
     out.with_suffix(".md").write_text(
-        f"# Robustness to foreign answers ({args.mode}, layers {args.layers})\n\n"
+        f"# Robustness to foreign answers ({args.mode}, layers {args.layers}{', shielded' if args.shield else ''})\n\n"
         f"With probability epsilon, a decision with a choice is answered by {'another' if args.mode == 'flip' else 'any'} "
         "allowed action instead of the controller's (`perturbed(EPS,MODE,LAYERS[,KIND]):CONTROLLER`); 'foreign "
         "answers' names the kinds of replacement allowed. Mean over episodes with 95% bootstrap CI; seeds "
