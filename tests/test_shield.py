@@ -17,7 +17,7 @@ import pytest
 from sb3_flatland.controllers import RandomController, make_controller
 from sb3_flatland.evaluation import evaluate_episode, make_simulator, run_episode
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
-from sb3_flatland.sim.shield import Route
+from sb3_flatland.sim.shield import Route, head_on
 from sb3_flatland.sim.simulator import Simulator
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -68,6 +68,24 @@ def test_route_without_a_hold_ahead_runs_to_the_end():
     r = Route([3, 4, 5, 6], [True, False, False, False], n_cells=10)
     assert r.stretch == r.edges == (34, 45, 56)
     assert Route([3], [True], n_cells=10).stretch == ()
+
+
+def test_head_on_needs_the_stretch_and_the_commitment_on_one_opposing_run():
+    # Cells are plain numbers (n_cells = 100). R runs 1..7; B runs 7, 6, then through a passing place 50 to 4, 3, 2, 1.
+    # They oppose on two runs: R's edges 0-2 (1-2-3-4 against B's 4-3-2-1, B's edges 3-5) and R's edge 5 (6-7 against
+    # B's 7-6, B's edge 0); on 4-5-6 against 6-50-4 they part, so there the two can pass.
+    holds = [False] * 8
+    r = Route([1, 2, 3, 4, 5, 6, 7], holds, 100)
+    b = Route([7, 6, 50, 4, 3, 2, 1], holds, 100)
+    assert head_on(r, 2, b, 1) is False  # R enters the western run, B is committed only in the eastern one
+    assert head_on(r, 2, b, 3) is False  # B's commitment reaches the passing place, not the western run
+    assert head_on(r, 2, b, 4) is True  # B committed to 4-3: the western run, which R's stretch enters
+    assert head_on(r, 6, b, 1) is True  # R's stretch reaches 6-7, where B is committed
+    assert head_on(r, 5, b, 1) is False  # ... but not if it stops at 6
+    # One run the whole way: any stretch meets any commitment.
+    assert head_on(Route([1, 2, 3, 4], holds, 100), 1, Route([4, 3, 2, 1], holds, 100), 1) is True
+    # Following each other is never head-on.
+    assert head_on(Route([1, 2, 3, 4], holds, 100), 3, Route([2, 3, 4, 5], holds, 100), 3) is False
 
 
 # ------------------------------------------------------------------------- single track
@@ -121,6 +139,26 @@ def test_a_train_in_a_single_track_keeps_a_train_out_at_the_far_end_until_it_has
     assert bare.metrics().n_deadlocked == 2
 
 
+def test_a_train_let_go_that_holds_yields_the_track_at_its_next_decision():
+    # Train 0 (served first) holds while train 1 is on the map or still to depart; train 1 goes whenever allowed. At
+    # step 1 train 0 is let go and holds, so at step 2 it is served after train 1, which gets the track: on (0, 8)
+    # at 3, arrives on (0, 1) at 10. Train 0 is masked meanwhile and leaves at step 10: (0, 1) at 11, (0, 8) at 18.
+    # Served in handle order every time instead, train 0 would keep the track it never takes, and train 1 wait for it.
+    trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
+    sim = Simulator(build_env(rails.single_track(), trains, 60), shield=True)
+
+    def polite(s):
+        answers = eager(s)
+        if 0 in answers and s.env.agents[1].arrival_time is None:
+            answers[0] = int(DispatchAction.WAIT)
+        return answers
+
+    log = dict(play(sim, polite))
+    assert log[1] == [(0, "D", [1, 1]), (1, "D", [0, 1])]
+    assert log[2] == [(0, "D", [0, 1]), (1, "D", [1, 1])]
+    assert arrivals(sim) == [18, 10]
+
+
 # ---------------------------------------------------------------------------- passing loop
 def test_on_a_passing_loop_both_trains_pass_without_waiting():
     # Train 0 turns into the siding at S (its target (0, 3) is there), train 1 runs west along the main line through
@@ -155,6 +193,49 @@ def test_random_under_the_shield_never_deadlocks(rail, trains):
             else:
                 deadlocked_bare += m.n_deadlocked > 0
     assert deadlocked_bare > 0  # the same answers without the shield do deadlock
+
+
+def answers_of(sim: Simulator, controller) -> list[tuple[int, dict]]:
+    controller.reset(sim)
+    out = []
+    while not sim.done:
+        answers = controller.act(sim, sim.pending) if sim.pending else {}
+        out.append((sim.elapsed_steps, answers))
+        sim.step(answers)
+    return out
+
+
+@pytest.mark.parametrize("rail, trains", [
+    # Opposing trains on the passing loop: the shortest routes both take the main line, the plan sends one through the
+    # siding; the shield checks the plan's route and lets both pass.
+    (rails.passing_loop, [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1))]),
+    (rails.single_track, [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]),
+    (lambda: rails.fork(4), [Train((1, 1), E, (0, 6)), Train((2, 5), W, (1, 0))]),
+])
+def test_the_planners_plan_is_never_masked(rail, trains):
+    # The shielded episode is the unshielded one, answer for answer, and every train arrives.
+    runs = [Simulator(build_env(rail(), trains, 40), shield=shield) for shield in (True, False)]
+    shielded, bare = (answers_of(sim, make_controller("pp_decisions")) for sim in runs)
+    assert shielded == bare
+    assert arrivals(runs[0]) == arrivals(runs[1]) and None not in arrivals(runs[0])
+    assert runs[0].shield.route_source is not None
+
+
+def test_the_shield_checks_the_route_its_source_gives():
+    # On the passing loop, train 0 intends the siding: that route replaces its Deviate option at S, the shortest one
+    # stays its Planned option, and a source that gives nothing leaves the shortest routes.
+    trains = [Train((1, 1), E, (1, 6))]
+    sim = Simulator(build_env(rails.passing_loop(), trains, 40), shield=True)
+    shield, w = sim.shield, sim.graph.width
+    at_s = (1 * w + 2) * 4 + E
+    siding = [at_s, (0 * w + 2) * 4 + 0, (0 * w + 3) * 4 + E, (0 * w + 4) * 4 + E, (0 * w + 5) * 4 + 2,
+              (1 * w + 5) * 4 + 3, (1 * w + 6) * 4 + E]
+    shield.route_source = lambda h, s: (siding, 0) if s == at_s else None
+    planned, deviate = shield._options(0, at_s, True)
+    assert planned is shield.route(0, at_s)
+    assert deviate is shield.intended(0, at_s)
+    assert [e % shield.n_cells for e in deviate.edges] == [s >> 2 for s in siding[1:]]
+    assert shield.intended(0, (1 * w + 1) * 4 + E) is None
 
 
 # ------------------------------------------------------------------------------- invariants

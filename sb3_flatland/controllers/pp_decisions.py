@@ -42,6 +42,7 @@ class PPDecisionController(Controller):
         self.planner.reset(sim)
         if sim.shield is not None and DecisionKind.ROUTING in self.kinds:
             sim.shield.route_source = self.planner.intended_route  # the shield checks the routes the plan takes
+            sim.refresh_masks()
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         return {d.handle: self.planner.decision_action(sim, d) for d in decisions}

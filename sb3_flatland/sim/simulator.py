@@ -64,6 +64,7 @@ for _m in _MASKS:
     _m.flags.writeable = False
 _DISPATCH_CODES = (0, 3)
 _MOVE_CODES = (0, 1, 2, 5)  # codes whose mask allows a move
+_HOLD_CODES = (3, 4)  # codes whose mask allows none (only under the shield)
 #: int8 ``[7, 3]``: what each answer (column) to a decision of each code (rows; the last row: a train not pending) is:
 #: 0 not allowed (the masks above), 1 allowed with the automatic Flatland action (Wait sends nothing to an off-map
 #: train, Planned follows the plan), 2 allowed with one of its own (Dispatch; Deviate, Stop).
@@ -197,6 +198,7 @@ class Simulator:
             for code, m in enumerate(_MASKS)
         )
         self.n_shield_holds = 0
+        self._asked: tuple = ([], [], set())  # the shield's question of the pending decisions (entries, states, declined)
         self.shield = Shield(self) if shield else None
         self._done = False
         self._sync()
@@ -314,6 +316,8 @@ class Simulator:
         """
         self._check_not_done()
         flat = self._translate(actions)
+        if self.shield is not None:  # the decisions answered that the shield left with no move: the trains hold
+            self.n_shield_holds += int(np.isin(self._pending_code, _HOLD_CODES).sum())
         reward = self._advance(flat)
         if self.skip_steps:
             reward += self._settle()
@@ -487,20 +491,38 @@ class Simulator:
             codes = [0 if is_dispatch else 1 + alt for _, is_dispatch, alt in entries]
             if self.shield is not None and entries:
                 declined = {h for h, _, _ in entries if last[h] in _MOVE_CODES and before[h] == state_ids[h]}
-                for i, (move, deviate) in enumerate(self.shield.allowed(state_ids, entries, declined)):
-                    c = codes[i]
-                    if c == 0 and not move:
-                        codes[i] = 3
-                    elif c == 1 and not move:
-                        codes[i] = 4
-                    elif c == 2 and not (move and deviate):
-                        codes[i] = 1 if move else (5 if deviate else 4)
-                    self.n_shield_holds += codes[i] != c and codes[i] in (3, 4)  # no move left: the train holds
+                self._asked = (entries, state_ids, declined)
+                codes = self._shielded_codes(codes, *self._asked)
             decisions = self._decisions
             pending = [decisions[c][e[0]] for e, c in zip(entries, codes)]
             code[[e[0] for e in entries]] = codes
         self._pending_code = code
         self._pending = pending
+
+    def _shielded_codes(self, codes: list[int], entries: list, state_ids: list[int], declined: set[int]) -> list[int]:
+        """The codes of the pending decisions ``entries`` with the moves the shield masks taken out."""
+        out = list(codes)
+        for i, (move, deviate) in enumerate(self.shield.allowed(state_ids, entries, declined)):
+            c = out[i]
+            if c == 0 and not move:
+                out[i] = 3
+            elif c == 1 and not move:
+                out[i] = 4
+            elif c == 2 and not (move and deviate):
+                out[i] = 1 if move else (5 if deviate else 4)
+        return out
+
+    def refresh_masks(self) -> None:
+        """Ask the shield again about the pending decisions, after something it reads changed (a controller's
+        :attr:`~sb3_flatland.sim.shield.Shield.route_source` set on reset). Nothing happens without a shield."""
+        if self.shield is None or not self._pending:
+            return
+        entries, state_ids, declined = self._asked
+        codes = self._shielded_codes([0 if d else 1 + alt for _, d, alt in entries], entries, state_ids, declined)
+        self._pending = [self._decisions[c][e[0]] for e, c in zip(entries, codes)]
+        code = self._pending_code.copy()  # a snapshot may share the array
+        code[[e[0] for e in entries]] = codes
+        self._pending_code = code
 
     def _update_deadlocks(self, pos: list[int], occupant: dict[int, int], elapsed: int) -> None:
         """Find the trains newly deadlocked at this timestep, from ``pos`` (each train's state id, -1 off the map) and
@@ -581,7 +603,7 @@ class Simulator:
             self._pos.copy(), self._tstate.copy(), self._in_malf.copy(), self._cell_exit.copy(),
             self._departure_step.copy(), self._deadlock_step.copy(), self._deadlocked, self._auto,
             self.total_reward, self.n_decisions, self.n_timesteps_skipped, self._pending, self._pending_code,
-            self._done, self.n_shield_holds,
+            self._done, self.n_shield_holds, self._asked,
         )
         return SimSnapshot(
             agents=agents,
@@ -624,7 +646,8 @@ class Simulator:
             proxy.departures.clear()
             proxy.states.clear()
         (pos, tstate, in_malf, cell_exit, dep, dead, self._deadlocked, self._auto, self.total_reward, self.n_decisions,
-         self.n_timesteps_skipped, self._pending, self._pending_code, self._done, self.n_shield_holds) = snap.tracking
+         self.n_timesteps_skipped, self._pending, self._pending_code, self._done, self.n_shield_holds,
+         self._asked) = snap.tracking
         self._pos[...] = pos
         self._tstate[...] = tstate
         self._in_malf[...] = in_malf
