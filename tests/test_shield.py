@@ -17,7 +17,7 @@ import pytest
 from sb3_flatland.controllers import RandomController, make_controller
 from sb3_flatland.evaluation import evaluate_episode, make_simulator, run_episode
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
-from sb3_flatland.sim.shield import Route, head_on
+from sb3_flatland.sim.shield import Track, head_on
 from sb3_flatland.sim.simulator import Simulator
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -59,15 +59,20 @@ def test_route_stretch_runs_to_the_edge_out_of_the_first_hold():
     assert route.edges == edges
     assert route.stretch == edges[:4]
     assert route.standing == edges[:1]
-    assert route.rev_set == {flat(*b) * n + flat(*a) for a, b in zip(cells[:-1], cells[1:])}
     assert route.rev == tuple(flat(*b) * n + flat(*a) for a, b in zip(cells[:-1], cells[1:]))
-    assert route.index == {e: i for i, e in enumerate(edges)}
+    assert route.track.index == {e: i for i, e in enumerate(edges)}
+    # Two cells on, the train's planned route is the same track's suffix, its stretch again up to (1, 4), facing (1, 5).
+    next_state = int(sim.graph.successor[int(sim.start_state[0])].max())
+    on = sim.shield.route(0, next_state)
+    assert on.track is route.track and on.edges == edges[1:] and on.stretch == edges[1:4]
 
 
 def test_route_without_a_hold_ahead_runs_to_the_end():
-    r = Route([3, 4, 5, 6], [True, False, False, False], n_cells=10)
+    r = Track([3, 4, 5, 6], [True, False, False, False], n_cells=10).route()
     assert r.stretch == r.edges == (34, 45, 56)
-    assert Route([3], [True], n_cells=10).stretch == ()
+    assert Track([3], [True], n_cells=10).route().stretch == ()
+    # From the last state before the target the stretch is the last edge.
+    assert Track([3, 4, 5, 6], [True, True, True, False], n_cells=10).route(2).stretch == (56,)
 
 
 def test_head_on_needs_the_stretch_and_the_commitment_on_one_opposing_run():
@@ -75,17 +80,24 @@ def test_head_on_needs_the_stretch_and_the_commitment_on_one_opposing_run():
     # They oppose on two runs: R's edges 0-2 (1-2-3-4 against B's 4-3-2-1, B's edges 3-5) and R's edge 5 (6-7 against
     # B's 7-6, B's edge 0); on 4-5-6 against 6-50-4 they part, so there the two can pass.
     holds = [False] * 8
-    r = Route([1, 2, 3, 4, 5, 6, 7], holds, 100)
-    b = Route([7, 6, 50, 4, 3, 2, 1], holds, 100)
+    r = Track([1, 2, 3, 4, 5, 6, 7], holds, 100).route()
+    b = Track([7, 6, 50, 4, 3, 2, 1], holds, 100).route()
     assert head_on(r, 2, b, 1) is False  # R enters the western run, B is committed only in the eastern one
     assert head_on(r, 2, b, 3) is False  # B's commitment reaches the passing place, not the western run
     assert head_on(r, 2, b, 4) is True  # B committed to 4-3: the western run, which R's stretch enters
     assert head_on(r, 6, b, 1) is True  # R's stretch reaches 6-7, where B is committed
     assert head_on(r, 5, b, 1) is False  # ... but not if it stops at 6
+    # B further on its track (a suffix route): standing on 2 facing 1, it meets R's first edge 1-2; from 4 on, once
+    # it is committed to 4-3, the western run is reached by R's stretch of two edges.
+    track = b.track
+    assert head_on(r, 2, track.route(5), 1) is True
+    assert head_on(r, 2, track.route(3), 1) is True
+    assert head_on(r, 1, track.route(3), 1) is True  # 1-2 starts the run whose far end, 4-3, B is committed to
+    assert head_on(Track([9, 8], holds, 100).route(), 1, track.route(3), 3) is False
     # One run the whole way: any stretch meets any commitment.
-    assert head_on(Route([1, 2, 3, 4], holds, 100), 1, Route([4, 3, 2, 1], holds, 100), 1) is True
+    assert head_on(Track([1, 2, 3, 4], holds, 100).route(), 1, Track([4, 3, 2, 1], holds, 100).route(), 1) is True
     # Following each other is never head-on.
-    assert head_on(Route([1, 2, 3, 4], holds, 100), 3, Route([2, 3, 4, 5], holds, 100), 3) is False
+    assert head_on(Track([1, 2, 3, 4], holds, 100).route(), 3, Track([2, 3, 4, 5], holds, 100).route(), 3) is False
 
 
 # ------------------------------------------------------------------------- single track

@@ -53,33 +53,71 @@ if TYPE_CHECKING:  # pragma: no cover
 IntendedRoute = Optional[tuple[Sequence[int], int]]
 
 
-class Route:
-    """A route as directed cell edges, with what the shield asks of it (immutable, cached).
+class Track:
+    """A path as directed cell edges, shared by the routes from each of its states (immutable, cached).
 
+    A train moving along its planned path keeps the same track: its route from each state is the track's suffix
+    (:meth:`route`), so a path is turned into edges once, not once per state.
+
+    :param cells: flat cell index of each state of the path.
+    :param holds: whether each state is a hold of the decision set.
+    :param n_cells: cells of the map (edges are ``from_cell * n_cells + to_cell``).
+
+    :ivar edges: tuple of int, the path's edges in order.
+    :ivar rev: tuple of int, each edge reversed, in the same order.
+    :ivar index: dict edge -> its first position in ``edges``.
+    :ivar repeated: frozenset of the edges the path runs over more than once (a loop; almost always empty).
+    :ivar hold_after: list of int, per state ``i``: the position of the first hold after it (``len(edges) - 1``
+        if none), whose outgoing edge ends a move from ``i``.
+    """
+
+    __slots__ = ("edges", "rev", "index", "repeated", "hold_after", "_routes")
+
+    def __init__(self, cells: Sequence[int], holds: Sequence[bool], n_cells: int) -> None:
+        self.edges = tuple(a * n_cells + b for a, b in zip(cells[:-1], cells[1:]))
+        self.rev = tuple(b * n_cells + a for a, b in zip(cells[:-1], cells[1:]))
+        self.index: dict[int, int] = {}
+        for i, e in enumerate(self.edges):
+            self.index.setdefault(e, i)
+        self.repeated = frozenset(e for e, i in self.index.items() if self.edges.count(e) > 1) \
+            if len(self.index) < len(self.edges) else frozenset()
+        n = len(self.edges)
+        self.hold_after = [0] * (n + 1)
+        nxt = n - 1
+        for i in range(n - 1, -1, -1):
+            self.hold_after[i] = nxt
+            if holds[i]:
+                nxt = i
+        self.hold_after[n] = n - 1
+        self._routes: dict[int, Route] = {}
+
+    def route(self, start: int = 0) -> "Route":
+        """The route from the track's state ``start`` on (cached)."""
+        r = self._routes.get(start)
+        if r is None:
+            r = self._routes[start] = Route(self, start)
+        return r
+
+
+class Route:
+    """A train's route: the suffix of a :class:`Track` from the state it stands in, with what the shield asks of it.
+
+    :ivar track: the track it is a suffix of, from position ``start``.
     :ivar edges: tuple of int, the route's edges in order (``from_cell * n_cells + to_cell``).
     :ivar rev: tuple of int, each edge reversed, in the same order.
-    :ivar edge_set: frozenset of ``edges``.
-    :ivar rev_set: frozenset of ``rev``.
-    :ivar index: dict edge -> its first position in ``edges``.
     :ivar stretch: tuple of int, the edges run over by a move from the route's first state: up to and including
         the edge out of the first hold after it (standing at the hold facing onward), all of them if none.
     :ivar standing: the edge out of the first state (what a train standing there faces), or nothing at the end.
     """
 
-    __slots__ = ("edges", "rev", "edge_set", "rev_set", "index", "stretch", "standing")
+    __slots__ = ("track", "start", "edges", "rev", "stretch", "standing")
 
-    def __init__(self, cells: Sequence[int], holds: Sequence[bool], n_cells: int) -> None:
-        edges = tuple(a * n_cells + b for a, b in zip(cells[:-1], cells[1:]))
-        k = next((i for i in range(1, len(edges)) if holds[i]), len(edges) - 1)
-        self.edges = edges
-        self.rev = tuple(b * n_cells + a for a, b in zip(cells[:-1], cells[1:]))
-        self.edge_set = frozenset(edges)
-        self.rev_set = frozenset(self.rev)
-        self.index: dict[int, int] = {}
-        for i, e in enumerate(edges):
-            self.index.setdefault(e, i)
-        self.stretch = edges[: k + 1]
-        self.standing = edges[:1]
+    def __init__(self, track: Track, start: int = 0) -> None:
+        self.track, self.start = track, start
+        self.edges = track.edges[start:]
+        self.rev = track.rev[start:]
+        self.stretch = track.edges[start: track.hold_after[start] + 1]
+        self.standing = self.edges[:1]
 
 
 def head_on(mover: Route, n_mover: int, other: Route, n_other: int) -> bool:
@@ -89,16 +127,17 @@ def head_on(mover: Route, n_mover: int, other: Route, n_other: int) -> bool:
     Along a run the position on ``mover`` rises while the one on ``other`` falls, so a run the mover enters reaches
     ``other``'s commitment exactly when its far end (where ``other``'s position is lowest) lies within it.
     """
-    rev, at, theirs = mover.rev, other.index, other.edges
+    rev, track, off = mover.rev, other.track, other.start
+    at, theirs = track.index, track.edges
     last = len(rev) - 1
     i = 0
     while i < n_mover:
         j = at.get(rev[i])
-        if j is not None:
-            while i < last and j > 0 and rev[i + 1] == theirs[j - 1]:
+        if j is not None and j >= off:
+            while i < last and j > off and rev[i + 1] == theirs[j - 1]:
                 i += 1
                 j -= 1
-            if j < n_other:
+            if j - off < n_other:
                 return True
         i += 1
     return False
@@ -118,21 +157,40 @@ class Shield:
         self.n_cells = sim.graph.height * sim.graph.width
         self._is_hold = sim._is_decision_list  # the decision set's states, as the simulator's loop reads them
         self._routes: dict[int, Route] = {}  # target row * n_states + state -> the planned route from there
+        self._on_track: dict[int, tuple[Track, int]] = {}  # the same key -> a track through it and its position
         self._deviations: dict[int, Route] = {}  # the same key -> the route through the alternative exit
-        self._intended: dict[tuple[int, int], tuple[Sequence[int], Route]] = {}  # (id(states), k) -> route
+        self._intended: dict[int, tuple[Sequence[int], Track]] = {}  # id(states) -> (states, their track)
         self.route_source: Optional[Callable[[int, int], IntendedRoute]] = None
+        # (id(mover route), id(committed route), edges committed) -> head_on; routes are immutable and kept in the
+        # caches above, so the answer holds while both are cached (cleared with the intended routes).
+        self._head_on: dict[tuple[int, int, int], bool] = {}
+        # id(mover route) -> the commitment (train, id(route), edges committed) that masked it last: a train held at
+        # a hold asks the same question every timestep, and while that commitment stands the answer is the same.
+        self._blocker: dict[int, tuple[int, int, int]] = {}
+        # The routes of the trains on the map by edge: edge -> trains whose route runs over it, kept up to date
+        # as they move (:meth:`_follow`); ``_followed``: train -> (track, position) it is indexed from.
+        self._owners: dict[int, set[int]] = {}
+        self._followed: dict[int, tuple[Track, int]] = {}
 
     # ---------------------------------------------------------------- routes
-    def _build(self, states: Sequence[int]) -> Route:
-        return Route([s >> 2 for s in states], [self._is_hold[s] for s in states], self.n_cells)
+    def _track(self, states: Sequence[int]) -> Track:
+        return Track([s >> 2 for s in states], [self._is_hold[s] for s in states], self.n_cells)
 
     def route(self, handle: int, state: int) -> Route:
         """The planned (shortest) route of train ``handle`` from ``state`` (cached per target and state)."""
         sim = self.sim
-        key = sim._offset_list[handle] + state
-        r = self._routes.get(key)
+        offset = sim._offset_list[handle]
+        r = self._routes.get(offset + state)
         if r is None:
-            r = self._routes[key] = self._build(sim.graph.follow(state, sim.tables[handle]))
+            on = self._on_track.get(offset + state)
+            if on is None:
+                # Every state on the path has its suffix as its planned route: one track serves them all.
+                path = sim.graph.follow(state, sim.tables[handle])
+                track = self._track(path)
+                for i, s in enumerate(path):
+                    self._on_track.setdefault(offset + s, (track, i))
+                on = (track, 0)
+            r = self._routes[offset + state] = on[0].route(on[1])
         return r
 
     def deviation(self, handle: int, state: int) -> Route:
@@ -142,7 +200,7 @@ class Shield:
         r = self._deviations.get(key)
         if r is None:
             alt = int(sim.alt_next[sim.target_index[handle], state])
-            r = self._deviations[key] = self._build([state] + sim.graph.follow(alt, sim.tables[handle]))
+            r = self._deviations[key] = self._track([state] + sim.graph.follow(alt, sim.tables[handle])).route()
         return r
 
     def intended(self, handle: int, state: int) -> Optional[Route]:
@@ -151,13 +209,14 @@ class Shield:
         if got is None:
             return None
         states, k = got
-        key = (id(states), k)
-        hit = self._intended.get(key)
+        hit = self._intended.get(id(states))
         if hit is None or hit[0] is not states:
-            if len(self._intended) > 1 << 14:  # paths replaced by replanning leave entries behind
+            if len(self._intended) > 1 << 12:  # paths replaced by replanning leave entries behind
                 self._intended.clear()
-            hit = self._intended[key] = (states, self._build(states[k:]))
-        return hit[1]
+                self._head_on.clear()
+                self._blocker.clear()
+            hit = self._intended[id(states)] = (states, self._track(states))
+        return hit[1].route(k)
 
     def _options(self, handle: int, state: int, has_alt: bool) -> list[Route]:
         """The routes of a decision's moves: Planned (or Dispatch), then Deviate when there is one."""
@@ -186,18 +245,24 @@ class Shield:
         is_hold, offset, cache = self._is_hold, self.sim._offset_list, self._routes
         sourced = self.route_source is not None
         asked_now = {h for h, _, _ in asked}
-        keys: set[int] = set()  # every committed edge
-        commits: list[tuple[int, Route, int]] = []  # (train, its route, how many of its first edges it is committed to)
+        commits: dict[int, list[tuple[Route, int]]] = {}  # train -> (route, how many of its first edges it is committed to)
+        live: set[tuple[int, int, int]] = set()  # the same as (train, id(route), edges)
+        routes_now: dict[int, Route] = {}
+        held: dict[int, set[int]] = {}  # edge -> trains committed to it
         for h, s in enumerate(positions):
             if s < 0:
                 continue
             r = (sourced and self.intended(h, s)) or cache.get(offset[h] + s) or self.route(h, s)
             n = len(r.standing) if (is_hold[s] or h in asked_now) else len(r.stretch)
-            keys.update(r.edges[:n])
-            commits.append((h, r, n))
+            commits[h] = [(r, n)]
+            live.add((h, id(r), n))
+            routes_now[h] = r
+            for e in r.edges[:n]:
+                held.setdefault(e, set()).add(h)
+        self._follow(routes_now)
 
         start = self.sim._start_list
-        owner: dict[int, list[tuple[int, Route, int]]] = {}  # edge -> commitments holding it, built when first needed
+        extra: dict[int, list[int]] = {}  # edge -> trains granted a second route (Deviate) in this call
         memo: dict[int, tuple[int, bool]] = {}  # id of a dispatch route -> (grants so far, its answer then)
         n_granted = 0
         order = sorted(range(len(asked)), key=lambda i: (asked[i][0] in declined, asked[i][1], asked[i][0]))
@@ -213,12 +278,7 @@ class Shield:
                 if seen is not None and seen[0] == n_granted:
                     ok.append(seen[1])
                     continue
-                met = r.rev_set.intersection(keys)  # committed edges running the other way over r
-                if met and not owner:
-                    for c in commits:
-                        for e in c[1].edges[: c[2]]:
-                            owner.setdefault(e, []).append(c)
-                good = not (met and _meets(h, r, met, owner))
+                good = not self._meets(h, r, commits, live, extra, held)
                 if dispatch:  # off the map: the train is committed to nothing, so the answer is its route's alone
                     memo[id(r)] = (n_granted, good)
                 ok.append(good)
@@ -226,27 +286,112 @@ class Shield:
             granted = [r for r, good in zip(options, ok) if good]
             if granted:
                 n_granted += 1
-                for r in granted:
+                mine = commits[h] = []
+                for j, r in enumerate(granted):
                     n = len(r.standing) if dispatch and is_hold[s] else len(r.stretch)
-                    c = (h, r, n)
-                    keys.update(r.edges[:n])
-                    commits.append(c)
-                    if owner:
-                        for e in r.edges[:n]:
-                            owner.setdefault(e, []).append(c)
+                    mine.append((r, n))
+                    live.add((h, id(r), n))
+                    for e in r.edges[:n]:
+                        held.setdefault(e, set()).add(h)
+                    if dispatch and j == 0:
+                        self._enter(h, r)  # followed from the next timestep on, like every train on the map
+                    elif r is not routes_now.get(h):
+                        for e in r.edges:
+                            extra.setdefault(e, []).append(h)
         return out
 
+    # ---------------------------------------------------- trains by their routes
+    def _enter(self, h: int, r: Route) -> None:
+        owners = self._owners
+        for e in r.edges:
+            owners.setdefault(e, set()).add(h)
+        self._followed[h] = (r.track, r.start)
 
-def _meets(h: int, r: Route, met: set[int], owner: dict[int, list[tuple[int, Route, int]]]) -> bool:
-    """Whether a move of train ``h`` along ``r`` meets a committed train head-on (the rule of the module docstring):
-    ``met`` are the committed edges running the other way over ``r``, ``owner`` the commitments holding each edge."""
-    n = len(r.stretch)
-    seen: set[int] = set()
-    for e in met:
-        for c in owner[e]:
-            b, theirs, k = c
-            if b != h and id(c) not in seen:
-                seen.add(id(c))
-                if head_on(r, n, theirs, k):
+    def _leave(self, h: int) -> None:
+        track, start = self._followed.pop(h)
+        owners = self._owners
+        for e in track.edges[start:]:
+            owners[e].discard(h)
+
+    def _follow(self, routes: dict[int, Route]) -> None:
+        """Bring the index of routes by edge (:attr:`_owners`) up to the trains' routes ``routes`` (train -> route).
+
+        A train that moved on along its track only drops the edges it has passed; one on another track, or put
+        back (a restored snapshot), is indexed again; a train that left the map is dropped. So the index costs
+        what the trains move, not what their routes hold, and it is right whatever the trains did in between.
+        """
+        followed, owners = self._followed, self._owners
+        for h in [h for h in followed if h not in routes]:
+            self._leave(h)
+        for h, r in routes.items():
+            was = followed.get(h)
+            if was is not None:
+                track, start = was
+                if track is r.track and start <= r.start:
+                    if start < r.start:
+                        keep = track.repeated
+                        for e in track.edges[start:r.start]:
+                            if e not in keep:
+                                owners[e].discard(h)
+                        followed[h] = (track, r.start)
+                    continue
+                self._leave(h)
+            self._enter(h, r)
+
+    def _meets(self, h: int, r: Route, commits: dict[int, list[tuple[Route, int]]], live: set[tuple[int, int, int]],
+               extra: dict[int, list[int]], held: dict[int, set[int]]) -> bool:
+        """Whether a move of train ``h`` along ``r`` meets a committed train head-on (the rule of the module
+        docstring).
+
+        Only a train can that is committed to an edge ``r`` runs against (``held``: edge -> trains committed to it)
+        and whose route the move's stretch runs against (the index of routes by edge, and ``extra``: second routes
+        granted in this call): set operations find those few, then each of their commitments (``commits``: train
+        -> ``(route, edges committed)``; ``live``: the same as ``(train, id(route), edges)``) is walked exactly.
+        """
+        last = self._blocker.get(id(r))
+        if last is not None and last in live:
+            return True
+        n, owners = len(r.stretch), self._owners
+        against: set[int] = set()  # trains whose route the stretch runs against
+        for e in r.rev[:n]:
+            o = owners.get(e)
+            if o:
+                against |= o
+            x = extra.get(e)
+            if x:
+                against.update(x)
+        against.discard(h)
+        if not against:
+            return False
+        met = held.keys() & r.rev  # committed edges that r runs against
+        if not met:
+            return False
+        memo = self._head_on
+        if len(memo) > 1 << 18:
+            memo.clear()
+        for b in against.intersection(set().union(*[held[e] for e in met])):
+            for theirs, k in commits[b]:
+                key = (id(r), id(theirs), k)
+                hit = memo.get(key)
+                if hit is None:
+                    hit = memo[key] = head_on(r, n, theirs, k)
+                if hit:
+                    self._blocker[id(r)] = (b, id(theirs), k)
                     return True
-    return False
+        return False
+        met = held.keys() & r.rev  # committed edges that r runs against
+        if not met:
+            return False
+        memo = self._head_on
+        if len(memo) > 1 << 18:
+            memo.clear()
+        for b in against.intersection(set().union(*[held[e] for e in met])):
+            for theirs, k in commits[b]:
+                key = (id(r), id(theirs), k)
+                hit = memo.get(key)
+                if hit is None:
+                    hit = memo[key] = head_on(r, n, theirs, k)
+                if hit:
+                    self._blocker[id(r)] = (b, id(theirs), k)
+                    return True
+        return False
