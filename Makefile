@@ -40,14 +40,10 @@ MCTS_ONLINE := "mcts(2,10,0.9):maze" "mcts(4,10,0.9):maze"
 DISPATCHER := results/hierarchical_level1/best_model.zip
 tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines --no-progress
-	# The shield (sim/shield.py): the heuristics and random under it, random without it, beside the unshielded baselines.
-	$(PY) scripts/evaluate.py --controller greedy conflict_aware random --shield --levels 0-4 --seeds 50 --workers 2 --out results/shield --no-progress
+	# The shield (sim/shield.py): the heuristics, the planner and random under it, random without it (compared below,
+	# beside the unshielded baselines and planner).
+	$(PY) scripts/evaluate.py --controller greedy conflict_aware random pp_decisions --shield --levels 0-4 --seeds 50 --workers 2 --out results/shield --no-progress
 	$(PY) scripts/evaluate.py --controller random --levels 0-4 --seeds 50 --workers 2 --out results/shield --no-progress
-	$(PY) scripts/compare.py --records results/baselines.csv results/shield.csv \
-	  --controllers greedy greedy@shield conflict_aware conflict_aware@shield random random@shield \
-	  --metrics success_rate deadlock_rate cancelled_rate stuck_rate n_shield_holds \
-	  --label "greedy@shield=greedy, shielded" --label "conflict_aware@shield=conflict-aware + greedy, shielded" \
-	  --label "random@shield=random, shielded" --out results/shield_comparison
 	$(PY) scripts/evaluate.py --controller pp --levels 0-4 --seeds 50 --workers 2 --out results/pp --no-progress
 	# pp's plans carried out through decisions, under every decision set (the default, signals, last: its table is OUT.md).
 	for set in decision_points single_signals every_cell signals; do \
@@ -60,6 +56,13 @@ tables: $(STAMP)
 	  --label "pp_decisions@single_signals=pp_decisions, single_signals" \
 	  --label "pp_decisions@decision_points=pp_decisions, decision_points (paper)" \
 	  --label "pp_decisions@every_cell=pp_decisions, every_cell" --out results/decision_sets
+	$(PY) scripts/compare.py --records results/baselines.csv results/pp_decisions.csv results/shield.csv \
+	  --controllers greedy greedy@shield conflict_aware conflict_aware@shield pp_decisions pp_decisions@shield random random@shield \
+	  --metrics success_rate deadlock_rate cancelled_rate stuck_rate n_shield_holds \
+	  --label "greedy@shield=greedy, shielded" --label "conflict_aware@shield=conflict-aware + greedy, shielded" \
+	  --label "pp_decisions@shield=pp_decisions, shielded" --label "random@shield=random, shielded" --out results/shield_comparison
+	# The shield's section model of one level-2 map (figure and table).
+	$(PY) scripts/plot_sections.py --level 2 --seed 0 --out results/sections
 	# The learned agents under the paper's decision set (which they were trained under), then under the default (last:
 	# its table is OUT.md).
 	for set in decision_points signals; do \
@@ -77,6 +80,14 @@ tables: $(STAMP)
 	  --epsilons 0 0.02 0.05 --by-kind-at 0.02 --seeds 50 --workers 2 --out results/expert_robustness --no-progress
 	$(PY) scripts/evaluate.py --controller conflict_aware+pp_decisions conflict_aware+pp_decisions_full_replan conflict_aware \
 	  --levels 2-4 --seeds 50 --workers 2 --out results/expert_behind_dispatchers --no-progress
+	# The same under the shield: the planner and the heuristic against foreign answers, the planner behind
+	# conflict-aware dispatching, and the expert within the dispatch guard.
+	$(PY) scripts/expert_robustness.py --controller pp_decisions conflict_aware --shield --levels 2-4 \
+	  --epsilons 0 0.02 0.05 --by-kind-at 0.02 --seeds 50 --workers 2 --out results/expert_robustness_shield --no-progress
+	$(PY) scripts/evaluate.py --controller conflict_aware+pp_decisions --shield --levels 2-4 --seeds 50 --workers 2 \
+	  --out results/expert_behind_dispatchers_shield --no-progress
+	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --shield --levels 1-4 --seeds 8 \
+	  --seed-start 900 --workers 2 --out results/guard_expert_shield --no-progress
 	# Why the guard is off while collecting, and the two MAPF layouts compared (validation seeds 900+).
 	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --levels 1-4 --seeds 8 --seed-start 900 \
 	  --workers 2 --out results/guard_expert --no-progress

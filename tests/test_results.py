@@ -81,6 +81,16 @@ def test_pp_decisions_rows_reproduce(controller):
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
 
 
+@pytest.mark.parametrize("controller, level, seed", [("greedy@shield", 2, 5), ("conflict_aware@shield", 4, 7),
+                                                     ("random@shield", 3, 1), ("pp_decisions@shield", 0, 2)])
+def test_shield_rows_reproduce(controller, level, seed):
+    row = _row(read_records(RESULTS / "shield.csv"), controller, level, seed)
+    spec, options = split_controller_name(controller)
+    m = evaluate_episode(spec, level, seed, shield=options.shield).metrics.as_dict()
+    for k in METRICS + ("stuck_rate", "n_shield_holds"):
+        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
+
+
 def test_the_shipped_maze_agent_carries_its_training_settings():
     from sb3_flatland.controllers import make_controller
     from sb3_flatland.controllers.guarded import GuardedDispatcher

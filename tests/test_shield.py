@@ -290,6 +290,25 @@ def test_shielded_records_are_named_and_flatland_level_controllers_refused():
         evaluate_episode("dla", 0, 0, shield=True)
 
 
+def test_a_train_the_plan_gave_up_follows_its_shortest_path_under_the_shield():
+    # A train parked by the planner (no path left, holding its cell in the plan) answers Stop unshielded; under the
+    # shield a move is safe whenever the shield allows it, so it follows its planned path instead of standing forever.
+    trains = [Train((1, 1), E, (1, 6))]
+    for shield, expected in ((True, RoutingAction.PLANNED), (False, RoutingAction.STOP)):
+        sim = Simulator(build_env(rails.passing_loop(), trains, 40), shield=shield)
+        c = make_controller("pp_decisions")
+        c.reset(sim)
+        sim.step(c.act(sim, sim.pending))  # dispatched: on (1, 1) at step 2, asked at S = (1, 2) next
+        while not sim.pending:
+            sim.step({})
+        (d,) = sim.pending
+        c.planner.flatland_actions(sim)  # synced to this timestep
+        c.planner.parked[d.handle] = int(sim.positions[d.handle]) >> 2
+        c.planner.schedule.paths[d.handle] = None
+        c.planner._moves_to.pop(d.handle, None)  # what MCP answers for a train without a path
+        assert c.planner.decision_action(sim, d) == int(expected)
+
+
 def test_controllers_answer_the_hold_where_their_move_is_masked():
     # Greedy, conflict-aware and pp_decisions each finish the single-track standoff under the shield without
     # answering a masked action (the simulator would raise), and nobody deadlocks.

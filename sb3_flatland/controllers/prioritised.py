@@ -443,6 +443,9 @@ class PrioritisedPlanningController(FlatlandController):
         self.flatland_actions(sim)
         h = decision.handle
         nxt = self._moves_to.get(h)
+        if h in self.parked and sim.shield is not None:
+            # The plan gave this train up where it stands; under the shield it can follow its shortest path safely.
+            return decision.or_hold(RoutingAction.PLANNED)
         if decision.kind == DecisionKind.DISPATCH:
             return decision.or_hold(DispatchAction.DISPATCH) if nxt is not None else int(DispatchAction.WAIT)
         if nxt is None:
