@@ -42,6 +42,8 @@ class DecisionView(gym.Env):
     :param decision_set: where on-map trains are asked, a name of
         :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``: decision points and
         holding decisions in the last two cells before every junction; ``"decision_points"`` is the paper's).
+    :param shield: run the simulator under the shield (:mod:`sb3_flatland.sim.shield`): moves onto track an
+        oncoming train is committed to are masked out of the decisions the view (and its partner) sees.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -58,9 +60,11 @@ class DecisionView(gym.Env):
         reward: RewardConfig | dict | None = None,
         masked_action: str = "raise",
         decision_set: str = DEFAULT_DECISION_SET,
+        shield: bool = False,
     ) -> None:
         super().__init__()
         self.decision_set = check_decision_set(decision_set)
+        self.shield = bool(shield)
         self.level = get_level(level)
         self.seeds = [check_seed(s) for s in seeds] if seeds is not None else None
         if self.seeds is not None and not self.seeds:
@@ -120,7 +124,7 @@ class DecisionView(gym.Env):
             level_seeds = None
         for _ in range(50):
             level_seed = level_seeds[0] if level_seeds else self._next_level_seed()
-            sim = Simulator(make_env(self.level, level_seed), decision_set=self.decision_set)
+            sim = Simulator(make_env(self.level, level_seed), decision_set=self.decision_set, shield=self.shield)
             self.sim = sim
             self.level_seed = level_seed
             if self.partner is not None:

@@ -35,10 +35,12 @@ that wait for each other because their routes run the whole way along each other
 on a line with no passing place: only a Deviate can resolve that). The episode metrics count the decisions the
 shield left with no move (``n_shield_holds``) and the trains left on the map at the end (``n_in_transit``, "stuck").
 
-Cost: one set intersection per move (its route's reversed edges against every commitment of the timestep), then
-a walk along the opposing runs with each train met; the commitments are rebuilt once per timestep with decisions
-from per-map caches of every route. Linear in the trains and their route lengths, never every path against every
-path.
+Cost: a train's route is a suffix of a shared :class:`Track` (a planned path turned into edges once), and the
+trains' routes are indexed by edge as they move (a train moving on drops the edges it passed). A move is checked
+only against the trains whose route its stretch runs against and that are committed to an edge its route runs
+against (set operations), then walked exactly along the runs; a train that asks again while the commitment that
+masked it stands is answered from memory. It grows with the trains and how far they move, never every path
+against every path.
 """
 
 from __future__ import annotations
