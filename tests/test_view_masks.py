@@ -17,6 +17,7 @@ import pytest
 from sb3_flatland.envs import DispatchView, MonolithicView, RoutingView
 from sb3_flatland.envs import base as view_base
 from sb3_flatland.envs.timestep import TimestepView
+from sb3_flatland.sim.decisions import DecisionKind
 
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
@@ -96,3 +97,33 @@ def test_routing_view_on_the_passing_loop(rail_of, shield):
     masks = masks_by_step(RoutingView(level=0, shield=shield), lambda m: 0, 3)
     expected = [1, 0, 1] if shield else [1, 1, 1]
     assert masks[(3, 0)] == expected and masks[(3, 1)] == expected
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_monolithic_view_on_the_passing_loop(rail_of, shield):
+    # Flatland's actions [DO_NOTHING, LEFT, FORWARD, RIGHT, STOP] at step 3. Train 0 at S heading east: its planned
+    # branch turns left into the siding (MOVE_LEFT), the other goes straight on the main line (MOVE_FORWARD). Train 1
+    # at M heading west: planned straight on (MOVE_FORWARD), the other turns right into the siding (MOVE_RIGHT). The
+    # shield masks each alternative (towards the other train); DO_NOTHING is never allowed at a switch.
+    rail_of(rails.passing_loop, LOOP, 40)
+    view = MonolithicView(level=0, shield=shield)
+    planned = {0: 1, 1: 2}  # the planned branch's Flatland action per train (dispatch: MOVE_FORWARD)
+
+    def answer(mask):
+        d = view._queue[0]
+        go = 2 if d.kind == DecisionKind.DISPATCH else planned[d.handle]
+        return go if mask[go] else int(np.flatnonzero(mask)[0])
+
+    masks = masks_by_step(view, answer, 3)
+    assert masks[(3, 0)] == ([0, 1, 0, 0, 1] if shield else [0, 1, 1, 0, 1])
+    assert masks[(3, 1)] == ([0, 0, 1, 0, 1] if shield else [0, 0, 1, 1, 1])
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_dispatch_view_on_the_passing_loop(rail_of, shield):
+    # At step 1 both trains may depart, with or without the shield: their routes part at the loop (train 0 takes
+    # the siding), so they oppose only on (1, 1)-S, which train 0 is committed to but train 1's stretch (to M and
+    # the cell beyond) does not reach: whoever gets to the loop first, they pass there.
+    rail_of(rails.passing_loop, LOOP, 40)
+    masks = masks_by_step(DispatchView(level=0, shield=shield), lambda m: 0, 1)
+    assert masks[(1, 0)] == [1, 1] and masks[(1, 1)] == [1, 1]
