@@ -166,9 +166,9 @@ class Shield:
         # (id(mover route), id(committed route), edges committed) -> head_on; routes are immutable and kept in the
         # caches above, so the answer holds while both are cached (cleared with the intended routes).
         self._head_on: dict[tuple[int, int, int], bool] = {}
-        # id(mover route) -> the commitment (train, id(route), edges committed) that masked it last: a train held at
-        # a hold asks the same question every timestep, and while that commitment stands the answer is the same.
-        self._blocker: dict[int, tuple[int, int, int]] = {}
+        # id(mover route) -> the commitment (train, route, edges committed) that masked it last: a train held at a
+        # hold asks the same question every timestep, and while that commitment stands the answer is the same.
+        self._blocker: dict[int, tuple[int, Route, int]] = {}
         # The routes of the trains on the map by edge: edge -> trains whose route runs over it, kept up to date
         # as they move (:meth:`_follow`); ``_followed``: train -> (track, position) it is indexed from.
         self._owners: dict[int, set[int]] = {}
@@ -248,8 +248,6 @@ class Shield:
         sourced = self.route_source is not None
         asked_now = {h for h, _, _ in asked}
         commits: dict[int, list[tuple[Route, int]]] = {}  # train -> (route, how many of its first edges it is committed to)
-        live: set[tuple[int, int, int]] = set()  # the same as (train, id(route), edges)
-        routes_now: dict[int, Route] = {}
         held: dict[int, set[int]] = {}  # edge -> trains committed to it
         for h, s in enumerate(positions):
             if s < 0:
@@ -257,11 +255,13 @@ class Shield:
             r = (sourced and self.intended(h, s)) or cache.get(offset[h] + s) or self.route(h, s)
             n = len(r.standing) if (is_hold[s] or h in asked_now) else len(r.stretch)
             commits[h] = [(r, n)]
-            live.add((h, id(r), n))
-            routes_now[h] = r
             for e in r.edges[:n]:
-                held.setdefault(e, set()).add(h)
-        self._follow(routes_now)
+                on = held.get(e)
+                if on is None:
+                    held[e] = {h}
+                else:
+                    on.add(h)
+        self._follow(commits)
 
         start = self.sim._start_list
         extra: dict[int, list[int]] = {}  # edge -> trains granted a second route (Deviate) in this call
@@ -280,7 +280,7 @@ class Shield:
                 if seen is not None and seen[0] == n_granted:
                     ok.append(seen[1])
                     continue
-                good = not self._meets(h, r, commits, live, extra, held)
+                good = not self._meets(h, r, commits, extra, held)
                 if dispatch:  # off the map: the train is committed to nothing, so the answer is its route's alone
                     memo[id(r)] = (n_granted, good)
                 ok.append(good)
@@ -288,16 +288,20 @@ class Shield:
             granted = [r for r, good in zip(options, ok) if good]
             if granted:
                 n_granted += 1
+                primary = commits[h][0][0] if h in commits else None  # the route it is indexed by
                 mine = commits[h] = []
                 for j, r in enumerate(granted):
                     n = len(r.standing) if dispatch and is_hold[s] else len(r.stretch)
                     mine.append((r, n))
-                    live.add((h, id(r), n))
                     for e in r.edges[:n]:
-                        held.setdefault(e, set()).add(h)
+                        on = held.get(e)
+                        if on is None:
+                            held[e] = {h}
+                        else:
+                            on.add(h)
                     if dispatch and j == 0:
                         self._enter(h, r)  # followed from the next timestep on, like every train on the map
-                    elif r is not routes_now.get(h):
+                    elif r is not primary:
                         for e in r.edges:
                             extra.setdefault(e, []).append(h)
         return out
@@ -306,7 +310,11 @@ class Shield:
     def _enter(self, h: int, r: Route) -> None:
         owners = self._owners
         for e in r.edges:
-            owners.setdefault(e, set()).add(h)
+            on = owners.get(e)
+            if on is None:
+                owners[e] = {h}
+            else:
+                on.add(h)
         self._followed[h] = (r.track, r.start)
 
     def _leave(self, h: int) -> None:
@@ -315,17 +323,19 @@ class Shield:
         for e in track.edges[start:]:
             owners[e].discard(h)
 
-    def _follow(self, routes: dict[int, Route]) -> None:
-        """Bring the index of routes by edge (:attr:`_owners`) up to the trains' routes ``routes`` (train -> route).
+    def _follow(self, commits: dict[int, list[tuple["Route", int]]]) -> None:
+        """Bring the index of routes by edge (:attr:`_owners`) up to the routes of the trains on the map (``commits``:
+        train -> its commitments, the first on its route).
 
         A train that moved on along its track only drops the edges it has passed; one on another track, or put
         back (a restored snapshot), is indexed again; a train that left the map is dropped. So the index costs
         what the trains move, not what their routes hold, and it is right whatever the trains did in between.
         """
         followed, owners = self._followed, self._owners
-        for h in [h for h in followed if h not in routes]:
+        for h in [h for h in followed if h not in commits]:
             self._leave(h)
-        for h, r in routes.items():
+        for h, mine in commits.items():
+            r = mine[0][0]
             was = followed.get(h)
             if was is not None:
                 track, start = was
@@ -340,19 +350,21 @@ class Shield:
                 self._leave(h)
             self._enter(h, r)
 
-    def _meets(self, h: int, r: Route, commits: dict[int, list[tuple[Route, int]]], live: set[tuple[int, int, int]],
-               extra: dict[int, list[int]], held: dict[int, set[int]]) -> bool:
+    def _meets(self, h: int, r: Route, commits: dict[int, list[tuple[Route, int]]], extra: dict[int, list[int]],
+               held: dict[int, set[int]]) -> bool:
         """Whether a move of train ``h`` along ``r`` meets a committed train head-on (the rule of the module
         docstring).
 
         Only a train can that is committed to an edge ``r`` runs against (``held``: edge -> trains committed to it)
         and whose route the move's stretch runs against (the index of routes by edge, and ``extra``: second routes
         granted in this call): set operations find those few, then each of their commitments (``commits``: train
-        -> ``(route, edges committed)``; ``live``: the same as ``(train, id(route), edges)``) is walked exactly.
+        -> ``(route, edges committed)``) is walked exactly.
         """
         last = self._blocker.get(id(r))
-        if last is not None and last in live:
-            return True
+        if last is not None:
+            b, theirs, k = last
+            if any(c[0] is theirs and c[1] == k for c in commits.get(b, ())):
+                return True
         n, owners = len(r.stretch), self._owners
         against: set[int] = set()  # trains whose route the stretch runs against
         for e in r.rev[:n]:
@@ -378,7 +390,7 @@ class Shield:
                 if hit is None:
                     hit = memo[key] = head_on(r, n, theirs, k)
                 if hit:
-                    self._blocker[id(r)] = (b, id(theirs), k)
+                    self._blocker[id(r)] = (b, theirs, k)
                     return True
         return False
         met = held.keys() & r.rev  # committed edges that r runs against
@@ -394,6 +406,6 @@ class Shield:
                 if hit is None:
                     hit = memo[key] = head_on(r, n, theirs, k)
                 if hit:
-                    self._blocker[id(r)] = (b, id(theirs), k)
+                    self._blocker[id(r)] = (b, theirs, k)
                     return True
         return False
