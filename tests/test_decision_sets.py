@@ -198,7 +198,8 @@ def test_pp_decisions_matches_flatland_level_pp_on_a_level():
     pp = make_controller("pp")
     flat = run_episode(pp, Simulator.from_level(2, 0, skip_steps=False))
     dec = run_episode(make_controller("pp_decisions"), Simulator.from_level(2, 0))
-    assert dec.n_deadlocked == 0 and dec.n_arrived >= flat.n_arrived - 1
+    # The planning is bounded by counts (no wall-clock LNS), so both carry out plans that deliver the same trains.
+    assert dec.n_deadlocked == 0 and dec.n_arrived == flat.n_arrived
     assert dec.n_decisions > 0 and flat.n_decisions == 0
 
 
@@ -206,7 +207,7 @@ def test_pp_decisions_is_a_dispatcher_or_router_part_and_needs_a_skipping_simula
     ctrl = make_controller("pp_decisions+greedy")
     assert ctrl.dispatcher.kinds == frozenset({DecisionKind.DISPATCH})
     m = run_episode(ctrl, Simulator.from_level(0, 0))
-    assert m.n_deadlocked == 0 and m.n_arrived > 0
+    assert m.n_deadlocked == 0 and m.n_arrived == m.n_trains  # the plan's departures, greedy routes: all arrive
     with pytest.raises(ValueError, match="step-skipping"):
         PPDecisionController().reset(Simulator.from_level(0, 0, skip_steps=False))
 

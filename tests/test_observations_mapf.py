@@ -461,18 +461,21 @@ def test_determinism_and_snapshot_restore():
     before = obs.build(everyone)
     np.testing.assert_array_equal(obs.build(everyone), before)
     np.testing.assert_array_equal(MapfObservation(sim).build(everyone), before)  # a fresh builder agrees
+    t_snap = sim.elapsed_steps
     for _ in range(5):
         if not sim.done:
             sim.step({d.handle: 0 for d in sim.pending})
     after = obs.build(everyone)
+    assert sim.elapsed_steps > t_snap
+    assert not np.array_equal(after, before)  # the steps moved trains: restoring has something to undo
     sim.restore(snap)
+    assert sim.elapsed_steps == t_snap
     np.testing.assert_array_equal(obs.build(everyone), before)
     # A second simulator of the same level and seed, stepped the same way, sees the same arrays.
     other = Simulator.from_level(2, 5)
     for _ in range(8):
         other.step({d.handle: 0 for d in other.pending})
     np.testing.assert_array_equal(MapfObservation(other).build(everyone), before)
-    assert after.shape == before.shape
 
 
 def test_empty_batch_and_bench_smoke():
