@@ -35,10 +35,16 @@ def test_dla_runs_through_flatland_actions_every_timestep():
     assert sim.done
 
 
+def _same_metrics(a: dict, b: dict) -> list[str]:
+    """The metric fields (everything but names, timing and revision) in which two records differ; NaN equals NaN."""
+    skip = {"controller", "level", "seed", "wall_time_s", "git_rev"}
+    return [k for k in a if k not in skip and not (a[k] == b[k] or (math.isnan(float(a[k])) and math.isnan(float(b[k]))))]
+
+
 def test_same_episode_same_record():
-    a = evaluate_episode("greedy", 0, seed=3).metrics
-    b = evaluate_episode("greedy", 0, seed=3).metrics
-    assert a == b or (math.isnan(a.arrival_delay) and a.success_rate == b.success_rate)
+    a = evaluate_episode("greedy", 0, seed=3).metrics.as_dict()
+    b = evaluate_episode("greedy", 0, seed=3).metrics.as_dict()
+    assert len(a) >= 16 and _same_metrics(a, b) == []
 
 
 def test_evaluate_writes_each_episode_and_resumes(tmp_path):
@@ -69,8 +75,9 @@ def test_evaluate_with_workers_matches_serial(tmp_path):
     serial = evaluate(["greedy"], [0], range(3), tmp_path / "a.csv", progress=False)
     parallel = evaluate(["greedy"], [0], range(3), tmp_path / "b.csv", workers=2, progress=False)
     key = lambda r: r["seed"]  # noqa: E731
+    assert [r["seed"] for r in sorted(parallel, key=key)] == [0, 1, 2]
     for a, b in zip(sorted(serial, key=key), sorted(parallel, key=key)):
-        assert a["success_rate"] == b["success_rate"] and a["total_reward"] == b["total_reward"]
+        assert _same_metrics(a, b) == []
 
 
 def test_custom_controller_object_is_evaluated(tmp_path):

@@ -379,8 +379,18 @@ def test_decision_actions_wait_off_the_map():
 def test_named_controller_runs_a_level_episode():
     from sb3_flatland.evaluation import evaluate_episode
 
+    from pathlib import Path
+
+    from sb3_flatland.evaluation import read_records
+
     record = evaluate_episode("pp", 2, 0)
-    assert record.controller == "pp" and record.metrics.deadlock_rate == 0.0 and record.metrics.success_rate > 0.5
+    assert record.controller == "pp" and record.metrics.deadlock_rate == 0.0
+    # The same episode as the committed results row (the planning is bounded by counts, not by wall time).
+    (row,) = [r for r in read_records(Path(__file__).resolve().parent.parent / "results" / "pp.csv")
+              if r["controller"] == "pp" and r["level"] == "2" and r["seed"] == 0]
+    m = record.metrics.as_dict()
+    for k in ("success_rate", "n_arrived", "n_cancelled", "elapsed_steps", "total_reward"):
+        assert float(row[k]) == float(m[k]), k
 
 
 # ------------------------------------------------------------------------------------- LNS and speeds
