@@ -105,6 +105,16 @@ def make_simulator(
     return Simulator(make_env(level, seed), skip_steps=skip_steps, decision_set=decision_set, shield=shield)
 
 
+def check_shield_applies(controller: Controller, shield: bool, name: str) -> None:
+    """Refuse the shield for a Flatland-level controller: it answers Flatland actions, no decisions to mask.
+
+    :param name: how the controller is named in the message.
+    :raises ValueError: for ``shield`` with a Flatland-level controller.
+    """
+    if shield and isinstance(controller, FlatlandController):
+        raise ValueError(f"{name} acts on Flatland actions, not decisions: the shield cannot guard it")
+
+
 def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision_set: str = DEFAULT_DECISION_SET,
                      shield: bool = False) -> EpisodeRecord:
     """Build the controller and the (level, seed) env, play the episode, return its record.
@@ -116,8 +126,7 @@ def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        if shield and isinstance(controller, FlatlandController):
-            raise ValueError(f"{controller.name} acts on Flatland actions, not decisions: the shield cannot guard it")
+        check_shield_applies(controller, shield, controller.name)
         sim = make_simulator(controller, lvl, seed, decision_set=decision_set, shield=shield)
         metrics = run_episode(controller, sim)
     return EpisodeRecord(controller_name(spec, decision_set, shield), lvl.name, int(seed), metrics,
@@ -204,9 +213,7 @@ def evaluate(
     lvls = [get_level(lv) for lv in levels]
     for spec in controllers:
         if isinstance(spec, str):
-            built = make_controller(spec)  # fail fast on unknown names
-            if shield and isinstance(built, FlatlandController):
-                raise ValueError(f"{spec} acts on Flatland actions, not decisions: the shield cannot guard it")
+            check_shield_applies(make_controller(spec), shield, spec)  # fail fast on unknown names, and on these
     done = {(r["controller"], str(r["level"]), int(r["seed"])) for r in read_records(out_csv)}
     tasks = [
         (spec, lvl, seed, options.decision_set, options.shield)

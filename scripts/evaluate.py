@@ -56,20 +56,22 @@ def main(argv: list[str] | None = None) -> int:
 
     from sb3_flatland.controllers import make_controller
     from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.evaluation import check_shield_applies, controller_name, evaluate
 
     for spec in args.controller:
         try:
             built = make_controller(spec)
         except Sb3FlatlandError as exc:
             fail(parser.prog, str(exc))
-        if args.shield and not built.uses_decisions:
-            fail(parser.prog, f"--shield: {spec} acts on Flatland actions, not decisions, so the shield cannot guard it")
+        try:
+            check_shield_applies(built, args.shield, spec)
+        except ValueError as exc:
+            fail(parser.prog, f"--shield: {exc}")
     check_decision_set_option(parser.prog, args.decision_set)
     levels = level_option(parser.prog, args.levels)
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
 
-    from sb3_flatland.evaluation import evaluate
     from sb3_flatland.reporting import write_report
 
     out = Path(args.out)
@@ -82,8 +84,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished episodes are kept in {out.with_suffix('.csv')} and skipped on rerun", file=sys.stderr)
         return 130
-    from sb3_flatland.evaluation import controller_name
-
     wanted = {(controller_name(c, args.decision_set, args.shield), str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
     command = command_line(__file__, argv)

@@ -393,19 +393,3 @@ class Shield:
                     self._blocker[id(r)] = (b, theirs, k)
                     return True
         return False
-        met = held.keys() & r.rev  # committed edges that r runs against
-        if not met:
-            return False
-        memo = self._head_on
-        if len(memo) > 1 << 18:
-            memo.clear()
-        for b in against.intersection(set().union(*[held[e] for e in met])):
-            for theirs, k in commits[b]:
-                key = (id(r), id(theirs), k)
-                hit = memo.get(key)
-                if hit is None:
-                    hit = memo[key] = head_on(r, n, theirs, k)
-                if hit:
-                    self._blocker[id(r)] = (b, theirs, k)
-                    return True
-        return False

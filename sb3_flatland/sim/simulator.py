@@ -65,6 +65,7 @@ for _m in _MASKS:
 _DISPATCH_CODES = (0, 3)
 _MOVE_CODES = (0, 1, 2, 5)  # codes whose mask allows a move
 _HOLD_CODES = (3, 4)  # codes whose mask allows none (only under the shield)
+
 #: int8 ``[7, 3]``: what each answer (column) to a decision of each code (rows; the last row: a train not pending) is:
 #: 0 not allowed (the masks above), 1 allowed with the automatic Flatland action (Wait sends nothing to an off-map
 #: train, Planned follows the plan), 2 allowed with one of its own (Dispatch; Deviate, Stop).
@@ -72,6 +73,11 @@ _ANSWER = np.zeros((len(_MASKS) + 1, 3), dtype=np.int8)
 for _code, _m in enumerate(_MASKS):
     _own = (2, 1) if _code in _DISPATCH_CODES else (1, 2, 2)
     _ANSWER[_code, : len(_m)] = np.where(_m, _own, 0)
+
+
+def _base_codes(entries: list[tuple[int, bool, bool]]) -> list[int]:
+    """The unshielded code of each pending decision ``(handle, dispatch?, has Deviate?)``: 0, or 1 + has Deviate."""
+    return [0 if is_dispatch else 1 + alt for _, is_dispatch, alt in entries]
 
 
 @dataclass(frozen=True)
@@ -488,7 +494,7 @@ class Simulator:
             # (handle, dispatch?, has Deviate?) of every decision asked, in handle order
             entries = [(h, True, False) if is_dispatch else (h, False, bool(has_alt[offset[h] + state_ids[h]]))
                        for h, is_dispatch in asked if is_dispatch or h not in dead]
-            codes = [0 if is_dispatch else 1 + alt for _, is_dispatch, alt in entries]
+            codes = _base_codes(entries)
             if self.shield is not None and entries:
                 declined = {h for h, _, _ in entries if last[h] in _MOVE_CODES and before[h] == state_ids[h]}
                 self._asked = (entries, state_ids, declined)
@@ -518,7 +524,7 @@ class Simulator:
         if self.shield is None or not self._pending:
             return
         entries, state_ids, declined = self._asked
-        codes = self._shielded_codes([0 if d else 1 + alt for _, d, alt in entries], entries, state_ids, declined)
+        codes = self._shielded_codes(_base_codes(entries), entries, state_ids, declined)
         self._pending = [self._decisions[c][e[0]] for e, c in zip(entries, codes)]
         code = self._pending_code.copy()  # a snapshot may share the array
         code[[e[0] for e in entries]] = codes
