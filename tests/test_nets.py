@@ -33,6 +33,11 @@ def mapf_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, (N_ROWS, N_FEATURES), np.float32)
 
 
+def _linear(n_in: int, n_out: int) -> int:
+    """Parameters of a linear layer with bias."""
+    return n_in * n_out + n_out
+
+
 def mads_obs(batch: int, mask: list[list[float]], seed: int = 0) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     return {
@@ -105,7 +110,10 @@ def test_mads_shapes_and_dims_read_from_space():
 def test_mads_default_sizes():
     ext = MadsExtractor(mads_space(n_slots=80, k=2))
     assert ext.features_dim == 128
-    assert sum(p.numel() for p in ext.parameters()) == 132_736
+    # Derived from the architecture: embeddings of the 5 globals and the 3 conflict features to d = 128, then a head
+    # over the global and k = 2 pooled conflict embeddings, (k + 1) d -> 256 -> 128 (a linear i -> o has i o + o).
+    d, k = 128, 2
+    assert sum(p.numel() for p in ext.parameters()) == _linear(5, d) + _linear(3, d) + _linear((k + 1) * d, 256) + _linear(256, 128)
 
 
 def test_mads_all_slots_masked_is_finite_and_ignores_conflicts():
@@ -167,7 +175,12 @@ def test_mapf_default_sizes():
     assert ext.head[0].in_features == 1536
     assert ext.attention.self_attn.num_heads == 16 and ext.attention.linear1.out_features == 1024
     assert ext.dropout.p == 0.1
-    assert sum(p.numel() for p in ext.parameters()) == 3_081_600
+    # Derived: the row embedding 53 -> d = 512, one encoder layer (q/k/v and output projections, the d -> 1024 -> d
+    # feed-forward, two layer norms of 2 d each), then the head over the 3 rows, 3 d -> 512 -> 256 -> 128.
+    d, ff = 512, 1024
+    encoder = _linear(d, 3 * d) + _linear(d, d) + _linear(d, ff) + _linear(ff, d) + 2 * 2 * d
+    head = _linear(N_ROWS * d, 512) + _linear(512, 256) + _linear(256, 128)
+    assert sum(p.numel() for p in ext.parameters()) == _linear(N_FEATURES, d) + encoder + head
 
 
 def test_mapf_output_shape():

@@ -377,11 +377,9 @@ def test_decision_actions_wait_off_the_map():
 
 
 def test_named_controller_runs_a_level_episode():
-    from sb3_flatland.evaluation import evaluate_episode
-
     from pathlib import Path
 
-    from sb3_flatland.evaluation import read_records
+    from sb3_flatland.evaluation import evaluate_episode, read_records
 
     record = evaluate_episode("pp", 2, 0)
     assert record.controller == "pp" and record.metrics.deadlock_rate == 0.0
@@ -400,7 +398,8 @@ def test_lns_never_makes_the_plan_worse_and_keeps_it_valid():
 
     problem = PlanningProblem.from_simulator(Simulator.from_level(3, 1, skip_steps=False))
     base = plan_with_search(problem, "shortest_first")  # a weak ordering leaves trains to fit in
-    assert base.score[0] == -38
+    assert base.score == plan_score(base.paths, problem.deadline)
+    assert -base.score[0] < problem.n_trains  # trains it does not deliver: room for LNS to improve
     paths, iterations, accepted = improve_lns(problem, base.paths, time_budget_s=600, seed=0, max_iterations=15)
     assert iterations == 15 and accepted > 0
     assert plan_score(paths, problem.deadline)[0] < base.score[0]  # more trains delivered

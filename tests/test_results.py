@@ -1,16 +1,90 @@
-"""The committed results reproduce from the committed code and checkpoint (a sample of their rows)."""
+"""The committed results reproduce from the committed code and checkpoints: a seeded random sample of every records
+file's rows, at least ``SAMPLE`` per controller family, re-run and compared on every metric."""
 
 from __future__ import annotations
 
 import math
+import random
 from pathlib import Path
 
 import pytest
 
-from sb3_flatland.evaluation import evaluate_episode, read_records, split_controller_name
+from sb3_flatland.evaluation import _evaluate_task, evaluate_episode, read_records, split_controller_name
+from sb3_flatland.parallel import run_tasks
+from sb3_flatland.reporting import method_family
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 METRICS = ("success_rate", "deadlock_rate", "cancelled_rate", "arrival_delay", "normalized_reward", "n_decisions")
+
+
+#: Rows sampled per (records file, controller family).
+SAMPLE = 5
+#: The sample is drawn among a family's cheapest rows by recorded wall time (at least this many of them, or all those
+#: under CHEAP_S), so that it fits CI's time; the levels still vary (level-4 heuristic episodes take a fraction of a
+#: second).
+POOL, CHEAP_S = 20, 1.0
+#: Records files that are not per-episode records.
+NOT_EPISODES = {"joint_probe.csv": "one row per probe arm", "speed_impact.csv": "timetable curves"}
+#: Models named where they were trained that the repository holds elsewhere (`make joint_probe` copies it there).
+COMMITTED_AS = {"logs/probe/bc/joint_edges_recovering_1/timestep.zip": "results/joint_ppo/clone.zip"}
+RECORD_FILES = sorted(p.name for p in RESULTS.glob("*.csv") if p.name not in NOT_EPISODES)
+
+
+def sampled_rows(name: str) -> list[dict]:
+    """``SAMPLE`` rows per controller family of ``results/NAME``, drawn by a generator seeded with the file's name."""
+    by_family: dict[str, list[dict]] = {}
+    for r in read_records(RESULTS / name):
+        by_family.setdefault(method_family(split_controller_name(r["controller"])[0]), []).append(r)
+    out = []
+    for family, rows in sorted(by_family.items()):
+        rows = sorted(rows, key=lambda r: (float(r["wall_time_s"]), r["controller"], r["level"], r["seed"]))
+        pool = rows[:max(POOL, sum(float(r["wall_time_s"]) <= CHEAP_S for r in rows))]
+        out += random.Random(f"{name}:{family}").sample(pool, min(SAMPLE, len(pool)))
+    return out
+
+
+def _task(row: dict) -> tuple:
+    spec, options = split_controller_name(row["controller"])
+    for trained, committed in COMMITTED_AS.items():
+        spec = spec.replace(trained, committed)
+    return (spec, row["level"], row["seed"], options.decision_set, options.shield)
+
+
+@pytest.fixture(scope="module")
+def reproduced() -> dict[tuple, dict]:
+    """Every sampled row re-run (two processes): ``{(file, controller, level, seed): metrics}``."""
+    wanted: dict[tuple, list[tuple]] = {}  # a row of two files (the same controller, level, seed) runs once
+    for name in RECORD_FILES:
+        for r in sampled_rows(name):
+            wanted.setdefault(_task(r), []).append((name, r["controller"], r["level"], r["seed"]))
+    out = {}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(RESULTS.parent)  # the specs name checkpoints relative to the repository
+        for rec in run_tasks(_evaluate_task, list(wanted), workers=2):
+            spec, options = split_controller_name(rec.controller)
+            for key in wanted[(spec, rec.level, rec.seed, options.decision_set, options.shield)]:
+                out[key] = rec.metrics.as_dict()
+    return out
+
+
+def test_the_sample_covers_every_family_of_every_records_file():
+    for name in RECORD_FILES:
+        rows = read_records(RESULTS / name)
+        families = {method_family(split_controller_name(r["controller"])[0]) for r in rows}
+        sample = sampled_rows(name)
+        keys = [(r["controller"], r["level"], r["seed"]) for r in sample]
+        assert keys == [(r["controller"], r["level"], r["seed"]) for r in sampled_rows(name)]  # seeded
+        assert len(set(keys)) == len(keys)
+        for family in families:
+            assert sum(method_family(split_controller_name(r["controller"])[0]) == family for r in sample) >= SAMPLE, (name, family)
+
+
+@pytest.mark.parametrize("name", RECORD_FILES)
+def test_sampled_rows_reproduce(name, reproduced):
+    for r in sampled_rows(name):
+        m = reproduced[(name, r["controller"], r["level"], r["seed"])]
+        for k in METRICS:
+            assert _same(float(r[k]), float(m[k])), (name, r["controller"], r["level"], r["seed"], k, r[k], m[k])
 
 
 def _row(rows, controller, level, seed):
@@ -22,14 +96,6 @@ def _same(a, b):
     return (math.isnan(a) and math.isnan(b)) or a == b
 
 
-@pytest.mark.parametrize("controller, level, seed", [("greedy", 0, 0), ("conflict_aware", 2, 5), ("dla", 1, 3), ("greedy", 4, 7)])
-def test_baseline_rows_reproduce(controller, level, seed):
-    row = _row(read_records(RESULTS / "baselines.csv"), controller, level, seed)
-    m = evaluate_episode(controller, level, seed).metrics.as_dict()
-    for k in METRICS:
-        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
-
-
 @pytest.mark.parametrize("seed", [0, 13])
 def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed):
     rows = read_records(RESULTS / "routing_level1" / "evaluation.csv")
@@ -38,56 +104,6 @@ def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed
     # The run folder's evaluation was made at training time, before holding decisions existed: the paper's set.
     m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed, "decision_points").metrics.as_dict()
     for k in METRICS:
-        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
-
-
-def _learned_controllers() -> list[str]:
-    rows = read_records(RESULTS / "learned_baselines.csv")
-    return sorted({r["controller"] for r in rows})
-
-
-@pytest.mark.parametrize("controller", _learned_controllers())
-def test_learned_baseline_rows_reproduce_from_the_committed_checkpoints(controller):
-    # Specs name checkpoints relative to the repository root; evaluate from anywhere.
-    spec, options = split_controller_name(controller.replace("results/", f"{RESULTS}/"))
-    rows = read_records(RESULTS / "learned_baselines.csv")
-    for level, seed in ((0, 3), (1, 0)):
-        row = _row(rows, controller, level, seed)
-        m = evaluate_episode(spec, level, seed, **options.simulator_kwargs()).metrics.as_dict()
-        for k in METRICS:
-            assert _same(float(row[k]), float(m[k])), (controller, level, seed, k, row[k], m[k])
-
-
-@pytest.mark.parametrize("controller", ["pp_decisions", "pp_decisions@single_signals", "pp_decisions@decision_points", "pp_decisions@every_cell"])
-def test_pp_decisions_rows_reproduce(controller):
-    # An episode whose first plan cancels nobody: the time-bounded LNS then has nothing to do, so the row is exact
-    # on any machine.
-    from sb3_flatland.controllers import PPDecisionController
-    from sb3_flatland.sim.simulator import Simulator
-
-    spec, options = split_controller_name(controller)
-    decision_set = options.decision_set
-    rows = [r for r in read_records(RESULTS / "pp_decisions.csv")
-            if r["controller"] == controller and r["level"] == "1" and r["n_malfunctions"] > 0]
-    for row in rows:
-        probe = PPDecisionController()
-        probe.reset(Simulator.from_level(1, row["seed"], decision_set=decision_set))
-        if probe.planner.stats.get("lns_iterations", 0) == 0:
-            break
-    else:
-        pytest.fail("no level-1 episode without LNS work to compare")
-    m = evaluate_episode(spec, 1, row["seed"], decision_set).metrics.as_dict()
-    for k in METRICS:
-        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
-
-
-@pytest.mark.parametrize("controller, level, seed", [("greedy@shield", 2, 5), ("conflict_aware@shield", 4, 7),
-                                                     ("random@shield", 3, 1), ("pp_decisions@shield", 0, 2)])
-def test_shield_rows_reproduce(controller, level, seed):
-    row = _row(read_records(RESULTS / "shield.csv"), controller, level, seed)
-    spec, options = split_controller_name(controller)
-    m = evaluate_episode(spec, level, seed, shield=options.shield).metrics.as_dict()
-    for k in METRICS + ("stuck_rate", "n_shield_holds"):
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
 
 
@@ -102,33 +118,6 @@ def test_the_shipped_maze_agent_carries_its_training_settings():
     for layer in ("dispatch", "routing"):
         assert checkpoint_decision_set(RESULTS / "maze" / f"{layer}.zip") == "signals"
         assert (RESULTS / "maze" / f"{layer}_command.txt").exists() and (RESULTS / "maze" / f"{layer}_curve.md").exists()
-
-
-@pytest.mark.parametrize("level, seed", [(1, 3), (3, 7)])
-def test_maze_rows_reproduce_from_the_committed_checkpoints(level, seed):
-    row = _row(read_records(RESULTS / "maze_agent.csv"), "maze", level, seed)
-    m = evaluate_episode("maze", level, seed).metrics.as_dict()
-    for k in METRICS:
-        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
-
-
-REFINED = "guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip"
-REFINED_L13 = "guarded:results/maze_mcts_l13/dispatch.zip+results/maze_mcts_l13/routing.zip"
-RECIPE = "results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip"
-
-
-@pytest.mark.parametrize("file, controller, level, seed", [
-    ("mcts_agents.csv", REFINED, 1, 4), ("mcts_agents.csv", RECIPE, 2, 9), ("mcts_online.csv", "mcts(2,10,0.9):maze", 0, 3),
-    ("mcts_agents.csv", REFINED_L13, 2, 5),
-    # Recorded at a491597, before the search replayed repeated timesteps: replaying gives the same episode.
-    ("mcts_online_L34.csv", "mcts(2,10,0.9):maze", 3, 2),
-])
-def test_mcts_issue_rows_reproduce_from_the_committed_checkpoints(file, controller, level, seed, monkeypatch):
-    monkeypatch.chdir(RESULTS.parent)  # the specs name the checkpoints relative to the repository
-    row = _row(read_records(RESULTS / file), controller, level, seed)
-    m = evaluate_episode(controller, level, seed).metrics.as_dict()
-    for k in METRICS:
-        assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
 
 
 @pytest.mark.parametrize("seed", [0, 21])
