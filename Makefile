@@ -177,8 +177,9 @@ joint_probe: $(STAMP)
 	$(PY) scripts/plot_training.py --metric success --run "joint student, MaskablePPO from its clone (level 2)=$(JOINT_PPO)" \
 	  --out results/joint_ppo/curve.png
 
+# The ray extra is installed above, so its tests must run (tests/extras.py): a skip would hide a broken install.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	SB3_FLATLAND_REQUIRE_EXTRAS=ray $(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py

@@ -21,6 +21,21 @@ from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError, MC
 TRAINS = [Train((1, 1), E, (1, 7), latest_arrival=30), Train((1, 6), W, (1, 0), earliest_departure=1, latest_arrival=30)]
 
 
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory) -> str:
+    """Spec of a small learned MADS (within the dispatch guard, as ``maze``) + MAPF pair, freshly initialised: the
+    search tests need a learned policy, not the shipped one."""
+    from sb3_flatland.training.bc import new_model, save_model
+
+    d = tmp_path_factory.mktemp("learned")
+    dispatch = save_model(new_model("dispatch", "MultiInputPolicy", {"features_extractor": "mads",
+                          "features_extractor_kwargs": {"embed_dim": 8, "net_arch": [8]}, "net_arch": [8]}, seed=1),
+                          d / "dispatch.zip")
+    routing = save_model(new_model("routing", "MlpPolicy", {"net_arch": [8]}, seed=2, mapf_layout="look_through"),
+                         d / "routing.zip")
+    return f"guarded:{dispatch}+{routing}"
+
+
 def at_the_switches() -> Simulator:
     sim = Simulator(build_env(rails.passing_loop(), TRAINS, 40), decision_set="decision_points")
     sim.step({d.handle: 0 for d in sim.pending})  # dispatch both
@@ -171,7 +186,7 @@ def test_a_search_over_a_guarded_dispatcher_never_dispatches_a_train_the_guard_h
     assert all(mask == [True, True] and t >= guarded_sim.departure_step[1] - 1 for t, mask in b)
 
 
-def test_a_prior_trained_under_another_decision_set_is_refused():
+def test_a_prior_trained_under_another_decision_set_is_refused(learned):
     from sb3_flatland.controllers.search import MCTSController
     from sb3_flatland.errors import PartnerModelError
 
@@ -180,7 +195,8 @@ def test_a_prior_trained_under_another_decision_set_is_refused():
     with pytest.raises(PartnerModelError, match="decision set 'signals'"):
         MCTSController(policy).reset(sim)
     with pytest.raises(PartnerModelError, match="dispatch view"):
-        make_controller("mcts:results/maze/dispatch.zip")  # a dispatch model is no monolithic controller
+        dispatch_model = learned.split(":", 1)[1].split("+")[0]
+        make_controller(f"mcts:{dispatch_model}")  # a dispatch model is no monolithic controller
 
 
 def _searched_decisions(sim: Simulator, policy, n: int) -> list:
@@ -193,11 +209,11 @@ def _searched_decisions(sim: Simulator, policy, n: int) -> list:
     return out
 
 
-@pytest.mark.parametrize("spec", ["maze", "conflict_aware"])
-def test_replaying_repeated_timesteps_gives_the_same_search(spec):
+@pytest.mark.parametrize("spec", ["learned", "conflict_aware"])
+def test_replaying_repeated_timesteps_gives_the_same_search(spec, learned):
     """Reuse (the default) against simulating every timestep, on level-2 decisions of both layers: the same actions,
     visits, returns and timesteps, the simulator left as found; and a policy that is not stateless is never replayed."""
-    policy = make_controller(spec)
+    policy = make_controller(learned if spec == "learned" else spec)
     assert policy.stateless
     sim = Simulator.from_level(2, 3)
     policy.reset(sim)
@@ -212,10 +228,10 @@ def test_replaying_repeated_timesteps_gives_the_same_search(spec):
     assert kinds == {DecisionKind.DISPATCH, DecisionKind.ROUTING} or spec == "conflict_aware"
 
 
-def test_only_stateless_policies_are_replayed():
-    assert make_controller("greedy").stateless and make_controller("maze").stateless
+def test_only_stateless_policies_are_replayed(learned):
+    assert make_controller("greedy").stateless and make_controller(learned).stateless
     assert not make_controller("random").stateless and not make_controller("pp_decisions").stateless
-    sampling = PolicyController(make_controller("maze").router.model, deterministic=False)
+    sampling = PolicyController(make_controller(learned).router.model, deterministic=False)
     assert not sampling.stateless
     assert not HierarchicalController(GreedyDispatcher(), sampling).stateless
     sim = at_the_switches()
@@ -225,13 +241,13 @@ def test_only_stateless_policies_are_replayed():
     assert planner._reuse is False
 
 
-def test_mcts_online_shares_the_searches_of_one_timestep_and_plays_the_same_episode():
+def test_mcts_online_shares_the_searches_of_one_timestep_and_plays_the_same_episode(learned):
     """MCTS online replays within and across the searches of a timestep; simulating every timestep instead plays the
     same episode (level 2 has timesteps with several trains searched)."""
     from sb3_flatland.controllers.search import MCTSController
 
     def play(reuse: bool):
-        controller = MCTSController(make_controller("maze"), n_simulations=2, depth=5, confident=0.9)
+        controller = MCTSController(make_controller(learned), n_simulations=2, depth=5, confident=0.9)
         controller.planner = MCTSPlanner(controller.base, MCTSConfig(2, 5, reuse=reuse))
         sim = Simulator.from_level(2, 4)
         controller.reset(sim)

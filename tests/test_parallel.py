@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from extras import extra
 
 from sb3_flatland.evaluation import evaluate
 from sb3_flatland.parallel import BACKENDS, BackendError, check_backend, run_tasks
@@ -31,7 +32,7 @@ def token(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def ray_instance(token):
-    ray = pytest.importorskip("ray")
+    ray = extra("ray")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("RAY_AUTH_TOKEN_PATH", str(token))
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -87,7 +88,7 @@ def test_unknown_backend_and_stray_address_are_backend_errors(tmp_path):
 
 
 def test_an_unreachable_cluster_is_one_backend_error(token):
-    pytest.importorskip("ray")
+    extra("ray")
     # In a fresh process: Ray is initialised in this one (and then reused), and Ray reads its connection timeouts
     # from the environment at start. They are shortened from minutes to seconds; the token makes Ray really try to
     # connect (without one it refuses at once).

@@ -1,5 +1,6 @@
-"""The README's and docs/'s Python examples run as written, and their commands name scripts, options and make
-targets that exist."""
+"""The README's and docs/'s Python examples run as written and print what the page shows below them; their commands
+name scripts, options and make targets that exist. Doc checks (marked ``doc``): the suite's summary counts them apart
+from the tests of behaviour."""
 
 from __future__ import annotations
 
@@ -14,8 +15,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-BLOCKS = [(page.relative_to(ROOT), block) for page in PAGES
-          for block in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)]
+#: (page, code, the output the page shows for it: the ```text block right after it, None if it has none)
+BLOCKS = [(page.relative_to(ROOT), m.group(1), m.group(2)) for page in PAGES
+          for m in re.finditer(r"```python\n(.*?)```(?:\n+Output:\n+```text\n(.*?)```)?", page.read_text(), flags=re.S)]
+pytestmark = pytest.mark.doc
 
 
 def _commands(text: str) -> list[str]:
@@ -51,11 +54,13 @@ def test_relative_links_and_images_exist():
     assert missing == []
 
 
-@pytest.mark.parametrize("index", range(len(BLOCKS)), ids=[f"{p}-{i}" for i, (p, _) in enumerate(BLOCKS)])
-def test_python_example_runs(index, tmp_path, monkeypatch):
-    page, block = BLOCKS[index]
+@pytest.mark.parametrize("index", range(len(BLOCKS)), ids=[f"{p}-{i}" for i, (p, _, _) in enumerate(BLOCKS)])
+def test_python_example_prints_what_the_page_shows(index, tmp_path, monkeypatch, capsys):
+    page, block, shown = BLOCKS[index]
+    assert shown is not None, f"{page}: example {index} has no 'Output:' block after it"
     monkeypatch.chdir(tmp_path)
     exec(compile(block, f"{page} example {index}", "exec"), {"__name__": "readme_example"})
+    assert capsys.readouterr().out == shown
 
 
 @lru_cache(maxsize=None)

@@ -29,6 +29,7 @@ from sb3_flatland.reporting import EXTRA_METRICS, SUMMARY_METRICS, bootstrap_ci
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results"
+pytestmark = pytest.mark.doc
 LABEL_TO_METRIC = {label: m for m, label in {**EXTRA_METRICS, **SUMMARY_METRICS}.items()}
 NUMBER = r"-?\d+(?:\.\d+)?"
 #: A number of a cell, with its interval where it has one: ``0.84 [0.78, 0.90]`` or ``0.84``.

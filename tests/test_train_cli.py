@@ -93,12 +93,11 @@ def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
     assert not (tmp_path / "maskable_ppo").exists() or not any((tmp_path / "maskable_ppo").iterdir())
 
 
-def test_a_checkpoint_of_another_decision_set_is_not_continued(tmp_path):
-    # The shipped routing agent was trained before decision sets existed: under the paper's set.
+def test_a_checkpoint_of_another_decision_set_is_not_continued(tmp_path, init_models):
     import shutil
 
     ckpt = tmp_path / "old.zip"
-    shutil.copyfile(ROOT / "results" / "routing_level1" / "best_model.zip", ckpt)
+    shutil.copyfile(init_models["decision_points"], ckpt)  # a routing model saved under the paper's set
     res = run("--resume", str(ckpt), "--log-root", str(tmp_path))
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
