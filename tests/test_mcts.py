@@ -21,6 +21,9 @@ from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError, MC
 TRAINS = [Train((1, 1), E, (1, 7), latest_arrival=30), Train((1, 6), W, (1, 0), earliest_departure=1, latest_arrival=30)]
 
 
+PEAK, LEAN = 10.0, 2.0
+
+
 @pytest.fixture(scope="module")
 def learned(tmp_path_factory) -> str:
     """Spec of a small learned MADS (within the dispatch guard, as ``maze``) + MAPF pair, freshly initialised: the
@@ -28,12 +31,16 @@ def learned(tmp_path_factory) -> str:
     from sb3_flatland.training.bc import new_model, save_model
 
     d = tmp_path_factory.mktemp("learned")
-    dispatch = save_model(new_model("dispatch", "MultiInputPolicy", {"features_extractor": "mads",
-                          "features_extractor_kwargs": {"embed_dim": 8, "net_arch": [8]}, "net_arch": [8]}, seed=1),
-                          d / "dispatch.zip")
-    routing = save_model(new_model("routing", "MlpPolicy", {"net_arch": [8]}, seed=2, mapf_layout="look_through"),
-                         d / "routing.zip")
-    return f"guarded:{dispatch}+{routing}"
+    dispatch = new_model("dispatch", "MultiInputPolicy", {"features_extractor": "mads",
+                         "features_extractor_kwargs": {"embed_dim": 8, "net_arch": [8]}, "net_arch": [8]}, seed=1)
+    routing = new_model("routing", "MlpPolicy", {"net_arch": [8]}, seed=2, mapf_layout="look_through")
+    for model in (dispatch, routing):
+        # Peaked priors leaning to the first action (Dispatch, Planned), as a trained policy's: a fresh one is near
+        # uniform, so it stops at random and is searched at every decision.
+        with torch.no_grad():
+            model.policy.action_net.weight.mul_(PEAK)
+            model.policy.action_net.bias[0] += LEAN
+    return f"guarded:{save_model(dispatch, d / 'dispatch.zip')}+{save_model(routing, d / 'routing.zip')}"
 
 
 def at_the_switches() -> Simulator:

@@ -372,7 +372,8 @@ def test_a_timestep_run_fine_tunes_a_joint_clone(tmp_path, tiny_conf):
     final = _policy_weights(run_dir / "model.zip")
     assert any(not torch.equal(final[k], want[k]) for k in want)
     # The final evaluation compares the fine-tuned model, its clone and greedy (the timestep view has no partner).
-    assert {r["controller"] for r in read_records(run_dir / "evaluation.csv")} >= {"greedy"}
+    trained = run_dir / ("best_model.zip" if (run_dir / "best_model.zip").exists() else "model.zip")
+    assert {r["controller"] for r in read_records(run_dir / "evaluation.csv")} == {str(trained), str(init), "greedy"}
     res = run("--view", "timestep", "--level", "0", "--partner", "greedy", "--conf", str(tiny_conf), "--log-root", str(tmp_path))
     assert res.returncode == 2 and "takes no --partner" in res.stderr
 
