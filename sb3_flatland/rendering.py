@@ -5,10 +5,31 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 from sb3_flatland.controllers import Controller
 from sb3_flatland.evaluation import make_simulator, run_episode
 from sb3_flatland.levels import LevelLike
 from sb3_flatland.sim.metrics import EpisodeMetrics
+from sb3_flatland.sim.simulator import Simulator
+
+
+def renderer(sim: Simulator, size: int = 600):
+    """Flatland's renderer of ``sim``'s env (headless PIL backend), ``size`` pixels square."""
+    from flatland.utils.rendertools import AgentRenderVariant, RenderTool
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return RenderTool(sim.env, gl="PILSVG", agent_render_variant=AgentRenderVariant.AGENT_SHOWS_OPTIONS_AND_BOX,
+                          screen_width=size, screen_height=size)
+
+
+def frame(tool) -> np.ndarray:
+    """uint8 ``[height, width, channels]`` image of the env's current state, drawn by ``tool`` (:func:`renderer`)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tool.render_env(show=False, frames=False, show_observations=False, show_predictions=False)
+        return tool.get_image()
 
 
 def render_episode(controller: Controller, level: LevelLike, seed: int, path: Path | str, fps: int = 5, size: int = 600,
@@ -20,7 +41,6 @@ def render_episode(controller: Controller, level: LevelLike, seed: int, path: Pa
     :param size: width and height of the frames in pixels.
     :return: the episode's metrics (same as the evaluator's for this (level, seed)).
     """
-    from flatland.utils.rendertools import AgentRenderVariant, RenderTool
     from PIL import Image
 
     path = Path(path)
@@ -31,13 +51,11 @@ def render_episode(controller: Controller, level: LevelLike, seed: int, path: Pa
     sim = make_simulator(controller, level, seed, skip_steps=False, **sim_options)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        renderer = RenderTool(sim.env, gl="PILSVG", agent_render_variant=AgentRenderVariant.AGENT_SHOWS_OPTIONS_AND_BOX,
-                              screen_width=size, screen_height=size)
+        tool = renderer(sim, size)
         frames = []
 
         def grab(_sim=None) -> None:
-            renderer.render_env(show=False, frames=False, show_observations=False, show_predictions=False)
-            frames.append(Image.fromarray(renderer.get_image()).convert("RGB").quantize(colors=128))
+            frames.append(Image.fromarray(frame(tool)).convert("RGB").quantize(colors=128))
 
         grab()
         metrics = run_episode(controller, sim, on_step=grab)

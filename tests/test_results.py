@@ -52,7 +52,8 @@ def _task(row: dict) -> tuple:
 
 @pytest.fixture(scope="module")
 def reproduced() -> dict[tuple, dict]:
-    """Every sampled row re-run (two processes): ``{(file, controller, level, seed): metrics}``."""
+    """Every sampled row re-run: ``{(file, controller, level, seed): metrics}``. In this process: two worker
+    processes took twice as long on CI's two cores (each loads torch and the models, and their threads compete)."""
     wanted: dict[tuple, list[tuple]] = {}  # a row of two files (the same controller, level, seed) runs once
     for name in RECORD_FILES:
         for r in sampled_rows(name):
@@ -60,7 +61,7 @@ def reproduced() -> dict[tuple, dict]:
     out = {}
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(RESULTS.parent)  # the specs name checkpoints relative to the repository
-        for rec in run_tasks(_evaluate_task, list(wanted), workers=2):
+        for rec in run_tasks(_evaluate_task, list(wanted), workers=1):
             spec, options = split_controller_name(rec.controller)
             for key in wanted[(spec, rec.level, rec.seed, options.decision_set, options.shield)]:
                 out[key] = rec.metrics.as_dict()

@@ -1,10 +1,12 @@
-"""Gymnasium views over the shared simulator; registered as ``sb3_flatland/{Dispatch,Routing,Monolithic,Timestep}-v0``."""
+"""Gymnasium views over the shared simulator, registered as ``sb3_flatland/{Dispatch,Routing,Monolithic,Timestep}-v0``,
+and the PettingZoo parallel env over all trains (:class:`TrainsParallelEnv`)."""
 
 from __future__ import annotations
 
 from sb3_flatland.envs.base import TRAIN_SEED_RANGE, DecisionView
 from sb3_flatland.envs.dispatch import DispatchView
 from sb3_flatland.envs.monolithic import MonolithicView
+from sb3_flatland.envs.multi_agent import TrainsParallelEnv
 from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
 from sb3_flatland.envs.routing import RoutingView
 from sb3_flatland.envs.timestep import TimestepView
@@ -12,4 +14,4 @@ from sb3_flatland.envs.timestep import TimestepView
 #: View name -> env class (the ``--view`` of ``scripts/train_sb3.py``).
 VIEW_CLASSES = {"dispatch": DispatchView, "routing": RoutingView, "monolithic": MonolithicView, "timestep": TimestepView}
 
-__all__ = ["TRAIN_SEED_RANGE", "VIEW_CLASSES", "DecisionView", "DispatchView", "GlobalReward", "MonolithicView", "RewardConfig", "RoutingView", "TimestepView"]
+__all__ = ["TRAIN_SEED_RANGE", "VIEW_CLASSES", "DecisionView", "DispatchView", "GlobalReward", "MonolithicView", "RewardConfig", "RoutingView", "TimestepView", "TrainsParallelEnv"]

@@ -1,0 +1,147 @@
+"""The PettingZoo parallel env: PettingZoo's own API and seeding tests, the evaluator's metrics for any controller,
+the agents, masks and rewards of hand-made rails, and its errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rails
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+from rails import E, W, Train, build_env
+
+from sb3_flatland.controllers import make_controller
+from sb3_flatland.envs import multi_agent
+from sb3_flatland.envs.multi_agent import DISPATCH, IDLE, TrainsParallelEnv
+from sb3_flatland.envs.rewards import GlobalReward
+from sb3_flatland.errors import InvalidActionError, UnknownNameError
+from sb3_flatland.evaluation import evaluate_episode
+
+
+@pytest.mark.parametrize("options", [{}, {"shield": True}, {"decision_set": "decision_points"}])
+def test_pettingzoo_parallel_api(options):
+    parallel_api_test(TrainsParallelEnv(0, **options), num_cycles=1000)
+
+
+def test_pettingzoo_seeding():
+    parallel_seed_test(lambda: TrainsParallelEnv(1, masked_action="default"))
+
+
+def play(env: TrainsParallelEnv, spec: str, seed: int):
+    """One episode driven by a controller: its answers for the pending trains, 0 for the others."""
+    obs, infos = env.reset(seed=seed)
+    controller = make_controller(spec)
+    controller.reset(env.sim)
+    total, steps = 0.0, []
+    while env.agents:
+        pending = env.sim.pending
+        assert sorted(a for a, o in obs.items() if o["layer"] != IDLE) == sorted(f"train_{d.handle}" for d in pending)
+        actions = {f"train_{h}": a for h, a in controller.act(env.sim, pending).items()}
+        obs, rewards, terminated, truncated, infos = env.step({a: actions.get(a, 0) for a in env.agents})
+        assert len(set(rewards.values())) == 1  # the global reward, the same for every agent present
+        total += next(iter(rewards.values()))
+        steps.append((terminated, truncated))
+    return next(iter(infos.values()))["metrics"], total, steps
+
+
+@pytest.mark.parametrize("spec", ["greedy", "conflict_aware", "pp_decisions"])
+@pytest.mark.parametrize("level", [0, 1, 2])
+def test_an_episode_through_the_env_has_the_evaluators_metrics(spec, level):
+    metrics, _, _ = play(TrainsParallelEnv(level), spec, seed=3)
+    assert metrics == evaluate_episode(spec, level, 3).metrics.as_dict()
+
+
+def test_under_the_shield_too():
+    metrics, _, _ = play(TrainsParallelEnv(2, shield=True), "conflict_aware", seed=4)
+    assert metrics == evaluate_episode("conflict_aware", 2, 4, shield=True).metrics.as_dict()
+
+
+def test_the_rewards_add_up_to_the_episode_return_and_every_train_ends_once():
+    env = TrainsParallelEnv(1)
+    metrics, total, steps = play(env, "greedy", seed=2)
+    m = env.sim.metrics()
+    arrivals = np.array([a.arrival_time for a in env.sim.env.agents if a.arrival_time is not None])
+    delay = float(np.maximum(0, arrivals - env.sim.latest_arrival[[a.arrival_time is not None for a in env.sim.env.agents]]).sum())
+    # The first reward collected after reset holds what the simulator accrued before the first decision, so the
+    # episode's rewards sum to its return exactly.
+    assert total == pytest.approx(GlobalReward.episode_return(m, env.reward_config, delay), abs=1e-9)
+    ended = [a for term, trunc in steps for a in term if term[a] or trunc[a]]
+    assert sorted(ended) == sorted(env.possible_agents)  # each train terminated or truncated exactly once
+
+
+STANDOFF = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]  # the two ends of the single track
+
+
+@pytest.fixture
+def standoff(monkeypatch):
+    """The env's level replaced by the hand-made single track with two trains facing each other (a real Flatland
+    ``RailEnv``; only its source swapped, as in tests/test_view_masks.py)."""
+    monkeypatch.setattr(multi_agent, "make_env", lambda level, seed: build_env(rails.single_track(), STANDOFF, 60))
+
+
+def _layers_and_masks(obs):
+    return {a: (int(o["layer"]), o["action_mask"].tolist()) for a, o in obs.items()}
+
+
+def test_under_the_shield_one_train_waits_until_the_other_has_crossed(standoff):
+    # Both ask at step 1; train 0 (served first) is committed to the whole track, so train 1 may only wait, and train
+    # 0 runs with no decision (no switch on the line): dispatched at 1, on its start cell at 2, 7 cells, arrives at 9.
+    env = TrainsParallelEnv(0, shield=True)
+    obs, _ = env.reset(seed=0)
+    assert env.possible_agents == env.agents == ["train_0", "train_1"] and env.sim.elapsed_steps == 1
+    assert _layers_and_masks(obs) == {"train_0": (DISPATCH, [1, 1, 0]), "train_1": (DISPATCH, [0, 1, 0])}
+    obs, rewards, term, trunc, _ = env.step({"train_0": 0, "train_1": 1})
+    seen = []
+    while env.sim.elapsed_steps < 9:
+        assert _layers_and_masks(obs) == {"train_0": (IDLE, [1, 0, 0]), "train_1": (DISPATCH, [0, 1, 0])}
+        seen.append(env.sim.elapsed_steps)
+        obs, rewards, term, trunc, _ = env.step({"train_0": 0, "train_1": 1})
+    assert seen == list(range(2, 9))  # one env step per timestep: train 1 is asked at each
+    assert term == {"train_0": True, "train_1": False} and env.agents == ["train_1"]  # train 0 arrived at 9
+    assert _layers_and_masks(obs)["train_1"] == (DISPATCH, [1, 1, 0])
+    obs, rewards, term, trunc, infos = env.step({"train_1": 0})
+    assert term == {"train_1": True} and env.agents == []  # no decision on the way: the next step is its arrival
+    assert [a.arrival_time for a in env.sim.env.agents] == [9, 17] and infos["train_1"]["metrics"]["success_rate"] == 1.0
+
+
+def test_unshielded_both_go_and_end_deadlocked(standoff):
+    env = TrainsParallelEnv(0)
+    obs, _ = env.reset(seed=0)
+    assert _layers_and_masks(obs) == {"train_0": (DISPATCH, [1, 1, 0]), "train_1": (DISPATCH, [1, 1, 0])}
+    obs, rewards, term, trunc, infos = env.step({"train_0": 0, "train_1": 0})
+    while env.agents:
+        assert all(layer == IDLE for layer, _ in _layers_and_masks(obs).values())
+        obs, rewards, term, trunc, infos = env.step({a: 0 for a in env.agents})
+    assert term == {"train_0": True, "train_1": True} and (env.sim.deadlock_step >= 0).all()
+    assert infos["train_0"]["metrics"]["deadlock_rate"] == 1.0
+
+
+def test_bad_actions_and_options_are_specific_errors():
+    env = TrainsParallelEnv(0)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(InvalidActionError, match="has a pending dispatch decision and no action"):
+        env.step({})
+    with pytest.raises(InvalidActionError, match="not allowed"):
+        env.step({a: 2 for a in env.agents})  # 2 is no dispatch action
+    with pytest.raises(InvalidActionError, match="is not an integer"):
+        env.step({a: "go" for a in env.agents})
+    with pytest.raises(ValueError, match="render_mode"):
+        TrainsParallelEnv(0, render_mode="human")
+    with pytest.raises(ValueError, match="masked_action"):
+        TrainsParallelEnv(0, masked_action="skip")
+    with pytest.raises(UnknownNameError, match="unknown decision set 'junctions'"):
+        TrainsParallelEnv(0, decision_set="junctions")
+    with pytest.raises(UnknownNameError, match="unknown mapf_layout 'grid'"):
+        TrainsParallelEnv(0, mapf_layout="grid")
+    env.reset(seed=0)
+    while env.agents:
+        env.step({a: 0 for a in env.agents})
+    with pytest.raises(RuntimeError, match="the episode is over; call reset"):
+        env.step({})
+
+
+def test_render_returns_a_frame():
+    env = TrainsParallelEnv(0, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] in (3, 4) and frame.dtype == np.uint8
+    assert TrainsParallelEnv(0).render() is None
