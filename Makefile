@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines tables maze mcts joint_probe
+.PHONY: run test setup clean bench baselines tables maze mcts joint_probe rllib
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -180,6 +180,21 @@ joint_probe: $(STAMP)
 # The ray extra is installed above, so its tests must run (tests/extras.py): a skip would hide a broken install.
 test: $(STAMP)
 	SB3_FLATLAND_REQUIRE_EXTRAS=ray $(PY) -m pytest -q
+
+# The RLlib example (scripts/train_rllib.py, docs/multi_agent.md): its own venv with the rllib extra (RLlib pins
+# versions the main one does not take), the example's test with RLlib required, then 10 PPO iterations on level 0
+# (about 5 minutes on 2 cores) into results/rllib_level0/.
+RLLIB_VENV := .venv-rllib
+RLLIB_PY := $(RLLIB_VENV)/bin/python
+$(RLLIB_VENV)/.install-stamp: setup.cfg pyproject.toml
+	test -x $(RLLIB_PY) || $(PYTHON) -m venv $(RLLIB_VENV)
+	$(RLLIB_PY) -m pip install -q --upgrade pip
+	$(RLLIB_PY) -c "import torch" 2>/dev/null || $(RLLIB_PY) -m pip install -q torch==2.13.0
+	$(RLLIB_PY) -m pip install -q -e ".[dev,rllib]"
+	touch $@
+rllib: $(RLLIB_VENV)/.install-stamp
+	SB3_FLATLAND_REQUIRE_EXTRAS=ray.rllib $(RLLIB_PY) -m pytest -q tests/test_rllib_example.py
+	$(RLLIB_PY) scripts/train_rllib.py --level 0 --iterations 10 --out results/rllib_level0
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py

@@ -24,4 +24,4 @@ def extra(module: str) -> ModuleType:
     otherwise as :func:`pytest.importorskip`."""
     if module in required():
         return importlib.import_module(module)
-    return pytest.importorskip(module)
+    return pytest.importorskip(module, exc_type=ImportError)  # installed but unusable counts as absent
