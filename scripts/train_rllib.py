@@ -43,9 +43,13 @@ def make_env_class():
         """``env_config``: ``level``, ``seeds`` (level seeds cycled through; default: drawn), and the options of
         :class:`TrainsParallelEnv` (``decision_set``, ``shield``)."""
 
+        #: Decisions answered in the training envs of this process (the local env runner's), the curve's x axis.
+        trained_decisions = 0
+
         def __init__(self, config: dict | None = None) -> None:
             config = dict(config or {})
             self.seeds = list(config.pop("seeds", []))
+            self.validation = bool(config.pop("validation", False))
             self.env = TrainsParallelEnv(config.pop("level", 0), **config)
             space = self.env.observation_space("train_0")
             self._spaces = {"dispatch": space["dispatch"], "routing": space["routing"]}
@@ -90,6 +94,8 @@ def make_env_class():
             return out
 
         def step(self, action_dict):
+            if not self.validation:
+                type(self).trained_decisions += len(action_dict)
             actions = {f"train_{a.split('_', 1)[1]}": int(v) for a, v in action_dict.items()}
             obs, rewards, terminated, truncated, infos = self.env.step({a: actions.get(a, 0) for a in self.env.agents})
             reward = next(iter(rewards.values())) if rewards else 0.0
@@ -127,7 +133,7 @@ def greedy_success(algo, env_class, level, seeds, decision_set: str, shield: boo
     modules = {layer: algo.get_module(layer) for layer in LAYERS}
     successes = []
     for seed in seeds:
-        env = env_class({"level": level, "seeds": [seed], "decision_set": decision_set, "shield": shield})
+        env = env_class({"level": level, "seeds": [seed], "decision_set": decision_set, "shield": shield, "validation": True})
         obs, _ = env.reset()
         over = False
         while not over:
@@ -208,7 +214,9 @@ def main(argv: list[str] | None = None) -> int:
         PPOConfig()
         .environment("sb3_flatland_trains", env_config={"level": level, "decision_set": args.decision_set,
                                                         "shield": args.shield})
-        .env_runners(num_env_runners=0)
+        # Whole episodes per batch: RLlib 2.40 fails to finalise an episode cut while some agents wait for their next
+        # observation (which decision skipping makes the rule here).
+        .env_runners(num_env_runners=0, batch_mode="complete_episodes")
         .multi_agent(policies=set(LAYERS), policy_mapping_fn=lambda agent, episode, **kw: agent.split("_", 1)[0])
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={layer: module for layer in LAYERS}))
         .training(train_batch_size_per_learner=args.batch, minibatch_size=256, num_epochs=5, lr=3e-4)
@@ -224,12 +232,12 @@ def main(argv: list[str] | None = None) -> int:
     if not rows:
         rows.append(["0", "0", f"{greedy_success(algo, env_class, level, val_seeds, args.decision_set, args.shield):.4f}", "0"])
         print(f"iteration 0: validation success {rows[-1][2]}")
-    start = time.perf_counter()
+    done_before = int(rows[-1][1])  # decisions of the iterations already in the curve (a resumed run)
+    start = time.perf_counter() - float(rows[-1][3])
     try:
         for it in range(len(rows), args.iterations + 1):
-            result = algo.train()
-            steps = result.get("num_env_steps_sampled_lifetime") or result.get("env_runners", {}).get(
-                "num_env_steps_sampled_lifetime", 0)
+            algo.train()
+            steps = done_before + env_class.trained_decisions
             success = greedy_success(algo, env_class, level, val_seeds, args.decision_set, args.shield)
             rows.append([str(it), str(int(steps)), f"{success:.4f}", f"{time.perf_counter() - start:.1f}"])
             algo.save(str(checkpoint))
