@@ -14,7 +14,8 @@ step, paid to every train agent still running (RLlib sums it for agents that did
 
 After every iteration both policies answer the validation seeds greedily (argmax of the masked logits) and the
 success rate is written to ``OUT/curve.csv`` / ``.md`` / ``.png`` with the command and revision; checkpoints go to
-``OUT/checkpoint`` and ``--resume`` continues from there. Ctrl-C keeps the last checkpoint.
+``OUT/checkpoint`` (the last iteration; ``--resume`` continues from there) and ``OUT/best`` (the best validated
+iteration, as SB3's ``best_model.zip``). Ctrl-C keeps the last checkpoint.
 """
 
 from __future__ import annotations
@@ -156,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--level", default="0", help="level id (default 0)")
     parser.add_argument("--iterations", type=positive_int, default=10, help="PPO iterations (default 10)")
     parser.add_argument("--batch", type=positive_int, default=2000, help="decisions per iteration (default 2000)")
+    parser.add_argument("--lr", type=float, default=1e-4, help="learning rate (default 1e-4)")
+    parser.add_argument("--entropy", type=float, default=0.01, help="entropy coefficient (default 0.01)")
+    parser.add_argument("--epochs", type=positive_int, default=3, help="SGD epochs per batch (default 3)")
     parser.add_argument("--val-seeds", type=positive_int, default=10, help="validation seeds 900.. (default 10)")
     parser.add_argument("--decision-set", default="signals", help="decision set (default signals)")
     parser.add_argument("--shield", action="store_true", help="train and validate under the shield")
@@ -219,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         .env_runners(num_env_runners=0, batch_mode="complete_episodes")
         .multi_agent(policies=set(LAYERS), policy_mapping_fn=lambda agent, episode, **kw: agent.split("_", 1)[0])
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={layer: module for layer in LAYERS}))
-        .training(train_batch_size_per_learner=args.batch, minibatch_size=256, num_epochs=5, lr=3e-4)
+        .training(train_batch_size_per_learner=args.batch, minibatch_size=256, num_epochs=args.epochs, lr=args.lr,
+                  entropy_coeff=args.entropy)
         .debugging(seed=args.seed)
     )
     algo = config.build()
@@ -239,8 +244,11 @@ def main(argv: list[str] | None = None) -> int:
             algo.train()
             steps = done_before + env_class.trained_decisions
             success = greedy_success(algo, env_class, level, val_seeds, args.decision_set, args.shield)
+            best = max(float(r[2]) for r in rows)
             rows.append([str(it), str(int(steps)), f"{success:.4f}", f"{time.perf_counter() - start:.1f}"])
             algo.save(str(checkpoint))
+            if success > best:  # the best validated policies, as SB3's best_model.zip
+                algo.save(str(out.resolve() / "best"))
             curve_csv.write_text("iteration,decisions,validation_success,wall_s\n" + "\n".join(",".join(r) for r in rows) + "\n")
             print(f"iteration {it}: {int(steps)} decisions, validation success {success:.3f}")
     except KeyboardInterrupt:
@@ -263,6 +271,9 @@ def write_report(out: Path, rows: list[list[str]], level: str, command: str, rev
              "Both policies answer greedily on validation seeds 900+ after each iteration (iteration 0: untrained).\n",
              "| iteration | decisions | validation success | wall s |", "|---|---|---|---|"]
     lines += [f"| {r[0]} | {r[1]} | {float(r[2]):.3f} | {r[3]} |" for r in rows]
+    best = max(rows[1:] or rows, key=lambda r: float(r[2]))
+    lines.append(f"\nBest: iteration {best[0]} ({float(best[2]):.3f}, checkpoint `best/`); first iteration "
+                 f"{float(rows[min(1, len(rows) - 1)][2]):.3f}; last {float(rows[-1][2]):.3f}.")
     (out / "curve.md").write_text("\n".join(lines) + "\n\n" + provenance(command, [revision]) + "\n")
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.plot([int(r[1]) for r in rows], [float(r[2]) for r in rows], marker="o")
