@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from sb3_flatland.evaluation import _evaluate_task, evaluate_episode, read_records, split_controller_name
-from sb3_flatland.parallel import run_tasks
+from sb3_flatland.parallel import init_worker, run_tasks
 from sb3_flatland.reporting import method_family
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
@@ -52,16 +52,18 @@ def _task(row: dict) -> tuple:
 
 @pytest.fixture(scope="module")
 def reproduced() -> dict[tuple, dict]:
-    """Every sampled row re-run: ``{(file, controller, level, seed): metrics}``. In this process: two worker
-    processes took twice as long on CI's two cores (each loads torch and the models, and their threads compete)."""
+    """Every sampled row re-run on two worker processes of one torch thread each (as the evaluator runs them; with
+    torch's default threads two workers took twice as long as one): ``{(file, controller, level, seed): metrics}``."""
     wanted: dict[tuple, list[tuple]] = {}  # a row of two files (the same controller, level, seed) runs once
+    cost: dict[tuple, float] = {}  # recorded wall time: the longest first keeps both workers busy to the end
     for name in RECORD_FILES:
         for r in sampled_rows(name):
             wanted.setdefault(_task(r), []).append((name, r["controller"], r["level"], r["seed"]))
+            cost[_task(r)] = float(r["wall_time_s"])
     out = {}
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(RESULTS.parent)  # the specs name checkpoints relative to the repository
-        for rec in run_tasks(_evaluate_task, list(wanted), workers=1):
+        for rec in run_tasks(_evaluate_task, list(wanted), workers=2, initializer=init_worker, order=lambda t: -cost[t]):
             spec, options = split_controller_name(rec.controller)
             for key in wanted[(spec, rec.level, rec.seed, options.decision_set, options.shield)]:
                 out[key] = rec.metrics.as_dict()
