@@ -179,7 +179,6 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as exc:
         fail(parser.prog, f"RLlib is not installed ({exc}); pip install -e '.[rllib]' (or make rllib)")
     from sb3_flatland.levels import get_level
-    from sb3_flatland.reporting import git_revision, provenance, save_figure
     from sb3_flatland.sim.decision_sets import check_decision_set
 
     try:
@@ -256,12 +255,15 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         algo.stop()
         ray.shutdown()
-    write_report(out, rows, level, command_line(__file__, argv), git_revision(), provenance, save_figure)
+    write_report(out, rows, level, command_line(__file__, argv))
     return 0
 
 
-def write_report(out: Path, rows: list[list[str]], level: str, command: str, revision: str, provenance, save_figure) -> None:
+def write_report(out: Path, rows: list[list[str]], level: str, command: str) -> None:
+    """``OUT/command.txt`` and the curve as ``OUT/curve.md`` (with the command and revision) and ``OUT/curve.png``."""
     import matplotlib
+
+    from sb3_flatland.reporting import git_revision, provenance, save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -274,7 +276,7 @@ def write_report(out: Path, rows: list[list[str]], level: str, command: str, rev
     best = max(rows[1:] or rows, key=lambda r: float(r[2]))
     lines.append(f"\nBest: iteration {best[0]} ({float(best[2]):.3f}, checkpoint `best/`); first iteration "
                  f"{float(rows[min(1, len(rows) - 1)][2]):.3f}; last {float(rows[-1][2]):.3f}.")
-    (out / "curve.md").write_text("\n".join(lines) + "\n\n" + provenance(command, [revision]) + "\n")
+    (out / "curve.md").write_text("\n".join(lines) + "\n\n" + provenance(command, [git_revision()]) + "\n")
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.plot([int(r[1]) for r in rows], [float(r[2]) for r in rows], marker="o")
     ax.set_xlabel("decisions trained")

@@ -221,7 +221,7 @@ def _annotation(table: Table) -> dict[str, str]:
     m = re.search(r"<!--(.*?)-->\s*$", table.before, flags=re.S)
     assert m, f"{table.where()}: a table with numbers and no comment above it saying where they come from"
     out = {}
-    for part in re.split(r"\n|(?<=\S) \| (?=[a-z ]+:)", m.group(1).strip()):
+    for part in m.group(1).strip().splitlines():
         key, _, value = part.partition(":")
         out[key.strip()] = value.strip()
     return out

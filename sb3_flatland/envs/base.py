@@ -22,6 +22,33 @@ from sb3_flatland.sim.simulator import Simulator
 
 #: Default range of level seeds for training streams; the evaluation seeds 0-49 lie outside it.
 TRAIN_SEED_RANGE = (1000, 2**31 - 1)
+#: What an env does with a masked action: raise :class:`InvalidActionError`, or take the first allowed action.
+MASKED_ACTIONS = ("raise", "default")
+
+
+def check_masked_action(value: str) -> str:
+    """Return ``value`` if it is one of :data:`MASKED_ACTIONS`; :raises ValueError: otherwise."""
+    if value not in MASKED_ACTIONS:
+        raise ValueError(f"masked_action={value!r} must be 'raise' or 'default'")
+    return value
+
+
+def allowed_action(action: Any, mask: np.ndarray, masked_action: str, who: str) -> int:
+    """``action`` as an int index of ``mask`` (bool ``[n_actions]``), or, with ``masked_action="default"``, the first
+    allowed action in place of a masked or out-of-range one.
+
+    :param who: how the message names the train (``"train 3"``).
+    :raises InvalidActionError: for an action that is not an integer, or masked with ``masked_action="raise"``.
+    """
+    try:
+        a = int(action)
+    except (TypeError, ValueError):
+        raise InvalidActionError(f"{who}: action {action!r} is not an integer") from None
+    if not (0 <= a < mask.shape[0]) or not mask[a]:
+        if masked_action == "raise":
+            raise InvalidActionError(f"{who}: action {action!r} is not allowed; mask={mask.astype(int).tolist()}")
+        a = int(np.flatnonzero(mask)[0])
+    return a
 
 
 class DecisionView(gym.Env):
@@ -74,9 +101,7 @@ class DecisionView(gym.Env):
         if not lo < hi:
             raise ValueError(f"seed_range {seed_range!r} must satisfy low < high")
         self.seed_range = (int(lo), int(hi))
-        if masked_action not in ("raise", "default"):
-            raise ValueError(f"masked_action={masked_action!r} must be 'raise' or 'default'")
-        self.masked_action = masked_action
+        self.masked_action = check_masked_action(masked_action)
         self.reward_config = RewardConfig.from_dict(reward)
         self.partner: Optional[Controller] = None
         if self.partner_kind is not None:
@@ -145,17 +170,7 @@ class DecisionView(gym.Env):
             raise EpisodeFinishedError("the episode is over; call reset()")
         sim = self.sim
         decision = self._queue[0]
-        mask = self._mask(sim, decision)
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            raise InvalidActionError(f"train {decision.handle}: action {action!r} is not an integer") from None
-        if not (0 <= a < mask.shape[0]) or not mask[a]:
-            if self.masked_action == "raise":
-                raise InvalidActionError(
-                    f"train {decision.handle}: action {action!r} is not allowed; mask={mask.astype(int).tolist()}"
-                )
-            a = int(np.flatnonzero(mask)[0])
+        a = allowed_action(action, self._mask(sim, decision), self.masked_action, f"train {decision.handle}")
         self._answers[decision.handle] = self._to_sim_action(sim, decision, a)
         self._queue.pop(0)
         self._obs_queue.pop(0)

@@ -15,16 +15,16 @@ previous step, the same for every agent present.
 from __future__ import annotations
 
 import functools
-from typing import Any, Optional
+from typing import Optional
 
 import gymnasium as gym
 import numpy as np
 from flatland.envs.step_utils.states import TrainState
 from pettingzoo import ParallelEnv
 
-from sb3_flatland.envs.base import TRAIN_SEED_RANGE
+from sb3_flatland.envs.base import TRAIN_SEED_RANGE, allowed_action, check_masked_action
 from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
-from sb3_flatland.errors import InvalidActionError, UnknownNameError
+from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, UnknownNameError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
 from sb3_flatland.observations.mads import mads_space
@@ -37,6 +37,11 @@ from sb3_flatland.sim.simulator import Simulator
 IDLE, DISPATCH, ROUTING = 0, 1, 2
 N_ACTIONS = 3
 _DONE = int(TrainState.DONE)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 class TrainsParallelEnv(ParallelEnv):
@@ -68,9 +73,7 @@ class TrainsParallelEnv(ParallelEnv):
         self.reward_config = RewardConfig.from_dict(reward)
         if mapf_layout not in MAPF_LAYOUTS:
             raise UnknownNameError(f"unknown mapf_layout {mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
-        if masked_action not in ("raise", "default"):
-            raise ValueError(f"masked_action={masked_action!r} must be 'raise' or 'default'")
-        self.masked_action = masked_action
+        self.masked_action = check_masked_action(masked_action)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' or None")
         self.n_slots, self.k, self.mapf_layout, self.render_mode = int(n_slots), int(k), mapf_layout, render_mode
@@ -84,6 +87,9 @@ class TrainsParallelEnv(ParallelEnv):
             "action_mask": gym.spaces.MultiBinary(N_ACTIONS),
         })
         self._action_space = gym.spaces.Discrete(N_ACTIONS)
+        # The observation of the layer a train is not deciding in: zeros, made once and shared (read-only).
+        self._zero = {"dispatch": {k: _read_only(np.zeros(sp.shape, sp.dtype)) for k, sp in self._space["dispatch"].spaces.items()},
+                      "routing": _read_only(np.zeros(self._space["routing"].shape, self._space["routing"].dtype))}
         self._rng = np.random.default_rng()
         self.sim: Optional[Simulator] = None
         self.level_seed: Optional[int] = None
@@ -124,14 +130,13 @@ class TrainsParallelEnv(ParallelEnv):
             (with ``masked_action="raise"``).
         """
         if self.sim is None or not self.agents:
-            raise RuntimeError("the episode is over; call reset()")
+            raise EpisodeFinishedError("the episode is over; call reset()")
         answers = {}
         for d in self.sim.pending:
             agent = self.possible_agents[d.handle]
             if agent not in actions:
                 raise InvalidActionError(f"{agent} has a pending {d.kind.name.lower()} decision and no action")
-            a = self._check(agent, actions[agent], d.mask)
-            answers[d.handle] = a
+            answers[d.handle] = allowed_action(actions[agent], d.mask, self.masked_action, agent)
         self.sim.step(answers)
         self._advance()
         reward = self._reward.collect()
@@ -170,17 +175,6 @@ class TrainsParallelEnv(ParallelEnv):
         while not self.sim.done and not self.sim.pending:
             self.sim.step({})
 
-    def _check(self, agent: str, action: Any, mask: np.ndarray) -> int:
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            raise InvalidActionError(f"{agent}: action {action!r} is not an integer") from None
-        if not (0 <= a < mask.shape[0]) or not mask[a]:
-            if self.masked_action == "default":
-                return int(np.flatnonzero(mask)[0])
-            raise InvalidActionError(f"{agent}: action {action!r} is not allowed; mask={mask.astype(int).tolist()}")
-        return a
-
     def _observations(self, agents: Optional[list[str]] = None) -> dict[str, dict]:
         agents = self.agents if agents is None else agents
         pending = {d.handle: d for d in self.sim.pending} if not self.sim.done else {}
@@ -199,18 +193,11 @@ class TrainsParallelEnv(ParallelEnv):
                 mask[: d.mask.shape[0]] = d.mask
             out[agent] = {
                 "layer": IDLE if d is None else (DISPATCH if d.kind == DecisionKind.DISPATCH else ROUTING),
-                "dispatch": built.get(h, self._zero_dispatch()),
-                "routing": routed.get(h, self._zero_routing()),
+                "dispatch": built.get(h, self._zero["dispatch"]),
+                "routing": routed.get(h, self._zero["routing"]),
                 "action_mask": mask,
             }
         return out
-
-    def _zero_dispatch(self) -> dict:
-        return {k: np.zeros(s.shape, dtype=s.dtype) for k, s in self._space["dispatch"].spaces.items()}
-
-    def _zero_routing(self) -> np.ndarray:
-        s = self._space["routing"]
-        return np.zeros(s.shape, dtype=s.dtype)
 
     def _infos(self, agents: Optional[list[str]] = None) -> dict[str, dict]:
         agents = self.agents if agents is None else agents

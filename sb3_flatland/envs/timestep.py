@@ -12,7 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from sb3_flatland.envs.base import DecisionView
+from sb3_flatland.envs.base import DecisionView, allowed_action
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.observations.builders import TimestepObservation
 from sb3_flatland.observations.conflict_graph import (
@@ -56,13 +56,7 @@ class TimestepView(DecisionView):
         if a.shape != (self.n_slots,) or not np.issubdtype(a.dtype, np.integer):
             raise InvalidActionError(f"the action must be {self.n_slots} integers, one per train slot; got {action!r}")
         for d in self._queue:
-            choice = int(a[d.handle])
-            if not (0 <= choice < d.mask.shape[0]) or not d.mask[choice]:
-                if self.masked_action == "raise":
-                    raise InvalidActionError(
-                        f"train {d.handle}: action {choice} is not allowed; mask={d.mask.astype(int).tolist()}")
-                choice = int(np.flatnonzero(d.mask)[0])
-            self._answers[d.handle] = choice
+            self._answers[d.handle] = allowed_action(int(a[d.handle]), d.mask, self.masked_action, f"train {d.handle}")
         self._queue, self._obs_queue = [], []
         reward = self._carry + self._finish_timestep()
         self._carry = 0.0

@@ -249,18 +249,22 @@ class Shield:
         asked_now = {h for h, _, _ in asked}
         commits: dict[int, list[tuple[Route, int]]] = {}  # train -> (route, how many of its first edges it is committed to)
         held: dict[int, set[int]] = {}  # edge -> trains committed to it
+
+        def hold(h: int, edges) -> None:
+            for e in edges:
+                on = held.get(e)
+                if on is None:
+                    held[e] = {h}
+                else:
+                    on.add(h)
+
         for h, s in enumerate(positions):
             if s < 0:
                 continue
             r = (sourced and self.intended(h, s)) or cache.get(offset[h] + s) or self.route(h, s)
             n = len(r.standing) if (is_hold[s] or h in asked_now) else len(r.stretch)
             commits[h] = [(r, n)]
-            for e in r.edges[:n]:
-                on = held.get(e)
-                if on is None:
-                    held[e] = {h}
-                else:
-                    on.add(h)
+            hold(h, r.edges[:n])
         self._follow(commits)
 
         start = self.sim._start_list
@@ -293,12 +297,7 @@ class Shield:
                 for j, r in enumerate(granted):
                     n = len(r.standing) if dispatch and is_hold[s] else len(r.stretch)
                     mine.append((r, n))
-                    for e in r.edges[:n]:
-                        on = held.get(e)
-                        if on is None:
-                            held[e] = {h}
-                        else:
-                            on.add(h)
+                    hold(h, r.edges[:n])
                     if dispatch and j == 0:
                         self._enter(h, r)  # followed from the next timestep on, like every train on the map
                     elif r is not primary:
