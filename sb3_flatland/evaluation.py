@@ -16,12 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, Optional, Sequence, Union
 
-from sb3_flatland.controllers import Controller, FlatlandController, make_controller
+from sb3_flatland.controllers import Controller, FlatlandController
+from sb3_flatland.registry import make_controller
 from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.parallel import check_backend, init_worker, run_tasks
 from sb3_flatland.reporting import git_revision
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.metrics import EpisodeMetrics
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
@@ -49,7 +49,7 @@ class EpisodeRecord:
         }
 
 
-def controller_name(spec: ControllerSpec, decision_set: str = DEFAULT_DECISION_SET, shield: bool = False) -> str:
+def controller_name(spec: ControllerSpec, options: Optional[SimOptions] = None) -> str:
     """The ``controller`` column of a record: the spec, with the simulator's options appended when they are not the
     defaults (``NAME@SET``, ``NAME@shield``, ``NAME@SET,shield``; :class:`~sb3_flatland.sim.options.SimOptions`)."""
     if isinstance(spec, str):
@@ -58,7 +58,7 @@ def controller_name(spec: ControllerSpec, decision_set: str = DEFAULT_DECISION_S
         name = spec.name
     else:
         name = getattr(spec, "__name__", "controller")
-    return SimOptions(decision_set, shield).name(name)
+    return SimOptions.of(options).name(name)
 
 
 def split_controller_name(name: str) -> tuple[str, SimOptions]:
@@ -96,27 +96,27 @@ def run_episode(controller: Controller, sim: Simulator, on_step: Callable[[Simul
 
 def make_simulator(
     controller: Controller, level: LevelLike, seed: int, skip_steps: bool | None = None,
-    decision_set: str = DEFAULT_DECISION_SET, shield: bool = False,
+    options: Optional[SimOptions] = None,
 ) -> Simulator:
     """The simulator for one episode; Flatland-level controllers see every timestep (and no shield: it masks
     decisions, which they do not answer)."""
     if skip_steps is None:
         skip_steps = not isinstance(controller, FlatlandController)
-    return Simulator(make_env(level, seed), skip_steps=skip_steps, decision_set=decision_set, shield=shield)
+    return Simulator(make_env(level, seed), skip_steps=skip_steps, options=SimOptions.of(options))
 
 
-def check_shield_applies(controller: Controller, shield: bool, name: str) -> None:
+def check_shield_applies(controller: Controller, options: Optional[SimOptions], name: str) -> None:
     """Refuse the shield for a Flatland-level controller: it answers Flatland actions, no decisions to mask.
 
     :param name: how the controller is named in the message.
-    :raises ValueError: for ``shield`` with a Flatland-level controller.
+    :raises ValueError: for options with the shield and a Flatland-level controller.
     """
-    if shield and isinstance(controller, FlatlandController):
+    if SimOptions.of(options).shield and isinstance(controller, FlatlandController):
         raise ValueError(f"{name} acts on Flatland actions, not decisions: the shield cannot guard it")
 
 
-def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision_set: str = DEFAULT_DECISION_SET,
-                     shield: bool = False) -> EpisodeRecord:
+def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int,
+                     options: Optional[SimOptions] = None) -> EpisodeRecord:
     """Build the controller and the (level, seed) env, play the episode, return its record.
 
     :raises ValueError: for the shield with a Flatland-level controller (it answers no decisions to mask).
@@ -126,10 +126,10 @@ def evaluate_episode(spec: ControllerSpec, level: LevelLike, seed: int, decision
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        check_shield_applies(controller, shield, controller.name)
-        sim = make_simulator(controller, lvl, seed, decision_set=decision_set, shield=shield)
+        check_shield_applies(controller, options, controller.name)
+        sim = make_simulator(controller, lvl, seed, options=options)
         metrics = run_episode(controller, sim)
-    return EpisodeRecord(controller_name(spec, decision_set, shield), lvl.name, int(seed), metrics,
+    return EpisodeRecord(controller_name(spec, options), lvl.name, int(seed), metrics,
                          time.perf_counter() - start)
 
 
@@ -185,8 +185,7 @@ def evaluate(
     out_csv: Path | str,
     workers: int = 1,
     progress: bool = True,
-    decision_set: str = DEFAULT_DECISION_SET,
-    shield: bool = False,
+    options: Optional[SimOptions] = None,
     backend: str = "local",
     address: Optional[str] = None,
 ) -> list[dict]:
@@ -195,10 +194,9 @@ def evaluate(
     Triples already in ``out_csv`` are skipped (resume). With ``workers > 1`` or the ``ray`` backend episodes
     run in separate processes; controllers must then be given by name or by a picklable factory.
 
-    :param decision_set: the simulator's decision set (a name of
-        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS`); records of another than the default carry it in
-        their controller name (``NAME@SET``).
-    :param shield: run under the shield (:mod:`sb3_flatland.sim.shield`); records are named ``NAME@shield``.
+    :param options: the simulator's options (:class:`~sb3_flatland.sim.options.SimOptions`, or a dict of its
+        fields; None: the defaults). Records of other than the defaults carry them in their controller name
+        (``NAME@SET``, ``NAME@shield``, ``NAME@SET,shield``).
     :param backend: where the episodes run (:data:`~sb3_flatland.parallel.BACKENDS`): ``local`` processes or
         ``ray``; the records are the same, only the order of the rows differs.
     :param address: ``ray``: the cluster's ``HOST:PORT`` (None: a local Ray instance of ``workers`` CPUs).
@@ -206,21 +204,21 @@ def evaluate(
     :raises UnknownNameError: for an unknown controller or decision set.
     :raises BackendError: for an unknown backend, Ray not installed or a cluster that cannot be reached.
     """
-    options = SimOptions(decision_set, shield)  # checked once
+    options = SimOptions.of(options)  # checked once
     check_backend(backend, address)
     out_csv = Path(out_csv)
     seeds = [check_seed(s) for s in seeds]
     lvls = [get_level(lv) for lv in levels]
     for spec in controllers:
         if isinstance(spec, str):
-            check_shield_applies(make_controller(spec), shield, spec)  # fail fast on unknown names, and on these
+            check_shield_applies(make_controller(spec), options, spec)  # fail fast on unknown names, and on these
     done = {(r["controller"], str(r["level"]), int(r["seed"])) for r in read_records(out_csv)}
     tasks = [
-        (spec, lvl, seed, options.decision_set, options.shield)
+        (spec, lvl, seed, options)
         for lvl in lvls
         for spec in controllers
         for seed in seeds
-        if (controller_name(spec, decision_set, shield), lvl.name, seed) not in done
+        if (controller_name(spec, options), lvl.name, seed) not in done
     ]
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     new_file = not out_csv.exists() or out_csv.stat().st_size == 0

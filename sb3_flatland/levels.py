@@ -128,6 +128,22 @@ def get_level(level: LevelLike) -> Level:
     raise UnknownNameError(f"unknown level {level!r}; known levels: {', '.join(map(str, LEVELS))} or a Level(...)")
 
 
+#: The validation seeds are 900, 901, ... (at most 100): disjoint from the test seeds 0-49 and from every training
+#: stream (>= 1000).
+VALIDATION_SEED_START, MAX_VALIDATION_SEEDS = 900, 100
+
+
+def validation_seeds(n: int) -> tuple[int, ...]:
+    """The first ``n`` validation seeds (900, 901, ...).
+
+    :raises InvalidSeedError: for ``n`` outside [1, 100].
+    """
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 1 <= n <= MAX_VALIDATION_SEEDS:
+        raise InvalidSeedError(f"{n!r} validation seeds: use 1 to {MAX_VALIDATION_SEEDS} "
+                               f"(seeds {VALIDATION_SEED_START}-{VALIDATION_SEED_START + MAX_VALIDATION_SEEDS - 1})")
+    return tuple(range(VALIDATION_SEED_START, VALIDATION_SEED_START + int(n)))
+
+
 def check_seed(seed: object) -> int:
     """Return ``seed`` as an int, or raise :class:`InvalidSeedError` if it is not an integer >= 0."""
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0 or seed >= 2**32:

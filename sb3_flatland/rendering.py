@@ -11,6 +11,7 @@ from sb3_flatland.controllers import Controller
 from sb3_flatland.evaluation import make_simulator, run_episode
 from sb3_flatland.levels import LevelLike
 from sb3_flatland.sim.metrics import EpisodeMetrics
+from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
 
 
@@ -33,10 +34,10 @@ def frame(tool) -> np.ndarray:
 
 
 def render_episode(controller: Controller, level: LevelLike, seed: int, path: Path | str, fps: int = 5, size: int = 600,
-                   **sim_options) -> EpisodeMetrics:
+                   options: SimOptions | None = None) -> EpisodeMetrics:
     """Play one episode timestep by timestep and save every frame to the animated GIF ``path``.
 
-    :param sim_options: the simulator's options (``decision_set``, ``shield``), as for the evaluator.
+    :param options: the simulator's options (:class:`~sb3_flatland.sim.options.SimOptions`), as for the evaluator.
     :param fps: frames (timesteps) per second of the GIF.
     :param size: width and height of the frames in pixels.
     :return: the episode's metrics (same as the evaluator's for this (level, seed)).
@@ -48,7 +49,7 @@ def render_episode(controller: Controller, level: LevelLike, seed: int, path: Pa
         raise ValueError(f"render path {str(path)!r} must end in .gif")
     path.parent.mkdir(parents=True, exist_ok=True)
     # Every timestep is a frame, so no step-skipping (the outcome is the same: skipped steps ask nobody).
-    sim = make_simulator(controller, level, seed, skip_steps=False, **sim_options)
+    sim = make_simulator(controller, level, seed, skip_steps=False, options=options)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         tool = renderer(sim, size)

@@ -18,6 +18,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from sb3_flatland.specs import Search, leaves, parse_spec
+
 #: Metrics shown in summaries, with their labels; the first four are the paper's.
 SUMMARY_METRICS = {
     "success_rate": "success",
@@ -295,14 +297,14 @@ def method_family(spec: str) -> str:
     """The family of a controller spec in the headline figure: ``planner`` (``pp*``), ``imitation`` (``maze``,
     ``mcts(...)`` and cloned models under ``results/maze*`` or ``results/paper_recipe``), ``RL`` (any other
     trained model) or ``heuristic``."""
-    parts = spec.split(":")[-1].split("+")
-    if any(p.startswith("pp") for p in parts) and not any(p.endswith(".zip") for p in parts):
+    tree = parse_spec(spec)
+    parts = leaves(tree)
+    models = any(p.is_model_file for p in parts)
+    if any(p.text.startswith("pp") for p in parts) and not models:
         return "planner"
-    if spec.startswith("mcts(") or "maze" in spec or "paper_recipe" in spec:
+    if isinstance(tree, Search) or "maze" in spec or "paper_recipe" in spec:
         return "imitation"
-    if any(p.endswith(".zip") for p in parts):
-        return "RL"
-    return "heuristic"
+    return "RL" if models else "heuristic"
 
 
 def plot_headline(summary: Sequence[dict], path: Path | str, families: Mapping[str, str], metric: str = "success_rate",

@@ -137,7 +137,7 @@ def test_space_shapes_and_the_feature_tables():
 def test_a_graph_fits_its_space_on_a_level():
     sim = Simulator.from_level(2, 1)
     g = ConflictGraph(sim, n_slots=20)
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
 
     ctrl = make_controller("greedy")
     ctrl.reset(sim)

@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 
 from sb3_flatland.controllers import (
-    ConflictAwareDispatcher,
-    DeadlockAvoidanceController,
-    GreedyDispatcher,
-    GreedyRouter,
-    HierarchicalController,
-    RandomController,
-    make_controller,
+    ConflictAwareDispatcher, DeadlockAvoidanceController, GreedyDispatcher, GreedyRouter, HierarchicalController, RandomController,
 )
+from sb3_flatland.registry import make_controller
 from sb3_flatland.errors import InvalidActionError, UnknownNameError
 from sb3_flatland.evaluation import make_simulator, run_episode
 from sb3_flatland.sim.conflicts import Reservations, candidate_paths

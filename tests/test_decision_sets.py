@@ -12,7 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from sb3_flatland.controllers import PPDecisionController, make_controller
+from sb3_flatland.controllers import PPDecisionController
+from sb3_flatland.registry import make_controller
 from sb3_flatland.errors import InvalidActionError, UnknownNameError
 from sb3_flatland.evaluation import controller_name, run_episode, split_controller_name
 from sb3_flatland.sim.options import SimOptions
@@ -67,7 +68,7 @@ def test_a_holding_decision_offers_planned_and_stop_only():
 
 
 def test_the_paper_set_asks_only_at_the_switch():
-    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30), decision_set="decision_points")
+    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30), options=SimOptions("decision_points"))
     sim.step({0: DispatchAction.DISPATCH})
     assert sim.elapsed_steps == 3 and sim.graph.state_of(int(sim.positions[0])) == ((1, 2), E)
 
@@ -75,7 +76,7 @@ def test_the_paper_set_asks_only_at_the_switch():
 def test_unknown_decision_set_is_refused_with_the_known_ones():
     env = build_env(rails.single_track(), [Train((0, 1), E, (0, 8))], 20)
     with pytest.raises(UnknownNameError, match="unknown decision set 'junctions'; known: " + ", ".join(DECISION_SETS)):
-        Simulator(env, decision_set="junctions")
+        Simulator(env, options=SimOptions("junctions"))
     from sb3_flatland.envs import RoutingView
 
     with pytest.raises(UnknownNameError, match="unknown decision set"):
@@ -86,10 +87,10 @@ def test_unknown_decision_set_is_refused_with_the_known_ones():
 
 def test_records_of_another_set_carry_its_name():
     assert controller_name("pp_decisions") == "pp_decisions"
-    assert controller_name("pp_decisions", "decision_points") == "pp_decisions@decision_points"
+    assert controller_name("pp_decisions", SimOptions("decision_points")) == "pp_decisions@decision_points"
     assert split_controller_name("pp_decisions@decision_points") == ("pp_decisions", SimOptions("decision_points"))
     assert split_controller_name("logs/a@b/model.zip") == ("logs/a@b/model.zip", SimOptions())
-    assert controller_name("maze", "single_signals", shield=True) == "maze@single_signals,shield"
+    assert controller_name("maze", SimOptions("single_signals", shield=True)) == "maze@single_signals,shield"
     assert split_controller_name("maze@single_signals,shield") == ("maze", SimOptions("single_signals", shield=True))
     assert split_controller_name("conflict_aware@shield") == ("conflict_aware", SimOptions(shield=True))
 
@@ -117,7 +118,7 @@ def merge_rail() -> rails.Rail:
 def opposing_trains(decision_set: str) -> Simulator:
     # A runs west through J to (1, 0); B, later, east through J into the branch. They meet at J.
     trains = [Train((1, 4), W, (1, 0)), Train((1, 1), E, (0, 4), earliest_departure=3)]
-    return Simulator(build_env(merge_rail(), trains, 30), decision_set=decision_set)
+    return Simulator(build_env(merge_rail(), trains, 30), options=SimOptions(decision_set))
 
 
 def test_a_train_held_before_the_switch_lets_an_opposing_train_pass():

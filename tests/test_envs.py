@@ -10,7 +10,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sb3_flatland  # noqa: F401  (registers the env ids)
-from sb3_flatland.controllers import GreedyDispatcher, PolicyController, make_controller
+from sb3_flatland.controllers import GreedyDispatcher, PolicyController
+
 from sb3_flatland.envs import DispatchView, GlobalReward, MonolithicView, RewardConfig, RoutingView
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, PartnerModelError, UnknownNameError
 from sb3_flatland.evaluation import evaluate_episode

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sb3_flatland.controllers import GreedyDispatcher, GreedyRouter, HierarchicalController, make_controller
+from sb3_flatland.controllers import GreedyDispatcher, GreedyRouter, HierarchicalController
+from sb3_flatland.registry import make_controller
 from sb3_flatland.errors import InvalidSeedError, UnknownNameError
 from sb3_flatland.evaluation import RECORD_FIELDS, drop_records, evaluate, evaluate_episode, make_simulator, read_records, run_episode
 from sb3_flatland.reporting import bootstrap_ci, markdown_table, plot_summary, summarize

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from rails import E, W, Train, build_env, single_track
 
-from sb3_flatland.controllers import GreedyDispatcher, HierarchicalController, GreedyRouter, make_controller
+from sb3_flatland.controllers import GreedyDispatcher, HierarchicalController, GreedyRouter
+from sb3_flatland.registry import make_controller
 from sb3_flatland.controllers.base import Controller
 from sb3_flatland.controllers.guarded import GuardedDispatcher
 from sb3_flatland.errors import UnknownNameError

@@ -214,7 +214,7 @@ def test_the_timestep_layer_is_recorded_alone():
 def test_a_cloned_joint_model_loads_in_maskable_ppo_drives_an_episode_and_fine_tunes(timestep_shards, tmp_path):
     from sb3_contrib import MaskablePPO
 
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
     from sb3_flatland.envs import TimestepView
     from sb3_flatland.evaluation import run_episode
     from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model

@@ -1,4 +1,4 @@
-"""MCTS over one train's decisions (sb3_flatland.controllers.tree_search) on the hand-made passing loop."""
+"""MCTS over one train's decisions (sb3_flatland.controllers.mcts_planner) on the hand-made passing loop."""
 
 from __future__ import annotations
 
@@ -10,12 +10,14 @@ import rails
 import torch
 from rails import E, W, Train, build_env
 
-from sb3_flatland.controllers import HierarchicalController, GreedyDispatcher, make_controller
+from sb3_flatland.controllers import HierarchicalController, GreedyDispatcher
+from sb3_flatland.registry import make_controller
 from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.evaluation import run_episode
 from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
-from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError, MCTSPlanner
+from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSConfigError, MCTSPlanner
+from sb3_flatland.sim.options import SimOptions
 
 # Train 0 heads east for (1, 7), train 1 west for (1, 0): both reach the passing loop's switches at step 3.
 TRAINS = [Train((1, 1), E, (1, 7), latest_arrival=30), Train((1, 6), W, (1, 0), earliest_departure=1, latest_arrival=30)]
@@ -44,7 +46,7 @@ def learned(tmp_path_factory) -> str:
 
 
 def at_the_switches() -> Simulator:
-    sim = Simulator(build_env(rails.passing_loop(), TRAINS, 40), decision_set="decision_points")
+    sim = Simulator(build_env(rails.passing_loop(), TRAINS, 40), options=SimOptions("decision_points"))
     sim.step({d.handle: 0 for d in sim.pending})  # dispatch both
     assert sorted((d.handle, d.kind) for d in sim.pending) == [(0, DecisionKind.ROUTING), (1, DecisionKind.ROUTING)]
     return sim
@@ -108,7 +110,7 @@ def test_mcts_online_as_a_controller_and_its_spec_errors(tmp_path):
     import sys
     from pathlib import Path
 
-    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.controllers.mcts import MCTSController
 
     sim = at_the_switches()
     controller = make_controller("mcts(12,20):greedy")
@@ -148,7 +150,7 @@ def constant_router(probs, decision_set="decision_points") -> PolicyController:
 
 
 def test_a_confident_prior_is_not_searched():
-    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.controllers.mcts import MCTSController
 
     policy = HierarchicalController(GreedyDispatcher(), constant_router([0.6, 0.1, 0.3]))
     for confident, searched in ((0.5, 0), (0.7, 1)):
@@ -169,7 +171,7 @@ def test_a_confident_prior_is_not_searched():
 def test_a_search_over_a_guarded_dispatcher_never_dispatches_a_train_the_guard_holds():
     from rails import single_track
 
-    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.controllers.mcts import MCTSController
     from sb3_flatland.sim.decisions import DispatchAction
     from test_guarded import HEAD_ON
 
@@ -194,7 +196,7 @@ def test_a_search_over_a_guarded_dispatcher_never_dispatches_a_train_the_guard_h
 
 
 def test_a_prior_trained_under_another_decision_set_is_refused(learned):
-    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.controllers.mcts import MCTSController
     from sb3_flatland.errors import PartnerModelError
 
     policy = HierarchicalController(GreedyDispatcher(), constant_router([0.6, 0.1, 0.3], decision_set="signals"))
@@ -251,7 +253,7 @@ def test_only_stateless_policies_are_replayed(learned):
 def test_mcts_online_shares_the_searches_of_one_timestep_and_plays_the_same_episode(learned):
     """MCTS online replays within and across the searches of a timestep; simulating every timestep instead plays the
     same episode (level 2 has timesteps with several trains searched)."""
-    from sb3_flatland.controllers.search import MCTSController
+    from sb3_flatland.controllers.mcts import MCTSController
 
     def play(reuse: bool):
         controller = MCTSController(make_controller(learned), n_simulations=2, depth=5, confident=0.9)

@@ -9,12 +9,13 @@ import rails
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from rails import E, W, Train, build_env
 
-from sb3_flatland.controllers import make_controller
+from sb3_flatland.registry import make_controller
 from sb3_flatland.envs import multi_agent
 from sb3_flatland.envs.multi_agent import DISPATCH, IDLE, TrainsParallelEnv
-from sb3_flatland.envs.rewards import GlobalReward
+from sb3_flatland.sim.rewards import GlobalReward
 from sb3_flatland.errors import InvalidActionError, UnknownNameError
 from sb3_flatland.evaluation import evaluate_episode
+from sb3_flatland.sim.options import SimOptions
 
 
 @pytest.mark.parametrize("options", [{}, {"shield": True}, {"decision_set": "decision_points"}])
@@ -52,7 +53,7 @@ def test_an_episode_through_the_env_has_the_evaluators_metrics(spec, level):
 
 def test_under_the_shield_too():
     metrics, _, _ = play(TrainsParallelEnv(2, shield=True), "conflict_aware", seed=4)
-    assert metrics == evaluate_episode("conflict_aware", 2, 4, shield=True).metrics.as_dict()
+    assert metrics == evaluate_episode("conflict_aware", 2, 4, SimOptions(shield=True)).metrics.as_dict()
 
 
 def test_the_rewards_add_up_to_the_episode_return_and_every_train_ends_once():

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sb3_flatland.controllers import make_controller
+from sb3_flatland.registry import make_controller
 from sb3_flatland.observations.mads import MadsObservation
 from sb3_flatland.sim.conflicts import Reservations, candidate_paths
 from sb3_flatland.sim.decisions import DecisionKind

@@ -14,11 +14,13 @@ import pytest
 from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.observations import MAPF_FEATURES, MapfObservation
+from sb3_flatland.analysis.observation_cost import mapf_observation_cost
 from sb3_flatland.observations import mapf
 from sb3_flatland.observations.mapf import FEATURE_INDEX, N_FEATURES, N_ROWS, segment_table
 from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
 from sb3_flatland.sim.rail_graph import UNREACHABLE
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 #: These tests describe the paper's decision set (branch choices only); holding decisions: tests/test_decision_sets.py.
 PAPER = "decision_points"
@@ -67,7 +69,7 @@ def test_feature_list_and_docstring():
 
 
 def test_space_bounds():
-    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30), decision_set=PAPER)
+    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30), options=SimOptions(PAPER))
     space = MapfObservation(sim).space
     assert space.shape == (3, 53) and space.dtype == np.float32
     low = np.zeros((3, 53), dtype=np.float32)
@@ -80,7 +82,7 @@ def test_space_bounds():
 # ------------------------------------------------------------------------------ static segments
 def test_static_segments_of_the_passing_loop():
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6))], 30)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     seg = segment_table(sim.graph)
     assert segment_table(sim.graph) is seg  # cached per graph
     st = sim.graph.state_id
@@ -108,7 +110,7 @@ def test_static_segments_of_the_passing_loop():
 
 def test_static_segments_of_a_ring_stop_before_coming_back():
     env = build_env(rails.ring(), [Train((0, 1), E, (2, 1))], 30)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     seg = segment_table(sim.graph)
     valid = np.flatnonzero(sim.graph.valid)
     assert valid.size == 16
@@ -120,7 +122,7 @@ def test_static_segments_of_a_ring_stop_before_coming_back():
 # --------------------------------------------------------------------------- passing-loop scenes
 def at_switch(trains, t_max=30, **kw) -> Simulator:
     """Simulator stepped (dispatching everyone) until train 0 is asked to route."""
-    sim = Simulator(build_env(rails.passing_loop(), trains, t_max, **kw), decision_set=PAPER)
+    sim = Simulator(build_env(rails.passing_loop(), trains, t_max, **kw), options=SimOptions(PAPER))
     for _ in range(20):
         if any(d.handle == 0 and d.kind == DecisionKind.ROUTING for d in sim.pending):
             return sim
@@ -227,7 +229,7 @@ def deadlock_scene(skip_steps: bool) -> Simulator:
         Train((1, 4), W, (1, 1)),
         Train((1, 1), E, (1, 6), earliest_departure=2),
     ]
-    return Simulator(build_env(rails.passing_loop(), trains, 30), skip_steps=skip_steps, decision_set=PAPER)
+    return Simulator(build_env(rails.passing_loop(), trains, 30), skip_steps=skip_steps, options=SimOptions(PAPER))
 
 
 def test_deadlocked_pair_on_the_branch_and_at_depth_2():
@@ -266,7 +268,7 @@ def test_deadlocked_pair_on_the_branch_and_at_depth_2():
 
 def test_depth_2_at_m_and_off_map_view_from_the_start_state():
     # Heading west from (1, 6): the next cell M is a decision; behind it the main line and the siding.
-    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 6), W, (1, 1), latest_arrival=20)], 30), skip_steps=False, decision_set=PAPER)
+    sim = Simulator(build_env(rails.passing_loop(), [Train((1, 6), W, (1, 1), latest_arrival=20)], 30), skip_steps=False, options=SimOptions(PAPER))
     obs = MapfObservation(sim)
     off = obs.train_vectors([0])[0]  # step 0, off the map
     assert where(sim) == [None]
@@ -305,7 +307,7 @@ def test_stopped_train_and_arrived_train():
 
 def test_no_alternative_and_unreachable_branch():
     # trap_spur: at S the branch cannot reach the target, so it is no alternative (row 2 and block zero).
-    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6))], 30), decision_set=PAPER)
+    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6))], 30), options=SimOptions(PAPER))
     sim.step({0: 0})
     assert where(sim) == [((3, 2), E)]
     x = MapfObservation(sim).build([0])[0]
@@ -317,7 +319,7 @@ def test_no_alternative_and_unreachable_branch():
 
 def test_unreachable_target_gives_worst_values():
     # On the trap's ring (clockwise) the target can never be reached.
-    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6)), Train((0, 3), E, (3, 6))], 30), decision_set=PAPER)
+    sim = Simulator(build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6)), Train((0, 3), E, (3, 6))], 30), options=SimOptions(PAPER))
     obs = MapfObservation(sim)
     assert sim.dist[sim.target_index[1], sim.start_state[1]] == UNREACHABLE
     v = feats(obs.train_vectors([1])[0])
@@ -483,7 +485,7 @@ def test_empty_batch_and_bench_smoke():
     obs = MapfObservation(sim)
     assert obs.build(np.array([], dtype=np.int64)).shape == (0, 3, 53)
     assert obs.train_vectors([]).shape == (0, 53)
-    r = mapf.bench(0, 0, max_decisions=3)
+    r = mapf_observation_cost(0, 0, max_decisions=3)
     assert r["timesteps"] == 3 and r["build_ms"] > 0 and r["raw_step_ms"] > 0
 
 
@@ -491,7 +493,7 @@ def test_look_through_layout_shows_the_track_beyond_the_junction_at_a_holding_de
     # Train 0 at (1, 1) heading east: a holding decision (signals) in the cell before the switch S, whose planned
     # segment is only S itself. Train 1 stands at M heading west, on the main line beyond S, against train 0.
     trains = [Train((1, 1), E, (1, 6), latest_arrival=20), Train((1, 5), W, (1, 0), latest_arrival=20)]
-    sim = Simulator(build_env(rails.passing_loop(), trains, 30), decision_set="signals")
+    sim = Simulator(build_env(rails.passing_loop(), trains, 30), options=SimOptions("signals"))
     sim.step({d.handle: 0 for d in sim.pending})  # dispatch both
     assert where(sim) == [((1, 1), E), ((1, 5), W)]
     assert [(d.handle, d.mask.tolist()) for d in sim.pending if d.handle == 0] == [(0, [True, False, True])]

@@ -12,6 +12,7 @@ from sb3_flatland.observations.monolithic import N_MONOLITHIC
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.monolithic_actions import flatland_mask, to_decision_action
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 #: These tests describe the paper's decision set (branch choices only); holding decisions: tests/test_decision_sets.py.
 PAPER = "decision_points"
@@ -25,7 +26,7 @@ PLANNED_TURN, ALT_TURN, STATE = slice(60, 63), slice(63, 66), slice(53, 60)
 
 def first_routing_decision(rail, train: Train):
     """Dispatch the single train and advance to its first routing decision: (sim, decision, obs [66])."""
-    sim = Simulator(build_env(rail, [train], 40), decision_set=PAPER)
+    sim = Simulator(build_env(rail, [train], 40), options=SimOptions(PAPER))
     obs = MonolithicObservation(sim)
     (d,) = sim.pending
     assert d.kind == DecisionKind.DISPATCH

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sb3_flatland.controllers import make_controller
+from sb3_flatland.registry import make_controller
 from sb3_flatland.controllers.base import Controller
 from sb3_flatland.controllers.perturbed import PerturbedController, replacement_kind
 from sb3_flatland.errors import PerturbationError, UnknownNameError

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from flatland.envs.step_utils.states import TrainState
 
-from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
+from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.evaluation import run_episode
 from sb3_flatland.levels import get_level, make_env
 from sb3_flatland.planning import (
@@ -36,6 +36,7 @@ from sb3_flatland.planning import (
 )
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
@@ -419,7 +420,7 @@ def test_fractional_speed_trains_arrive_as_planned():
 
 @pytest.mark.parametrize("decision_set", ["decision_points", "signals"])
 def test_decision_level_plans_stop_only_in_decision_states_or_in_a_queue(decision_set):
-    sim = Simulator(make_env(3, 0), skip_steps=False, decision_set=decision_set)
+    sim = Simulator(make_env(3, 0), skip_steps=False, options=SimOptions(decision_set))
     problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=True)
     assert problem.can_wait == sim.is_decision_state.tolist()
     result = plan_with_search(problem, "longest_first")
@@ -440,7 +441,7 @@ def test_decision_level_plans_stop_only_in_decision_states_or_in_a_queue(decisio
 
 
 def test_controller_attached_mid_episode_replans_from_the_current_state():
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
 
     sim = Simulator.from_level(2, 1, skip_steps=False)
     dla = make_controller("dla")

@@ -12,7 +12,8 @@ import sys
 
 import pytest
 
-from sb3_flatland.controllers import PPDecisionController, PrioritisedPlanningController, make_controller
+from sb3_flatland.controllers import PPDecisionController, PrioritisedPlanningController
+from sb3_flatland.registry import make_controller
 from sb3_flatland.planning import MCPSchedule, find_conflicts, project
 from sb3_flatland.planning.repair import best_repair, repair_by_precedence, repair_plan
 from sb3_flatland.sim.decisions import DispatchAction, RoutingAction

@@ -12,6 +12,7 @@ import pytest
 from sb3_flatland.evaluation import _evaluate_task, evaluate_episode, read_records, split_controller_name
 from sb3_flatland.parallel import init_worker, run_tasks
 from sb3_flatland.reporting import method_family
+from sb3_flatland.sim.options import SimOptions
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 METRICS = ("success_rate", "deadlock_rate", "cancelled_rate", "arrival_delay", "normalized_reward", "n_decisions")
@@ -47,7 +48,7 @@ def _task(row: dict) -> tuple:
     spec, options = split_controller_name(row["controller"])
     for trained, committed in COMMITTED_AS.items():
         spec = spec.replace(trained, committed)
-    return (spec, row["level"], row["seed"], options.decision_set, options.shield)
+    return (spec, row["level"], row["seed"], options)
 
 
 @pytest.fixture(scope="module")
@@ -105,13 +106,13 @@ def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed
     (trained,) = {r["controller"] for r in rows if r["controller"] != "greedy+greedy"}
     row = _row(rows, trained, 1, seed)
     # The run folder's evaluation was made at training time, before holding decisions existed: the paper's set.
-    m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed, "decision_points").metrics.as_dict()
+    m = evaluate_episode(f"greedy+{RESULTS / 'routing_level1' / 'best_model.zip'}", 1, seed, SimOptions("decision_points")).metrics.as_dict()
     for k in METRICS:
         assert _same(float(row[k]), float(m[k])), (k, row[k], m[k])
 
 
 def test_the_shipped_maze_agent_carries_its_training_settings():
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
     from sb3_flatland.controllers.guarded import GuardedDispatcher
     from sb3_flatland.training.sb3 import checkpoint_decision_set
 

@@ -25,7 +25,7 @@ def env_class():
 
 
 def test_each_train_is_a_dispatch_then_a_routing_agent_and_only_deciders_are_asked(env_class):
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
     from sb3_flatland.evaluation import evaluate_episode
 
     env = env_class({"level": 0, "seeds": [3]})

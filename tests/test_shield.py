@@ -14,11 +14,13 @@ import warnings
 import numpy as np
 import pytest
 
-from sb3_flatland.controllers import RandomController, make_controller
+from sb3_flatland.controllers import RandomController
+from sb3_flatland.registry import make_controller
 from sb3_flatland.evaluation import evaluate_episode, make_simulator, run_episode
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.shield import Track, head_on
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
@@ -49,7 +51,7 @@ def arrivals(sim: Simulator) -> list:
 def test_route_stretch_runs_to_the_edge_out_of_the_first_hold():
     # Fork with a 6-cell stem: heading east, the holds are the last two stem cells (1, 4), (1, 5) and F = (1, 6) is a
     # decision point. From (1, 1) a move runs to (1, 4) and faces (1, 5) there: four edges.
-    sim = Simulator(build_env(rails.fork(6), [Train((1, 1), E, (0, 8))], 30), shield=True)
+    sim = Simulator(build_env(rails.fork(6), [Train((1, 1), E, (0, 8))], 30), options=SimOptions(shield=True))
     width = sim.graph.width
     n = sim.graph.height * width
     flat = lambda r, c: r * width + c  # noqa: E731
@@ -107,7 +109,7 @@ def test_two_trains_at_both_ends_of_a_single_track_one_enters_the_other_waits():
     # is on (0, 1) at step 2 and arrives on (0, 8) seven cells later, at step 9; train 1 is dispatched then and
     # arrives on (0, 1) at 9 + 1 + 7 = 17. Unshielded, both leave at step 1 and meet head-on.
     trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
-    sim = Simulator(build_env(rails.single_track(), trains, 60), shield=True)
+    sim = Simulator(build_env(rails.single_track(), trains, 60), options=SimOptions(shield=True))
     log = play(sim)
     assert log[0] == (1, [(0, "D", [1, 1]), (1, "D", [0, 1])])
     assert log[1:] == [(t, [(1, "D", [0, 1])]) for t in range(2, 9)] + [(9, [(1, "D", [1, 1])])]
@@ -123,7 +125,7 @@ def test_two_trains_at_both_ends_of_a_single_track_one_enters_the_other_waits():
 def test_same_timestep_tie_goes_to_the_lower_handle():
     # The same two trains with their handles swapped: now the train starting in the east is served first.
     trains = [Train((0, 8), W, (0, 1)), Train((0, 1), E, (0, 8))]
-    sim = Simulator(build_env(rails.single_track(), trains, 60), shield=True)
+    sim = Simulator(build_env(rails.single_track(), trains, 60), options=SimOptions(shield=True))
     log = play(sim)
     assert log[0] == (1, [(0, "D", [1, 1]), (1, "D", [0, 1])])
     assert arrivals(sim) == [9, 17]
@@ -138,7 +140,7 @@ def test_a_train_in_a_single_track_keeps_a_train_out_at_the_far_end_until_it_has
     # train 1 enters F at step 8 as train 0 leaves it (following is allowed), and runs six cells to (1, 0): 14.
     # Train 0: on (1, 1) at 2, F at 7, (0, 8) at 10.
     trains = [Train((1, 1), E, (0, 8)), Train((2, 7), W, (1, 0))]
-    sim = Simulator(build_env(rails.fork(6), trains, 60), shield=True)
+    sim = Simulator(build_env(rails.fork(6), trains, 60), options=SimOptions(shield=True))
     log = dict(play(sim))
     assert [log[t] for t in (3, 4)] == [[(1, "R", [0, 0, 1])]] * 2
     assert [log[t] for t in (5, 6)] == [[(0, "R", [1, 0, 1]), (1, "R", [0, 0, 1])]] * 2
@@ -157,7 +159,7 @@ def test_a_train_let_go_that_holds_yields_the_track_at_its_next_decision():
     # at 3, arrives on (0, 1) at 10. Train 0 is masked meanwhile and leaves at step 10: (0, 1) at 11, (0, 8) at 18.
     # Served in handle order every time instead, train 0 would keep the track it never takes, and train 1 wait for it.
     trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
-    sim = Simulator(build_env(rails.single_track(), trains, 60), shield=True)
+    sim = Simulator(build_env(rails.single_track(), trains, 60), options=SimOptions(shield=True))
 
     def polite(s):
         answers = eager(s)
@@ -179,7 +181,7 @@ def test_on_a_passing_loop_both_trains_pass_without_waiting():
     # only the options that would have met: at step 3, Deviate of train 0 at S (the main line, towards train 1) and
     # of train 1 at M (the siding, towards train 0).
     trains = [Train((1, 1), E, (0, 3)), Train((1, 6), W, (1, 1))]
-    shielded = Simulator(build_env(rails.passing_loop(), trains, 40), shield=True)
+    shielded = Simulator(build_env(rails.passing_loop(), trains, 40), options=SimOptions(shield=True))
     bare = Simulator(build_env(rails.passing_loop(), trains, 40))
     log, bare_log = dict(play(shielded)), dict(play(bare))
     assert arrivals(shielded) == arrivals(bare) == [5, 7]
@@ -198,7 +200,7 @@ def test_random_under_the_shield_never_deadlocks(rail, trains):
     deadlocked_bare = 0
     for seed in range(100):
         for shield in (True, False):
-            sim = Simulator(build_env(rail(), trains, 40), shield=shield)
+            sim = Simulator(build_env(rail(), trains, 40), options=SimOptions(shield=shield))
             m = run_episode(RandomController(seed=seed), sim)
             if shield:
                 assert m.n_deadlocked == 0, seed
@@ -226,7 +228,7 @@ def answers_of(sim: Simulator, controller) -> list[tuple[int, dict]]:
 ])
 def test_the_planners_plan_is_never_masked(rail, trains):
     # The shielded episode is the unshielded one, answer for answer, and every train arrives.
-    runs = [Simulator(build_env(rail(), trains, 40), shield=shield) for shield in (True, False)]
+    runs = [Simulator(build_env(rail(), trains, 40), options=SimOptions(shield=shield)) for shield in (True, False)]
     shielded, bare = (answers_of(sim, make_controller("pp_decisions")) for sim in runs)
     assert shielded == bare
     assert arrivals(runs[0]) == arrivals(runs[1]) and None not in arrivals(runs[0])
@@ -237,7 +239,7 @@ def test_the_shield_checks_the_route_its_source_gives():
     # On the passing loop, train 0 intends the siding: that route replaces its Deviate option at S, the shortest one
     # stays its Planned option, and a source that gives nothing leaves the shortest routes.
     trains = [Train((1, 1), E, (1, 6))]
-    sim = Simulator(build_env(rails.passing_loop(), trains, 40), shield=True)
+    sim = Simulator(build_env(rails.passing_loop(), trains, 40), options=SimOptions(shield=True))
     shield, w = sim.shield, sim.graph.width
     at_s = (1 * w + 2) * 4 + E
     siding = [at_s, (0 * w + 2) * 4 + 0, (0 * w + 3) * 4 + E, (0 * w + 4) * 4 + E, (0 * w + 5) * 4 + 2,
@@ -255,7 +257,7 @@ def test_the_shield_only_narrows_masks_and_always_leaves_the_hold():
     # On a level-2 episode: every shielded mask is the unshielded one minus some moves; Wait / Stop always remain.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = make_simulator(make_controller("greedy"), 2, 3, shield=True)
+        sim = make_simulator(make_controller("greedy"), 2, 3, options=SimOptions(shield=True))
     bare_masks = {0: [1, 1], 1: [1, 0, 1], 2: [1, 1, 1]}
     seen_masked = 0
     while not sim.done:
@@ -272,7 +274,7 @@ def test_the_shield_only_narrows_masks_and_always_leaves_the_hold():
 def test_snapshot_restore_replays_the_shielded_episode():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = make_simulator(make_controller("greedy"), 2, 1, shield=True)
+        sim = make_simulator(make_controller("greedy"), 2, 1, options=SimOptions(shield=True))
     for _ in range(15):
         sim.step(eager(sim))
     snap = sim.snapshot()
@@ -284,10 +286,10 @@ def test_snapshot_restore_replays_the_shielded_episode():
 
 
 def test_shielded_records_are_named_and_flatland_level_controllers_refused():
-    rec = evaluate_episode("greedy", 0, 0, shield=True)
+    rec = evaluate_episode("greedy", 0, 0, SimOptions(shield=True))
     assert rec.controller == "greedy@shield"
     with pytest.raises(ValueError, match="shield"):
-        evaluate_episode("dla", 0, 0, shield=True)
+        evaluate_episode("dla", 0, 0, SimOptions(shield=True))
 
 
 def test_a_train_the_plan_gave_up_follows_its_shortest_path_under_the_shield():
@@ -295,7 +297,7 @@ def test_a_train_the_plan_gave_up_follows_its_shortest_path_under_the_shield():
     # shield a move is safe whenever the shield allows it, so it follows its planned path instead of standing forever.
     trains = [Train((1, 1), E, (1, 6))]
     for shield, expected in ((True, RoutingAction.PLANNED), (False, RoutingAction.STOP)):
-        sim = Simulator(build_env(rails.passing_loop(), trains, 40), shield=shield)
+        sim = Simulator(build_env(rails.passing_loop(), trains, 40), options=SimOptions(shield=shield))
         c = make_controller("pp_decisions")
         c.reset(sim)
         sim.step(c.act(sim, sim.pending))  # dispatched: on (1, 1) at step 2, asked at S = (1, 2) next
@@ -314,6 +316,6 @@ def test_controllers_answer_the_hold_where_their_move_is_masked():
     # answering a masked action (the simulator would raise), and nobody deadlocks.
     trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
     for name in ("greedy", "conflict_aware", "pp_decisions", "random"):
-        sim = Simulator(build_env(rails.single_track(), trains, 60), shield=True)
+        sim = Simulator(build_env(rails.single_track(), trains, 60), options=SimOptions(shield=True))
         m = run_episode(make_controller(name), sim)
         assert m.n_deadlocked == 0 and m.n_arrived == 2, name

@@ -35,6 +35,7 @@ from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingActi
 from sb3_flatland.sim.metrics import compute_metrics
 from sb3_flatland.sim.rail_graph import UNREACHABLE, RailGraph
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 #: These tests describe the paper's decision set (branch choices only); holding decisions: tests/test_decision_sets.py.
 PAPER = "decision_points"
@@ -102,7 +103,7 @@ def one_train_loop(**kw) -> Simulator:
     """One train on the passing loop from (1, 1) heading east to (1, 6) (5 cells on the main line)."""
     skip = kw.pop("skip_steps", True)
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6), **kw)], 30)
-    return Simulator(env, skip_steps=skip, decision_set=PAPER)
+    return Simulator(env, skip_steps=skip, options=SimOptions(PAPER))
 
 
 # Hand-made rails: (builder, expected decision states).
@@ -300,7 +301,7 @@ def test_dispatch_then_routing_with_alternative():
 
 def test_routing_mask_without_alternative():
     env = build_env(rails.trap_spur(), [Train((3, 1), E, (3, 6))], 30)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     sim.step({0: DispatchAction.DISPATCH})
     assert (sim.elapsed_steps, where(sim)) == (3, [((3, 2), E)])
     assert pending_of(sim) == [(0, DecisionKind.ROUTING, [True, False, True])]
@@ -383,7 +384,7 @@ def test_first_dispatch_decision_at_earliest_departure(ed, first_ask):
 @pytest.mark.parametrize("t_max, asked", [(9, True), (8, False)])
 def test_dispatch_only_when_the_train_can_still_arrive(t_max, asked):
     # 7 cells from (0, 1) to (0, 8): dispatched at step 1 it arrives at 1 + 1 + 7 = 9.
-    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8), latest_arrival=t_max)], t_max), decision_set=PAPER)
+    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8), latest_arrival=t_max)], t_max), options=SimOptions(PAPER))
     assert sim.min_travel_time.tolist() == [8]
     if asked:
         assert pending_of(sim) == [(0, DecisionKind.DISPATCH, [True, True])]
@@ -398,7 +399,7 @@ def test_dispatch_only_when_the_train_can_still_arrive(t_max, asked):
 
 
 def test_waiting_train_stops_being_asked_when_it_can_no_longer_arrive():
-    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8))], 12), skip_steps=True, decision_set=PAPER)
+    sim = Simulator(build_env(rails.single_track(), [Train((0, 1), E, (0, 8))], 12), skip_steps=True, options=SimOptions(PAPER))
     asked = []
     while not sim.done:
         asked.append(sim.elapsed_steps)
@@ -412,7 +413,7 @@ def test_waiting_train_stops_being_asked_when_it_can_no_longer_arrive():
 def test_decisions_translate_to_flatland_actions():
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1), earliest_departure=35)], 40)
     log = record_env_calls(env)
-    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
+    sim = Simulator(env, skip_steps=False, options=SimOptions(PAPER))
     sim.step({})
     # Train 1 departs too late for its 5-cell trip (35 + 6 > 40): never asked, gets no action.
     assert sim.min_travel_time.tolist() == [6, 6]
@@ -450,7 +451,7 @@ def test_decisions_translate_to_flatland_actions():
 )
 def test_invalid_dispatch_answers(actions, pattern):
     env = build_env(rails.passing_loop(), [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1), earliest_departure=5)], 30)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     before = (sim.elapsed_steps, pending_of(sim), where(sim))
     with pytest.raises(InvalidActionError, match=pattern) as info:
         sim.step(actions)
@@ -511,7 +512,7 @@ def test_head_on_meeting_is_a_deadlock_at_the_meeting_step():
         Train((0, 8), W, (0, 1)),
         Train((0, 1), E, (0, 8), earliest_departure=2),  # follows train 0 one cell behind
     ], 30)
-    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
+    sim = Simulator(env, skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 6)
     assert trace[3] == (4, [(0, 3), (0, 6), (0, 2)], [-1, -1, -1])
     # Step 5: trains 0 and 1 meet head-on; train 2 is queued behind train 0: all stuck for good.
@@ -529,7 +530,7 @@ def test_head_on_meeting_is_a_deadlock_at_the_meeting_step():
 
 def test_two_train_head_on_deadlock_with_skipping():
     env = build_env(rails.single_track(), [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))], 30)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     sim.step({0: 0, 1: 0})
     assert sim.done  # no decision after the dispatch: the rest of the episode is skipped
     assert sim.deadlock_step.tolist() == [5, 5]
@@ -543,7 +544,7 @@ def test_switch_facing_opposing_trains_on_both_branches_is_deadlocked():
         Train((1, 1), E, (0, 4)),
         Train((2, 3), W, (1, 0)),
     ], 30)
-    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
+    sim = Simulator(env, skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 4)
     assert trace[2] == (3, [(0, 2), (1, 2), (2, 2)], [3, 3, 3])
     assert trace[3] == (4, [(0, 2), (1, 2), (2, 2)], [3, 3, 3])
@@ -554,7 +555,7 @@ def test_switch_facing_opposing_trains_on_both_branches_is_deadlocked():
 
 def test_switch_with_one_free_branch_is_not_deadlocked():
     env = build_env(rails.fork(), [Train((0, 3), W, (1, 0)), Train((1, 1), E, (2, 4))], 30)
-    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
+    sim = Simulator(env, skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 3)
     assert trace[2] == (3, [(0, 2), (1, 2)], [-1, -1])
     # Train 1 at F may still take the free lower branch: it is asked, and the planned exit is south. The
@@ -574,7 +575,7 @@ def _full_ring(malfunctions=None):
 def test_full_ring_of_trains_rotates_and_is_not_a_deadlock():
     # Every train's only next cell holds the next train: a cycle of 8 "each waiting for the next one".
     # Flatland's motion check lets the whole chain advance together, so none of them is deadlocked.
-    sim = Simulator(_full_ring(), skip_steps=False, decision_set=PAPER)
+    sim = Simulator(_full_ring(), skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 3)
     assert trace[1][1] == [c for c, _ in RING_CW]  # step 2: all 8 cells full
     assert trace[2][1] == [RING_CW[(i + 1) % 8][0] for i in range(8)]  # step 3: all moved one cell
@@ -588,7 +589,7 @@ def test_full_ring_of_trains_rotates_and_is_not_a_deadlock():
 def test_full_ring_stalled_by_a_breakdown_is_not_a_deadlock():
     # Train 0 breaks down at step 3 for 2 steps: the whole ring stands still (every train keeps its cell
     # and every next cell is occupied), then rotates on. Nobody may be reported deadlocked.
-    sim = Simulator(_full_ring(malfunctions={(3, 0): 2}), skip_steps=False, decision_set=PAPER)
+    sim = Simulator(_full_ring(malfunctions={(3, 0): 2}), skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 10)
     assert trace[1][1] == trace[2][1] == trace[3][1] == [c for c, _ in RING_CW]  # steps 2-4 stalled
     assert trace[4][1] == [RING_CW[(i + 1) % 8][0] for i in range(8)]  # step 5 moving again
@@ -601,7 +602,7 @@ def test_full_ring_stalled_by_a_breakdown_is_not_a_deadlock():
 def test_train_waiting_behind_a_broken_train_is_not_deadlocked():
     env = build_env(rails.single_track(), [Train((0, 2), E, (0, 8)), Train((0, 1), E, (0, 8))], 30,
                     malfunctions={(3, 0): 3})
-    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
+    sim = Simulator(env, skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 8)
     assert [t[1] for t in trace[:7]] == [
         [None, None],
@@ -621,7 +622,7 @@ def test_train_waiting_behind_a_broken_train_is_not_deadlocked():
 
 def test_train_following_a_moving_train_is_not_deadlocked():
     env = build_env(rails.single_track(), [Train((0, 2), E, (0, 8)), Train((0, 1), E, (0, 8))], 30)
-    sim = Simulator(env, skip_steps=False, decision_set=PAPER)
+    sim = Simulator(env, skip_steps=False, options=SimOptions(PAPER))
     trace = _per_step(sim, 4)
     assert trace[3] == (4, [(0, 4), (0, 3)], [-1, -1])
     run_to_end(sim)
@@ -698,7 +699,7 @@ def _deadlocked_from_scratch(sim: Simulator) -> set[int]:
 def test_incremental_deadlocks_and_cell_exits_match_the_full_checks_every_timestep(level, seed):
     """The simulator examines only trains not yet deadlocked, and tests cell exits in integers; at every
     timestep of a greedy episode (which deadlocks) both equal the from-scratch rule and Flatland's own test."""
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
 
     sim = Simulator.from_level(level, seed, skip_steps=False)
     controller = make_controller("greedy")
@@ -746,7 +747,7 @@ def test_answers_in_any_order_and_of_any_integer_type_step_alike():
 def test_deadlocks_found_after_a_restore_are_those_of_the_first_run():
     """The deadlock check remembers its last answer; a restore to before a deadlock and a replay find it again, at
     the same timestep, as does another branch."""
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
 
     sim = Simulator.from_level(2, 3, skip_steps=False)
     controller = make_controller("greedy")
@@ -776,7 +777,7 @@ def test_metrics_of_a_constructed_episode():
         Train((0, 1), E, (0, 8), earliest_departure=25),  # 25 + 8 > 30: never asked, cancelled
     ], 30)
     calls = record_env_calls(env)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     assert pending_of(sim) == [(0, DecisionKind.DISPATCH, [True, True]), (1, DecisionKind.DISPATCH, [True, True])]
     total = sim.step({0: 0, 1: 0})
     log = rewards_of(calls)
@@ -816,7 +817,7 @@ def test_metrics_when_nobody_arrives_is_nan_delay():
     env = build_env(rails.single_track(), [Train((0, 1), E, (0, 8), latest_arrival=12),
                                           Train((0, 8), W, (0, 1), latest_arrival=12)], 20)
     calls = record_env_calls(env)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     run_to_end(sim)
     log = rewards_of(calls)
     m = sim.metrics()
@@ -832,7 +833,7 @@ def test_metrics_when_nobody_arrives_is_nan_delay():
 def test_normalized_reward_matches_flatland_on_levels(level, seed):
     env = make_env(level, seed)
     calls = record_env_calls(env)
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     rng = np.random.default_rng(seed)
     run_to_end(sim, lambda s: {d.handle: int(rng.choice(d.allowed())) for d in s.pending})
     log = rewards_of(calls)
@@ -1026,7 +1027,7 @@ def _static(env) -> tuple:
 
 
 def _greedy(env) -> tuple[list, dict]:
-    sim = Simulator(env, decision_set=PAPER)
+    sim = Simulator(env, options=SimOptions(PAPER))
     trace = []
     while not sim.done:
         r = sim.step(answer_all(sim))

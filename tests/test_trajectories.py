@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 from flatland.envs.step_utils.states import TrainState
 
-from sb3_flatland.controllers import make_controller
+from sb3_flatland.registry import make_controller
 from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
 from sb3_flatland.levels import get_level, make_env
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.training.bc import new_model, save_model
+from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.training.trajectories import (
     FORMAT_VERSION, DatasetError, EpisodeTask, collect, collect_episode, episode_tasks, load_dataset, read_shard, write_shard,
 )
@@ -31,7 +32,7 @@ def tiny_router(tmp_path_factory):
 def replay(task: EpisodeTask, arrays: dict) -> Simulator:
     """Play the task's episode again, carrying out the recorded routing actions and dispatching greedily;
     assert that every routing decision comes up exactly where the shard says."""
-    sim = Simulator(make_env(task.level, task.seed), decision_set=task.decision_set)
+    sim = Simulator(make_env(task.level, task.seed), options=SimOptions(task.decision_set))
     rows = iter(zip(arrays["routing__handle"].tolist(), arrays["routing__timestep"].tolist(), arrays["routing__action"].tolist()))
     while not sim.done:
         answers = {}

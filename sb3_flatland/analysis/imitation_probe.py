@@ -23,6 +23,7 @@ import numpy as np
 
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.levels import LevelLike, get_level
+from sb3_flatland.training.trajectories import LAYERS, TIMESTEP
 
 
 class ProbeError(Sb3FlatlandError, ValueError):
@@ -39,7 +40,7 @@ class Student:
 
     @property
     def joint(self) -> bool:
-        return "timestep" in self.layers
+        return TIMESTEP in self.layers
 
     @classmethod
     def from_run(cls, name: str, run_dir: Path | str) -> "Student":
@@ -80,9 +81,9 @@ def probe_tasks(student: Student, expert: str, levels: Sequence[LevelLike], seed
         raise ProbeError(f"driven_by must be 'expert' or 'student', not {driven_by!r}")
     spec = (lambda layer: EXPERT) if driven_by == "expert" else (lambda layer: str(student.layers[layer]))
     if student.joint:
-        record, drivers = ("timestep",), (("timestep", spec("timestep")),)
+        record, drivers = (TIMESTEP,), ((TIMESTEP, spec(TIMESTEP)),)
     else:
-        record, drivers = ("dispatch", "routing"), tuple((layer, spec(layer)) for layer in ("dispatch", "routing"))
+        record, drivers = tuple(LAYERS), tuple((layer, spec(layer)) for layer in LAYERS)
     return episode_tasks([get_level(lv) for lv in levels], list(seeds), expert=expert, record=record, drivers=drivers,
                          beta=1.0 if driven_by == "expert" else 0.0, mapf_layout=mapf_layout)
 
@@ -96,7 +97,7 @@ def _decisions(student: Student, shards: Path, n_slots: int = 0) -> dict[str, tu
 
     if not student.joint:
         out = {}
-        for layer in ("dispatch", "routing"):
+        for layer in LAYERS:
             ds = load_dataset([shards], layer)
             ds = ds.subset(np.flatnonzero(informative(ds)))
             out[layer] = (ds.obs, ds.mask, ds.expert_action, ds.action)

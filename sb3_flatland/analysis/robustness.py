@@ -13,7 +13,8 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-from sb3_flatland.controllers.perturbed import KINDS, LAYERS, MODES, perturbed_controller
+from sb3_flatland.controllers.perturbed import KINDS, LAYERS, MODES
+from sb3_flatland.registry import make_controller
 from sb3_flatland.errors import PerturbationError
 from sb3_flatland.reporting import summarize
 
@@ -51,7 +52,7 @@ def robustness_specs(controllers: Sequence[str], epsilons: Sequence[float], mode
     if any(e > 0 for e in epsilons):
         for c in controllers:
             # A base that cannot be perturbed (or does not exist) fails here, once, before any episode runs.
-            perturbed_controller(f"perturbed(0,{mode},{layers}):{c}")
+            make_controller(f"perturbed(0,{mode},{layers}):{c}")
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.levels import Level, LevelLike, check_seed, get_level, make_env
+from sb3_flatland.registry import make_controller
 from sb3_flatland.reporting import bootstrap_ci, save_figure
 
 #: The two profiles compared: the level as is (all trains speed 1) and the fractional profile.
@@ -64,7 +65,6 @@ def timetable(level: LevelLike, seed: int) -> tuple[np.ndarray, np.ndarray, int]
 
 def simulated_counts(level: LevelLike, seed: int, controller: str = "pp") -> tuple[np.ndarray, int]:
     """(trains on the map after each timestep t = 0..end, max_episode_steps) with ``controller`` playing."""
-    from sb3_flatland.controllers import make_controller
     from sb3_flatland.evaluation import make_simulator, run_episode
 
     ctrl = make_controller(controller)

@@ -22,11 +22,10 @@ from sb3_flatland.controllers.base import Controller
 from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.specs import GUARD_PREFIX
 
 #: Attribute of a dispatch model (saved in its zip): True when it was trained within the guard, so runs within it.
 DISPATCH_GUARD_ATTR = "sb3_flatland_dispatch_guard"
-#: Spec prefix of a guarded dispatcher part: ``guarded:PART`` (e.g. ``guarded:results/maze/dispatch.zip+ROUTER``).
-GUARD_PREFIX = "guarded:"
 
 
 def guard_decisions(sim: Simulator, decisions: Sequence[Decision], rule: ConflictAwareDispatcher,

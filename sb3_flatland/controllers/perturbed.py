@@ -20,17 +20,15 @@ times), so a (level, seed) gives the same perturbations in every process and eve
 
 from __future__ import annotations
 
-import re
 from typing import Sequence
 
 import numpy as np
 
 from sb3_flatland.controllers.base import Controller, FlatlandController
-from sb3_flatland.errors import PerturbationError, UnknownNameError
+from sb3_flatland.errors import PerturbationError
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
 
-_SPEC = re.compile(r"^perturbed\(([^,()]+)(?:,([a-z]+))?(?:,([a-z]+))?(?:,([a-z+]+))?\):(.+)$")
 MODES = ("flip", "random")
 LAYERS = {"both": (DecisionKind.DISPATCH, DecisionKind.ROUTING), "dispatch": (DecisionKind.DISPATCH,),
           "routing": (DecisionKind.ROUTING,)}
@@ -115,27 +113,3 @@ class PerturbedController(Controller):
 
     def __repr__(self) -> str:
         return f"PerturbedController({self.base!r}, epsilon={self.epsilon}, mode={self.mode!r}, layers={self.layers!r})"
-
-
-def is_perturbed_spec(spec: str) -> bool:
-    return isinstance(spec, str) and spec.startswith(("perturbed(", "perturbed:"))
-
-
-def perturbed_controller(spec: str) -> PerturbedController:
-    """Build ``perturbed(EPS[,MODE[,LAYERS[,KINDS]]]):SPEC``.
-
-    :raises UnknownNameError: for a malformed spec (or an unknown base); :class:`PerturbationError` for bad values.
-    """
-    from sb3_flatland.controllers import make_controller
-
-    m = _SPEC.match(spec)
-    if m is None:
-        raise UnknownNameError(f"malformed controller {spec!r}; expected perturbed(EPS[,MODE[,LAYERS[,KINDS]]]):SPEC, "
-                               "e.g. perturbed(0.02):pp_decisions or perturbed(0.05,flip,routing,deviate):pp_decisions")
-    eps, mode, layers, kinds, base = m.groups()
-    try:
-        epsilon = float(eps)
-    except ValueError:
-        raise UnknownNameError(f"{spec!r}: epsilon {eps!r} is not a number") from None
-    return PerturbedController(make_controller(base), epsilon, mode or "flip", layers or "both",
-                               kinds.split("+") if kinds else KINDS, name=spec)

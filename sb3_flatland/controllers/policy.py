@@ -1,4 +1,4 @@
-"""Trained SB3 models as controllers, and partner resolution for the views.
+"""Trained SB3 models as controllers.
 
 :class:`PolicyController` answers every pending decision of its layer at a timestep with one
 batched forward pass of the model, building exactly the observations the view it was trained on
@@ -10,33 +10,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-import gymnasium as gym
 import numpy as np
 
 from sb3_flatland.controllers.base import Controller
-from sb3_flatland.errors import PartnerModelError, UnknownNameError
-from sb3_flatland.sim.decisions import Decision, DecisionKind
+from sb3_flatland.errors import PartnerModelError
+from sb3_flatland.sim.decisions import Decision
 from sb3_flatland.sim.simulator import Simulator
-
-#: The views a model can belong to.
-VIEWS = ("dispatch", "routing", "monolithic", "timestep")
-
-
-def view_of_space(space: gym.Space) -> Optional[str]:
-    """Which view an observation space belongs to (None if none)."""
-    from sb3_flatland.observations.mapf import N_FEATURES, N_ROWS
-    from sb3_flatland.observations.monolithic import N_MONOLITHIC
-
-    if isinstance(space, gym.spaces.Dict) and {"global", "conflicts", "active_mask"} <= set(space.spaces):
-        return "dispatch"
-    if isinstance(space, gym.spaces.Dict) and {"nodes", "nbr_index", "nbr_attr"} <= set(space.spaces):
-        return "timestep"
-    if isinstance(space, gym.spaces.Box) and space.shape == (N_ROWS, N_FEATURES):
-        return "routing"
-    if isinstance(space, gym.spaces.Box) and space.shape == (N_MONOLITHIC,):
-        return "monolithic"
-    return None
-
+from sb3_flatland.views import ViewSpec, get_view, view_of_space
 
 def load_model(path: str | Path, device: str = "cpu"):
     """Load a MaskablePPO or PPO model saved by SB3 (the algorithm is read from the file).
@@ -86,24 +66,21 @@ class PolicyController(Controller):
 
     def __init__(self, model: Any, deterministic: bool = True, name: Optional[str] = None,
                  kinds: Optional[frozenset] = None) -> None:
-        view = view_of_space(model.observation_space)
-        if view is None:
+        spec = view_of_space(model.observation_space)
+        if spec is None:
             raise PartnerModelError(f"the model's observation space {model.observation_space} belongs to no view of sb3_flatland")
         self.model = model
         model.policy.set_training_mode(False)  # inference only (logits() runs the modules directly)
-        self.view = view
+        #: The view the model was trained on (:data:`~sb3_flatland.views.VIEWS`).
+        self.spec: ViewSpec = spec
+        self.view = spec.name
         self.deterministic = deterministic
-        self.kinds = {
-            "dispatch": frozenset({DecisionKind.DISPATCH}),
-            "routing": frozenset({DecisionKind.ROUTING}),
-            "monolithic": frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING}),
-            "timestep": frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING}),
-        }[view]
+        self.kinds = spec.kinds
         if kinds is not None:
             if not frozenset(kinds) <= self.kinds:
-                raise PartnerModelError(f"a model of the {view} view cannot answer {sorted(k.name for k in kinds)} decisions")
+                raise PartnerModelError(f"a model of the {spec.name} view cannot answer {sorted(k.name for k in kinds)} decisions")
             self.kinds = frozenset(kinds)
-        self.name = name or f"{view}_policy"
+        self.name = name or f"{spec.name}_policy"
         from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
         self._maskable = isinstance(model.policy, MaskableActorCriticPolicy)
@@ -133,15 +110,13 @@ class PolicyController(Controller):
                 "an older version must be retrained"
             )
         views = () if view is None else (view,) if isinstance(view, str) else tuple(view)
-        if views and found not in views:
-            raise PartnerModelError(f"{str(path)!r} is a model of the {found} view, not of the {' view or the '.join(views)} view")
+        if views and found.name not in {get_view(v).name for v in views}:
+            raise PartnerModelError(f"{str(path)!r} is a model of the {found.name} view, not of the {' view or the '.join(views)} view")
         return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)
 
     def reset(self, sim: Simulator) -> None:
-        from sb3_flatland.observations.builders import observation_for_view
-
-        self._builder = observation_for_view(self.view, sim, self.model.observation_space, mapf_layout=self.mapf_layout,
-                                             horizon=self.graph_horizon)
+        self._builder = self.spec.observation(sim, self.model.observation_space, mapf_layout=self.mapf_layout,
+                                              horizon=self.graph_horizon)
 
     @property
     def stateless(self) -> bool:
@@ -151,11 +126,11 @@ class PolicyController(Controller):
 
     def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
         """bool ``[len(decisions), n_actions]``: the masks the view would give (timestep: ``[1, n_slots * 3]``)."""
-        if self.view == "timestep":
+        if not self.spec.per_decision:
             from sb3_flatland.observations.conflict_graph import slot_masks
 
             return slot_masks(decisions, self.model.observation_space["nodes"].shape[0]).reshape(1, -1)
-        if self.view == "monolithic":
+        if self.spec.flatland_actions:
             from sb3_flatland.sim.monolithic_actions import flatland_mask
 
             return np.stack([flatland_mask(sim, d) for d in decisions])
@@ -185,7 +160,7 @@ class PolicyController(Controller):
         priors of a tree search)."""
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
-        if self.view == "timestep":
+        if not self.spec.per_decision:
             logits, masks = self._slot_logits(sim, decisions)
         else:
             masks = self.masks(sim, decisions)
@@ -221,7 +196,7 @@ class PolicyController(Controller):
             return {}
         if self._builder is None or self._builder.sim is not sim:
             self.reset(sim)
-        if self.view == "timestep":
+        if not self.spec.per_decision:
             logits, masks = self._slot_logits(sim, decisions)
             if self.deterministic:
                 actions = np.argmax(np.where(masks, logits, -np.inf), axis=1)
@@ -236,43 +211,8 @@ class PolicyController(Controller):
         if free.size:
             actions[free] = self.predict(self._builder.batch([decisions[i] for i in free]), masks[free])
         actions = actions.tolist()
-        if self.view != "monolithic":
+        if not self.spec.flatland_actions:
             return {d.handle: int(a) for d, a in zip(decisions, actions)}
         from sb3_flatland.sim.monolithic_actions import to_decision_action
 
         return {d.handle: int(to_decision_action(sim, d, a)) for d, a in zip(decisions, actions)}
-
-
-def resolve_partner(partner: Any, kind: DecisionKind) -> Controller:
-    """A controller for decisions of ``kind``: a name, a :class:`Controller`, or a saved model path; a dispatcher
-    spec prefixed ``guarded:`` runs within the conflict-aware dispatch guard (:mod:`sb3_flatland.controllers.guarded`).
-
-    :raises UnknownNameError: for an unknown name that is not a file either.
-    :raises PartnerModelError: for a model of the wrong view.
-    """
-    from sb3_flatland.controllers import PARTNERS
-
-    from sb3_flatland.controllers.guarded import GUARD_PREFIX, GuardedDispatcher
-
-    if isinstance(partner, Controller):
-        controller = partner
-    elif isinstance(partner, str) and partner.startswith(GUARD_PREFIX):
-        if kind != DecisionKind.DISPATCH:
-            raise UnknownNameError(f"{partner!r}: only a dispatcher can be guarded ({GUARD_PREFIX}DISPATCHER)")
-        controller = GuardedDispatcher(resolve_partner(partner[len(GUARD_PREFIX):], kind))
-    elif isinstance(partner, (str, Path)):
-        key = str(partner)
-        if key in PARTNERS.get(kind, {}):
-            controller = PARTNERS[kind][key]()
-        elif Path(key).exists() or Path(key).with_suffix(".zip").exists() or key.endswith(".zip"):
-            layer = "routing" if kind == DecisionKind.ROUTING else "dispatch"
-            # A joint (timestep-view) model can serve as either layer alone, the other left to a heuristic.
-            controller = PolicyController.load(key, view=(layer, "timestep"), kinds=frozenset({kind}))
-        else:
-            known = ", ".join(PARTNERS.get(kind, {}))
-            raise UnknownNameError(f"unknown {kind.name.lower()} partner {key!r}: not one of {known} and not a model file")
-    else:
-        raise TypeError(f"partner must be a name, a Controller or a model path, not {type(partner).__name__}")
-    if kind not in controller.kinds:
-        raise PartnerModelError(f"partner {controller!r} cannot answer {kind.name.lower()} decisions")
-    return controller

@@ -1,7 +1,7 @@
 """``pp_decisions``: prioritised planning carried out only through the views' actions.
 
 The expert that behavioural cloning imitates and the ceiling of any learned MADS + MAPF agent: the plan of
-:class:`~sb3_flatland.controllers.prioritised.PrioritisedPlanningController` (planned with waits only where the
+:class:`~sb3_flatland.controllers.pp.PrioritisedPlanningController` (planned with waits only where the
 simulator's decision set can hold a train), answered decision by decision as Dispatch/Wait and
 Planned/Deviate/Stop in a step-skipping simulator. Trains between decisions follow their shortest path, as for
 every decision-level controller; the planner follows the simulator by itself and replans when trains leave
@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Iterable, Optional, Sequence
 
 from sb3_flatland.controllers.base import Controller
-from sb3_flatland.controllers.prioritised import PrioritisedPlanningController
+from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.sim.decisions import Decision, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 

@@ -7,11 +7,12 @@ from sb3_flatland.envs.base import TRAIN_SEED_RANGE, DecisionView
 from sb3_flatland.envs.dispatch import DispatchView
 from sb3_flatland.envs.monolithic import MonolithicView
 from sb3_flatland.envs.multi_agent import TrainsParallelEnv
-from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
+from sb3_flatland.sim.rewards import GlobalReward, RewardConfig
 from sb3_flatland.envs.routing import RoutingView
 from sb3_flatland.envs.timestep import TimestepView
+from sb3_flatland.views import VIEWS
 
-#: View name -> env class (the ``--view`` of ``scripts/train_sb3.py``).
-VIEW_CLASSES = {"dispatch": DispatchView, "routing": RoutingView, "monolithic": MonolithicView, "timestep": TimestepView}
+#: View name -> env class (the ``--view`` of ``scripts/train_sb3.py``), as :data:`sb3_flatland.views.VIEWS` names them.
+VIEW_CLASSES = {name: spec.env_class() for name, spec in VIEWS.items()}
 
 __all__ = ["TRAIN_SEED_RANGE", "VIEW_CLASSES", "DecisionView", "DispatchView", "GlobalReward", "MonolithicView", "RewardConfig", "RoutingView", "TimestepView", "TrainsParallelEnv"]

@@ -6,19 +6,23 @@ of them have answered. Decisions of the other layer are answered by a *partner* 
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
 
-from sb3_flatland.controllers import Controller
-from sb3_flatland.controllers.policy import resolve_partner
-from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.registry import resolve_partner
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import Decision, DecisionKind
+from sb3_flatland.sim.rewards import GlobalReward, RewardConfig
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.views import ViewSpec
+from sb3_flatland.sim.options import SimOptions
+
+if TYPE_CHECKING:  # annotations only: the views reach controllers through the registry
+    from sb3_flatland.controllers.base import Controller
 
 #: Default range of level seeds for training streams; the evaluation seeds 0-49 lie outside it.
 TRAIN_SEED_RANGE = (1000, 2**31 - 1)
@@ -74,9 +78,18 @@ class DecisionView(gym.Env):
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
-    kinds: frozenset = frozenset()
-    partner_kind: Optional[DecisionKind] = None
-    default_partner: Optional[str] = None
+    #: The view this env serves (:data:`~sb3_flatland.views.VIEWS`): its decisions, its partner's layer.
+    view_spec: ViewSpec
+
+    @property
+    def kinds(self) -> frozenset:
+        """The decision kinds the learner answers."""
+        return self.view_spec.kinds
+
+    @property
+    def partner_kind(self) -> Optional[DecisionKind]:
+        """The layer the partner answers (None: the view decides both)."""
+        return self.view_spec.partner_kind
 
     def __init__(
         self,
@@ -90,8 +103,9 @@ class DecisionView(gym.Env):
         shield: bool = False,
     ) -> None:
         super().__init__()
-        self.decision_set = check_decision_set(decision_set)
-        self.shield = bool(shield)
+        #: The simulator's options, built and checked once, passed whole to every episode's simulator.
+        self.options = SimOptions(decision_set, shield)
+        self.decision_set, self.shield = self.options.decision_set, self.options.shield
         self.level = get_level(level)
         self.seeds = [check_seed(s) for s in seeds] if seeds is not None else None
         if self.seeds is not None and not self.seeds:
@@ -105,7 +119,7 @@ class DecisionView(gym.Env):
         self.reward_config = RewardConfig.from_dict(reward)
         self.partner: Optional[Controller] = None
         if self.partner_kind is not None:
-            self.partner = resolve_partner(partner if partner is not None else self.default_partner, self.partner_kind)
+            self.partner = resolve_partner(partner if partner is not None else self.view_spec.default_partner, self.partner_kind)
         elif partner is not None:
             raise ValueError(f"{type(self).__name__} decides for both layers and takes no partner")
         self._episode = 0
@@ -149,7 +163,7 @@ class DecisionView(gym.Env):
             level_seeds = None
         for _ in range(50):
             level_seed = level_seeds[0] if level_seeds else self._next_level_seed()
-            sim = Simulator(make_env(self.level, level_seed), decision_set=self.decision_set, shield=self.shield)
+            sim = Simulator(make_env(self.level, level_seed), options=self.options)
             self.sim = sim
             self.level_seed = level_seed
             if self.partner is not None:

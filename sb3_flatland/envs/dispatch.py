@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from sb3_flatland.views import VIEWS
 from sb3_flatland.envs.base import DecisionView
 from sb3_flatland.observations.builders import DispatchObservation
 from sb3_flatland.observations.mads import mads_space
-from sb3_flatland.sim.decisions import DecisionKind, DispatchAction
+from sb3_flatland.sim.decisions import DispatchAction
 
 
 class DispatchView(DecisionView):
@@ -21,9 +22,7 @@ class DispatchView(DecisionView):
     Other parameters: see :class:`~sb3_flatland.envs.base.DecisionView`.
     """
 
-    kinds = frozenset({DecisionKind.DISPATCH})
-    partner_kind = DecisionKind.ROUTING
-    default_partner = "greedy"
+    view_spec = VIEWS["dispatch"]
 
     def __init__(self, *args, n_slots: int = 80, k: int = 2, **kwargs) -> None:
         super().__init__(*args, **kwargs)

@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from sb3_flatland.views import VIEWS
 from sb3_flatland.envs.base import DecisionView
 from sb3_flatland.observations.builders import MonolithicObservation
 from sb3_flatland.observations.mapf import mapf_space
 from sb3_flatland.observations.monolithic import monolithic_space
-from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.monolithic_actions import N_FLATLAND_ACTIONS, flatland_mask, to_decision_action
 
 
 class MonolithicView(DecisionView):
     """One step = one decision of any train: ``Discrete(5)`` Flatland actions, float32 ``[60]`` observation."""
 
-    kinds = frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING})
+    view_spec = VIEWS["monolithic"]
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

@@ -8,7 +8,7 @@ it: an agent that leaves ``agents`` is done and never returns, so a train cannot
 
 Actions (one ``Discrete(3)`` for every agent, read by layer): dispatch 0 Dispatch / 1 Wait; routing 0 Planned /
 1 Deviate / 2 Stop. A train is *terminated* when it arrives or is deadlocked (it never moves again); the trains left
-when the episode ends are *truncated*. Rewards: the global reward (:mod:`sb3_flatland.envs.rewards`) accrued since the
+when the episode ends are *truncated*. Rewards: the global reward (:mod:`sb3_flatland.sim.rewards`) accrued since the
 previous step, the same for every agent present.
 """
 
@@ -23,15 +23,16 @@ from flatland.envs.step_utils.states import TrainState
 from pettingzoo import ParallelEnv
 
 from sb3_flatland.envs.base import TRAIN_SEED_RANGE, allowed_action, check_masked_action
-from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
+from sb3_flatland.sim.rewards import GlobalReward, RewardConfig
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, UnknownNameError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
 from sb3_flatland.observations.mads import mads_space
 from sb3_flatland.observations.mapf import MAPF_LAYOUTS, mapf_space
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 #: ``layer`` of an agent's observation: no decision now, a dispatch decision, a routing decision.
 IDLE, DISPATCH, ROUTING = 0, 1, 2
@@ -68,8 +69,9 @@ class TrainsParallelEnv(ParallelEnv):
                  reward: RewardConfig | dict | None = None, n_slots: int = 80, k: int = 2, mapf_layout: str = "paper",
                  masked_action: str = "raise", render_mode: Optional[str] = None) -> None:
         self.level = get_level(level)
-        self.decision_set = check_decision_set(decision_set)
-        self.shield = bool(shield)
+        #: The simulator's options, built and checked once, passed whole to every episode's simulator.
+        self.options = SimOptions(decision_set, shield)
+        self.decision_set, self.shield = self.options.decision_set, self.options.shield
         self.reward_config = RewardConfig.from_dict(reward)
         if mapf_layout not in MAPF_LAYOUTS:
             raise UnknownNameError(f"unknown mapf_layout {mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
@@ -111,7 +113,7 @@ class TrainsParallelEnv(ParallelEnv):
             self.level_seed = int(seed)
         else:
             self.level_seed = int(self._rng.integers(*TRAIN_SEED_RANGE))
-        self.sim = Simulator(make_env(self.level, self.level_seed), decision_set=self.decision_set, shield=self.shield)
+        self.sim = Simulator(make_env(self.level, self.level_seed), options=self.options)
         if self.sim.n_trains != len(self.possible_agents):  # a map of its own (the tests' hand-made rails)
             self.possible_agents = [f"train_{h}" for h in range(self.sim.n_trains)]
             self._handle = {a: h for h, a in enumerate(self.possible_agents)}

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from sb3_flatland.views import VIEWS
 from sb3_flatland.envs.base import DecisionView
 from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.observations.builders import RoutingObservation
 from sb3_flatland.observations.mapf import mapf_space
-from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
+from sb3_flatland.sim.decisions import RoutingAction
 
 
 class RoutingView(DecisionView):
@@ -19,9 +20,7 @@ class RoutingView(DecisionView):
         (:mod:`sb3_flatland.observations.mapf`). Other parameters: see :class:`~sb3_flatland.envs.base.DecisionView`.
     """
 
-    kinds = frozenset({DecisionKind.ROUTING})
-    partner_kind = DecisionKind.DISPATCH
-    default_partner = "greedy"
+    view_spec = VIEWS["routing"]
 
     def __init__(self, *args, mapf_layout: str = "paper", **kwargs) -> None:
         super().__init__(*args, **kwargs)

@@ -12,13 +12,13 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from sb3_flatland.views import VIEWS
 from sb3_flatland.envs.base import DecisionView, allowed_action
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.observations.builders import TimestepObservation
 from sb3_flatland.observations.conflict_graph import (
     DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, N_SLOT_ACTIONS, ConflictGraphError, conflict_graph_space, slot_masks,
 )
-from sb3_flatland.sim.decisions import DecisionKind
 
 
 class TimestepView(DecisionView):
@@ -31,7 +31,7 @@ class TimestepView(DecisionView):
     Other parameters: see :class:`~sb3_flatland.envs.base.DecisionView` (no partner: it decides both layers).
     """
 
-    kinds = frozenset({DecisionKind.DISPATCH, DecisionKind.ROUTING})
+    view_spec = VIEWS["timestep"]
 
     def __init__(self, *args, n_slots: int = DEFAULT_SLOTS, k: int = DEFAULT_K, horizon: int = DEFAULT_HORIZON,
                  mapf_layout: str = "look_through", **kwargs) -> None:

@@ -1,7 +1,8 @@
-"""One interface over the three views' observations: build them for the pending decisions of a timestep.
+"""One interface over the views' observations: build them for the pending decisions of a timestep.
 
-The views and :class:`~sb3_flatland.controllers.policy.PolicyController` both go through these
-builders, so a trained model sees at inference exactly what it saw in training.
+The views and :class:`~sb3_flatland.controllers.policy.PolicyController` both go through these builders (each
+view's is named in :data:`sb3_flatland.views.VIEWS`), so a trained model sees at inference exactly what it saw in
+training.
 """
 
 from __future__ import annotations
@@ -101,25 +102,3 @@ class TimestepObservation(ViewObservation):
 
     def each(self, decisions):
         raise TypeError("the timestep view has one observation per timestep, not one per decision: use batch()")
-
-
-def observation_for_view(view: str, sim: Simulator, space: gym.Space | None = None, mapf_layout: str = "paper",
-                         horizon: int = DEFAULT_HORIZON) -> ViewObservation:
-    """The builder of ``view`` (``dispatch``, ``routing``, ``monolithic`` or ``timestep``); ``space`` fixes the MADS
-    and graph slots and k, ``mapf_layout`` the routing and timestep views' layout
-    (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`), ``horizon`` the timestep view's look-ahead in cells."""
-    if view == "dispatch":
-        if space is not None:
-            n_slots, k, _ = space.spaces["conflicts"].shape
-            return DispatchObservation(sim, n_slots=n_slots, k=k)
-        return DispatchObservation(sim)
-    if view == "routing":
-        return RoutingObservation(sim, layout=mapf_layout)
-    if view == "monolithic":
-        return MonolithicObservation(sim)
-    if view == "timestep":
-        if space is not None:
-            n_slots, k = space.spaces["nbr_index"].shape
-            return TimestepObservation(sim, n_slots=n_slots, k=k, horizon=horizon, mapf_layout=mapf_layout)
-        return TimestepObservation(sim, horizon=horizon, mapf_layout=mapf_layout)
-    raise ValueError(f"unknown view {view!r}; known: dispatch, routing, monolithic, timestep")

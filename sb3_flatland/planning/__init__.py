@@ -12,7 +12,7 @@ The method of the 2020 Flatland challenge winner (Li et al., ICAPS 2021), on spe
 - :mod:`.replanning`: partial replanning after malfunctions, full replanning after losing track.
 - :mod:`.repair`: plan repair when the trains leave the plan (foreign actions).
 
-:class:`sb3_flatland.controllers.prioritised.PrioritisedPlanningController` puts them together.
+:class:`sb3_flatland.controllers.pp.PrioritisedPlanningController` puts them together.
 """
 
 from sb3_flatland.planning.mcp import DeadlockError, MCPSchedule, project

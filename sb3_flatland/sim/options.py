@@ -35,10 +35,6 @@ class SimOptions:
         if not isinstance(self.shield, bool):
             raise TypeError(f"shield={self.shield!r} must be True or False")
 
-    def simulator_kwargs(self) -> dict:
-        """The keyword arguments of :class:`~sb3_flatland.sim.simulator.Simulator` for these options."""
-        return {"decision_set": self.decision_set, "shield": self.shield}
-
     @property
     def suffix(self) -> str:
         """``@TOKENS`` for a record name (empty for the defaults)."""
@@ -52,6 +48,24 @@ class SimOptions:
         return spec + self.suffix
 
     @classmethod
+    def of(cls, options: "SimOptions | dict | None") -> "SimOptions":
+        """Options from options, a dict of their fields (a config's), or None (the defaults).
+
+        :raises UnknownNameError: for an unknown decision set; :raises TypeError: for an unknown field or a bad shield.
+        """
+        if options is None:
+            return cls()
+        if isinstance(options, cls):
+            return options
+        if isinstance(options, dict):
+            return cls(**options)
+        raise TypeError(f"simulator options must be SimOptions or a dict, not {type(options).__name__}")
+
+    def as_dict(self) -> dict:
+        """The fields, for a run's config, a record or a shard's meta."""
+        return {"decision_set": self.decision_set, "shield": self.shield}
+
+    @classmethod
     def split(cls, name: str) -> tuple[str, "SimOptions"]:
         """``(spec, options)`` of a record name (the inverse of :meth:`name`); a name whose ``@`` tail is not made of
         option tokens is all spec."""
@@ -63,3 +77,7 @@ class SimOptions:
         if len(sets) > 1:
             raise UnknownNameError(f"record name {name!r} names two decision sets")
         return spec, cls(sets[0] if sets else DEFAULT_DECISION_SET, SHIELD_TOKEN in tokens)
+
+
+#: The default options: the ``signals`` decision set, no shield.
+DEFAULT_OPTIONS = SimOptions()

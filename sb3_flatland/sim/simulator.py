@@ -43,10 +43,11 @@ from flatland.envs.step_utils.states import TrainState
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.levels import LevelLike, make_env
 from sb3_flatland.sim.deadlocks import deadlocked_among
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, decision_states
+from sb3_flatland.sim.decision_sets import decision_states
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.metrics import EpisodeMetrics, compute_metrics
 from sb3_flatland.sim.rail_graph import RailGraph
+from sb3_flatland.sim.options import DEFAULT_OPTIONS, SimOptions
 from sb3_flatland.sim.shield import Shield
 
 _WAITING, _READY, _MALF_OFF, _MOVING, _STOPPED, _MALF, _DONE = (int(s) for s in TrainState)
@@ -105,12 +106,13 @@ class Simulator:
     :param env: a freshly reset ``RailEnv`` (e.g. from :func:`sb3_flatland.levels.make_env`).
     :param skip_steps: simulate timesteps with no pending decision without returning (default True).
     :param graph: a :class:`RailGraph` of this env's rail to reuse; built if omitted.
-    :param decision_set: where on-map trains are asked, a name of
-        :data:`~sb3_flatland.sim.decision_sets.DECISION_SETS` (default ``"signals"``).
-    :param shield: mask moves onto track an oncoming train will use before the mover can be held again
-        (:mod:`sb3_flatland.sim.shield`); Stop and Wait are never masked.
-    :raises UnknownNameError: for an unknown decision set.
+    :param options: the simulator's options (:class:`~sb3_flatland.sim.options.SimOptions`): where on-map trains
+        are asked (the decision set, default ``"signals"``) and whether the shield masks moves onto track an
+        oncoming train will use before the mover can be held again (:mod:`sb3_flatland.sim.shield`; Stop and Wait
+        are never masked).
+    :raises TypeError: for options that are not a :class:`SimOptions`.
 
+    :ivar options: the options.
     :ivar decision_set: the decision set's name.
     :ivar shield: the :class:`~sb3_flatland.sim.shield.Shield`, or None when the simulator runs unshielded.
     :ivar is_decision_state: bool ``[n_states]``, the states of the decision set (read-only).
@@ -118,8 +120,12 @@ class Simulator:
 
     def __init__(
         self, env: RailEnv, *, skip_steps: bool = True, graph: RailGraph | None = None,
-        decision_set: str = DEFAULT_DECISION_SET, shield: bool = False,
+        options: SimOptions = DEFAULT_OPTIONS,
     ) -> None:
+        if not isinstance(options, SimOptions):
+            raise TypeError(f"options must be a SimOptions, not {type(options).__name__}")
+        self.options = options
+        decision_set = options.decision_set
         self.env = env
         self.skip_steps = skip_steps
         self.graph = graph if graph is not None else RailGraph(env.rail)
@@ -205,7 +211,7 @@ class Simulator:
         )
         self.n_shield_holds = 0
         self._asked: tuple = ([], [], set())  # the shield's question of the pending decisions (entries, states, declined)
-        self.shield = Shield(self) if shield else None
+        self.shield = Shield(self) if options.shield else None
         self._done = False
         self._sync()
         if self.skip_steps:

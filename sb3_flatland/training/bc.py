@@ -20,6 +20,7 @@ import numpy as np
 
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.training.trajectories import Dataset, TimestepDataset
+from sb3_flatland.views import VIEWS
 
 CLASS_WEIGHTINGS = ("balanced", "none")
 
@@ -334,21 +335,22 @@ def new_model(view: str, policy: str, policy_kwargs: Optional[dict] = None, deci
     """
     from sb3_contrib import MaskablePPO
 
-    from sb3_flatland.envs import VIEW_CLASSES
     from sb3_flatland.training.sb3 import resolve_policy, resolve_policy_kwargs, tag_decision_set
 
-    if view not in ("dispatch", "routing", "timestep"):
-        raise BCConfigError(f"behavioural cloning trains the dispatch, routing or timestep view, not {view!r}")
-    extra = {"mapf_layout": mapf_layout} if view in ("routing", "timestep") else {}
+    spec = VIEWS.get(view)
+    if spec is None or not spec.clonable:
+        clonable = ", ".join(v.name for v in VIEWS.values() if v.clonable)
+        raise BCConfigError(f"behavioural cloning trains the {clonable} view, not {view!r}")
+    extra = {"mapf_layout": mapf_layout} if spec.takes_mapf_layout else {}
     pk = resolve_policy_kwargs(policy_kwargs)
-    if view == "timestep":
+    if not spec.per_decision:  # one graph of a fixed number of train slots per timestep
         from sb3_flatland.observations.conflict_graph import DEFAULT_SLOTS
 
         extra["n_slots"] = int(pk.pop("n_slots", DEFAULT_SLOTS))
-    env = VIEW_CLASSES[view](level=0, decision_set=decision_set, **extra)
+    env = spec.env_class()(level=0, decision_set=decision_set, **extra)
     model = MaskablePPO(resolve_policy(policy), env, policy_kwargs=pk, seed=seed, device=device, verbose=0)
     tag_decision_set(model, decision_set)
-    if view in ("routing", "timestep"):
+    if spec.takes_mapf_layout:
         from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
 
         setattr(model, MAPF_LAYOUT_ATTR, mapf_layout)

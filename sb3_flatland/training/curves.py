@@ -1,9 +1,11 @@
-"""Validation curves of training runs: the ``evaluations.npz`` that SB3's eval callback writes."""
+"""Validation curves of training runs: the ``evaluations.npz`` that SB3's eval callback writes, and the
+``curve.csv`` / ``curve.md`` / ``curve.png`` of the imitation loops (one writer for the loop and the recipe)."""
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -72,3 +74,33 @@ def plot_curves(runs: Mapping[str, Path | str], path: Path | str, title: str = "
     if title:
         ax.set_title(title)
     return save_figure(fig, path)
+
+
+def write_iteration_curve(run_dir: Path, rows: Sequence[dict], fields: Sequence[str],
+                          columns: Sequence[tuple[str, Callable[[dict], object]]], heading: Callable[[int, float], str],
+                          footer: str, plot: Callable[[Path, Sequence[dict]], None]) -> None:
+    """``RUN_DIR/curve.csv`` (``fields`` of every row), then, for rows, ``curve.md`` and ``curve.png``.
+
+    :param columns: the markdown table's (header, cell of a row) in order.
+    :param heading: ``(n_rows, wall seconds) -> text`` of ``curve.md`` above the table (title and note).
+    :param footer: text below the table.
+    :param plot: draws ``curve.png`` from the rows.
+
+    The wall time is the sum of the rows' ``collect_s``, ``bc_s`` and ``validate_s``.
+    """
+    with (run_dir / "curve.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    if not rows:
+        return
+    lines = ["| " + " | ".join(h for h, _ in columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(str(cell(r)) for _, cell in columns) + " |" for r in rows]
+    wall = sum(float(r["collect_s"]) + float(r["bc_s"]) + float(r["validate_s"]) for r in rows)
+    (run_dir / "curve.md").write_text(heading(len(rows), wall) + "\n".join(lines) + footer)
+    plot(run_dir / "curve.png", rows)
+
+
+def iteration_label(row: dict) -> str:
+    """A row's iteration, ``start`` for the starting models (iteration -1)."""
+    return "start" if int(row["iteration"]) < 0 else row["iteration"]

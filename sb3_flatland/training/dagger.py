@@ -26,11 +26,16 @@ from typing import Callable, Optional
 import numpy as np
 
 from sb3_flatland.errors import InvalidLevelError, Sb3FlatlandError
-from sb3_flatland.levels import Level, get_level
+from sb3_flatland.levels import Level, get_level, validation_seeds
+from sb3_flatland.registry import expert_names, partner_names
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.sim.decisions import DecisionKind
+from sb3_flatland.sim.options import SimOptions
+from sb3_flatland.specs import GUARD_PREFIX, is_search_spec
 from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
-from sb3_flatland.training.trajectories import (EXPERT, EXPERTS, LAYERS, TIMESTEP, collect, episode_tasks, load_dataset,
+from sb3_flatland.training.curves import iteration_label, write_iteration_curve
+from sb3_flatland.training.trajectories import (EXPERT, LAYERS, TIMESTEP, collect, episode_tasks, load_dataset,
                                                 load_timestep_dataset)
 
 #: Default networks per layer: MAPF an MLP over the flattened [3, 53] observation, MADS the MADS extractor.
@@ -159,10 +164,8 @@ class DaggerConfig:
 
         if self.mapf_layout not in MAPF_LAYOUTS:
             raise DaggerConfigError(f"[{name}]: unknown mapf_layout {self.mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
-        from sb3_flatland.controllers.search import is_mcts_spec
-
-        if self.expert not in EXPERTS and not is_mcts_spec(self.expert):
-            raise DaggerConfigError(f"[{name}]: unknown expert {self.expert!r}; known: {', '.join(EXPERTS)}, "
+        if self.expert not in expert_names() and not is_search_spec(self.expert):
+            raise DaggerConfigError(f"[{name}]: unknown expert {self.expert!r}; known: {', '.join(expert_names())}, "
                                     f"or mcts(SIMS,DEPTH[,CONFIDENT]):CONTROLLER (CONTROLLER {STUDENT}: the current students)")
         if self.searches_student and any(spec == EXPERT for spec in self.drivers.values()):
             raise DaggerConfigError(f"[{name}]: with the expert {self.expert!r} every non-learned layer needs a driver of "
@@ -226,23 +229,16 @@ class DaggerConfig:
 
     def driver_spec(self, layer: str) -> str:
         """The partner spec of a non-learned layer as the evaluator names it (the expert by its own name)."""
-        from sb3_flatland.controllers import PARTNERS
-
         spec = str(self.drivers[layer])
         if spec != EXPERT:
             return spec
-        if self.expert not in PARTNERS[LAYERS[layer]]:
+        if self.expert not in partner_names(LAYERS[layer]):
             raise DaggerConfigError(f"expert {self.expert!r} cannot drive the {layer} layer in an evaluation; name a driver")
         return self.expert
 
 
 CURVE_FIELDS = ["iteration", "beta", "episodes", "decisions_new", "decisions_total", "bc_epochs", "collect_s", "bc_s",
                 "validate_s", "val_success", "val_deadlock", "git_rev"]
-
-
-def validation_seeds(n: int) -> list[int]:
-    """Seeds ``900, 901, ...``: disjoint from the test seeds 0-49 and from every training stream (>= 1000)."""
-    return list(range(900, 900 + int(n)))
 
 
 def read_curve(run_dir: Path) -> list[dict]:
@@ -312,7 +308,7 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
             if target.exists():
                 continue
             model = _model_to_train(cfg, layer, students.get(layer))
-            if layer == "dispatch":
+            if LAYERS[layer] == DecisionKind.DISPATCH:
                 from sb3_flatland.controllers.guarded import DISPATCH_GUARD_ATTR
 
                 setattr(model, DISPATCH_GUARD_ATTR, cfg.validation_guard)  # it runs as it is validated
@@ -381,7 +377,7 @@ def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, p
     spec = controller_spec(cfg, models)
     seeds = validation_seeds(cfg.validation["seeds"])
     rows = evaluate([spec], cfg.validation["levels"], seeds, out_csv, workers=workers, progress=progress,
-                    decision_set=cfg.decision_set, backend=backend, address=address)
+                    options=SimOptions(cfg.decision_set), backend=backend, address=address)
     out = {"val_success": float(np.mean([r["success_rate"] for r in rows])),
            "val_deadlock": float(np.mean([r["deadlock_rate"] for r in rows]))}
     for lv in cfg.validation["levels"]:
@@ -395,10 +391,8 @@ def controller_spec(cfg: DaggerConfig, models: dict) -> str:
     student's model path alone."""
     if cfg.joint:
         return str(models.get(TIMESTEP, cfg.expert))
-    parts = [str(models[layer]) if layer in models else cfg.driver_spec(layer) for layer in ("dispatch", "routing")]
+    parts = [str(models[layer]) if layer in models else cfg.driver_spec(layer) for layer in LAYERS]
     if cfg.validation_guard:
-        from sb3_flatland.controllers.guarded import GUARD_PREFIX
-
         parts[0] = GUARD_PREFIX + parts[0]
     return "+".join(parts)
 
@@ -414,28 +408,19 @@ def _write_history(path: Path, result) -> None:
 
 
 def _write_curve(run_dir: Path, rows: list[dict], extra_fields: list[str]) -> None:
-    fields = CURVE_FIELDS + extra_fields
-    with (run_dir / "curve.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    if not rows:
-        return
-    head = ["iteration", "expert share", "decisions (new / total)", "BC epochs", "collect s", "BC s", "validate s",
-            "success", "deadlocks"] + [f.replace("val_success_", "success ") for f in extra_fields]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        cells = ["start" if int(r["iteration"]) < 0 else r["iteration"], r["beta"], f"{r['decisions_new']} / {r['decisions_total']}", r["bc_epochs"], r["collect_s"],
-                 r["bc_s"], r["validate_s"], f"{float(r['val_success']):.3f}", f"{float(r['val_deadlock']):.3f}"]
-        cells += [f"{float(r[f]):.3f}" for f in extra_fields]
-        lines.append("| " + " | ".join(map(str, cells)) + " |")
-    wall = sum(float(r["collect_s"]) + float(r["bc_s"]) + float(r["validate_s"]) for r in rows)
     revs = sorted({r.get("git_rev") or "" for r in rows} - {""}) or ["not recorded"]
-    (run_dir / "curve.md").write_text(
-        f"# Imitation loop: validation success per iteration\n\n{len(rows)} iterations, {wall:.0f} s wall time in all "
-        f"(collection + cloning + validation). Validation seeds 900+, never the test seeds 0-49.\n\n" + "\n".join(lines)
-        + f"\n\n- git revision(s) of the code that produced the rows: {', '.join(f'`{r}`' for r in revs)}\n")
-    _plot_curve(run_dir / "curve.png", rows, extra_fields)
+    write_iteration_curve(
+        run_dir, rows, CURVE_FIELDS + extra_fields,
+        [("iteration", iteration_label), ("expert share", lambda r: r["beta"]),
+         ("decisions (new / total)", lambda r: f"{r['decisions_new']} / {r['decisions_total']}"),
+         ("BC epochs", lambda r: r["bc_epochs"]), ("collect s", lambda r: r["collect_s"]), ("BC s", lambda r: r["bc_s"]),
+         ("validate s", lambda r: r["validate_s"]), ("success", lambda r: f"{float(r['val_success']):.3f}"),
+         ("deadlocks", lambda r: f"{float(r['val_deadlock']):.3f}")]
+        + [(f.replace("val_success_", "success "), lambda r, f=f: f"{float(r[f]):.3f}") for f in extra_fields],
+        lambda n, wall: f"# Imitation loop: validation success per iteration\n\n{n} iterations, {wall:.0f} s wall time in "
+        "all (collection + cloning + validation). Validation seeds 900+, never the test seeds 0-49.\n\n",
+        f"\n\n- git revision(s) of the code that produced the rows: {', '.join(f'`{r}`' for r in revs)}\n",
+        lambda path, rows: _plot_curve(path, rows, extra_fields))
 
 
 def _plot_curve(path: Path, rows: list[dict], extra_fields: list[str]) -> None:

@@ -17,11 +17,11 @@ their iterations and their episodes resume where they stopped.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import Callable, Optional
 
-from sb3_flatland.training.dagger import DaggerConfig, DaggerConfigError, run_dagger
+from sb3_flatland.training.curves import iteration_label, write_iteration_curve
+from sb3_flatland.training.dagger import CURVE_FIELDS, DaggerConfig, DaggerConfigError, run_dagger
 
 #: Prefix of a reference to an earlier stage's model in ``init`` / ``drivers``.
 STAGE_REF = "@"
@@ -102,24 +102,16 @@ def last_stage_of(stages: list[tuple[str, dict]], layer: str) -> str | None:
 
 
 def _write_curve(run_dir: Path, rows: list[dict]) -> None:
-    fields = ["stage", "iteration", "beta", "episodes", "decisions_new", "decisions_total", "bc_epochs", "collect_s", "bc_s",
-              "validate_s", "val_success", "val_deadlock", "git_rev"]
-    with (run_dir / "curve.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    head = ["stage", "iteration", "decisions (new / total)", "collect s", "BC s", "validate s", "success", "deadlocks", "revision"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        it = "start" if int(r["iteration"]) < 0 else r["iteration"]
-        lines.append(f"| {r['stage']} | {it} | {r['decisions_new']} / {r['decisions_total']} | {r['collect_s']} | {r['bc_s']} | "
-                     f"{r['validate_s']} | {float(r['val_success']):.3f} | {float(r['val_deadlock']):.3f} | {r.get('git_rev', '')} |")
-    wall = sum(float(r["collect_s"]) + float(r["bc_s"]) + float(r["validate_s"]) for r in rows)
-    (run_dir / "curve.md").write_text(
-        f"# Recipe: validation success per stage and iteration\n\n{len(rows)} rows, {wall:.0f} s wall time in all. Each "
-        "stage validates on its own validation levels (seeds 900+, never the test seeds 0-49), so rates of different "
-        "stages are not comparable.\n\n" + "\n".join(lines) + "\n")
-    _plot(run_dir / "curve.png", rows)
+    write_iteration_curve(
+        run_dir, rows, ["stage", *CURVE_FIELDS],
+        [("stage", lambda r: r["stage"]), ("iteration", iteration_label),
+         ("decisions (new / total)", lambda r: f"{r['decisions_new']} / {r['decisions_total']}"),
+         ("collect s", lambda r: r["collect_s"]), ("BC s", lambda r: r["bc_s"]), ("validate s", lambda r: r["validate_s"]),
+         ("success", lambda r: f"{float(r['val_success']):.3f}"), ("deadlocks", lambda r: f"{float(r['val_deadlock']):.3f}"),
+         ("revision", lambda r: r.get("git_rev", ""))],
+        lambda n, wall: f"# Recipe: validation success per stage and iteration\n\n{n} rows, {wall:.0f} s wall time in all. "
+        "Each stage validates on its own validation levels (seeds 900+, never the test seeds 0-49), so rates of "
+        "different stages are not comparable.\n\n", "\n", _plot)
 
 
 def _plot(path: Path, rows: list[dict]) -> None:

@@ -15,20 +15,15 @@ from typing import Any, Optional
 
 import yaml
 
-from sb3_flatland.errors import Sb3FlatlandError
+from sb3_flatland.errors import InvalidSeedError, Sb3FlatlandError
+from sb3_flatland.levels import validation_seeds
 # The decision-set tag of a model lives beside the decision sets: controllers read it too, and never import training.
 from sb3_flatland.sim.decision_sets import DECISION_SET_ATTR, LEGACY_DECISION_SET  # noqa: F401
+from sb3_flatland.views import get_view
 
 ALGOS = ("maskable_ppo", "ppo")
 #: Validation seeds for the eval callback: disjoint from the test seeds 0-49 and the training stream (>= 1000).
-VALIDATION_SEEDS = tuple(range(900, 910))
-
-
-def validation_seeds(n: int) -> tuple[int, ...]:
-    """The first ``n`` validation seeds (900, 901, ...; at most 100, below the training stream)."""
-    if not 1 <= n <= 100:
-        raise ConfigError(f"eval_episodes={n} must be between 1 and 100 (validation seeds 900-999)")
-    return tuple(range(900, 900 + n))
+VALIDATION_SEEDS = validation_seeds(10)
 
 
 class ConfigError(Sb3FlatlandError, ValueError):
@@ -112,7 +107,7 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
         algo_kwargs["policy_kwargs"] = pk
     return Hyperparams(
         algo_kwargs=algo_kwargs,
-        policy=section.get("policy", "MultiInputPolicy" if view == "dispatch" else "MlpPolicy"),
+        policy=section.get("policy", get_view(view).policy),
         n_timesteps=int(float(section.get("n_timesteps", 100_000))),
         n_envs=int(section.get("n_envs", 1)),
         env_kwargs=dict(section.get("env_kwargs") or {}),
@@ -122,8 +117,19 @@ def load_hyperparams(path: Path | str, view: str, algo: str) -> Hyperparams:
         raw=section,
         critic_warmup=int(float(section.get("critic_warmup", 0))),
         warm_start=dict(section["warm_start"]) if section.get("warm_start") else None,
-        eval_episodes=len(validation_seeds(int(section.get("eval_episodes", len(VALIDATION_SEEDS))))),
+        eval_episodes=_eval_episodes(section.get("eval_episodes", len(VALIDATION_SEEDS))),
     )
+
+
+def _eval_episodes(n: Any) -> int:
+    """The config's ``eval_episodes``: the number of validation seeds the eval callback plays.
+
+    :raises ConfigError: for a number outside [1, 100].
+    """
+    try:
+        return len(validation_seeds(int(n)))
+    except InvalidSeedError:
+        raise ConfigError(f"eval_episodes={n} must be between 1 and 100 (validation seeds 900-999)") from None
 
 
 class LinearSchedule:

@@ -52,17 +52,22 @@ import zipfile
 import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Optional, Sequence
+from typing import Iterable, Iterator, Optional, Sequence
 
+import gymnasium as gym
 import numpy as np
 
 from sb3_flatland.controllers.base import Controller
+from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.errors import Sb3FlatlandError, UnknownNameError
 from sb3_flatland.levels import Level, LevelLike, get_level, make_env
 from sb3_flatland.parallel import check_backend, init_worker, run_tasks
+from sb3_flatland.registry import make_expert, resolve_partner
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
-from sb3_flatland.sim.decisions import DecisionKind
+from sb3_flatland.sim.decisions import N_ACTIONS, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.views import get_view
+from sb3_flatland.sim.options import SimOptions
 
 #: Version of the shard layout written (2: the ``timestep`` layer); shards of a version not in
 #: :data:`READABLE_VERSIONS` are refused.
@@ -83,58 +88,13 @@ class DatasetError(Sb3FlatlandError, ValueError):
     """A shard that is missing, corrupt, truncated, of another format version, or of another layer or decision set."""
 
 
-def _expert_pp() -> Controller:
-    from sb3_flatland.controllers.pp_decisions import PPDecisionController
-
-    return PPDecisionController()
-
-
-def _expert_named(name: str) -> Callable[[], Controller]:
-    def build() -> Controller:
-        from sb3_flatland.controllers import CONTROLLERS
-
-        return CONTROLLERS[name]()
-
-    return build
-
-
-#: Experts by name: factories of controllers that answer both layers. Add one with :func:`register_expert`.
-EXPERTS: dict[str, Callable[[], Controller]] = {
-    "pp_decisions": _expert_pp,
-    # The expert before plan repair (it replans everyone when trains leave its plan): the probe's other labels.
-    "pp_decisions_full_replan": _expert_named("pp_decisions_full_replan"),
-    "conflict_aware": _expert_named("conflict_aware"),
-    "greedy": _expert_named("greedy"),
-}
-
-
-def register_expert(name: str, factory: Callable[[], Controller]) -> None:
-    """Make ``factory`` (a picklable callable returning a :class:`Controller` for both layers) an expert."""
-    EXPERTS[name] = factory
-
-
-def make_expert(name: str) -> Controller:
-    """An expert by name of :data:`EXPERTS`, or the MCTS planner as expert: ``mcts(SIMS,DEPTH):SPEC`` searches every
-    decision with the controller SPEC as prior and roll-out policy (:mod:`sb3_flatland.controllers.search`).
-
-    :raises UnknownNameError: for an unknown expert name.
-    """
-    from sb3_flatland.controllers.search import is_mcts_spec, mcts_controller
-
-    if is_mcts_spec(name):
-        return mcts_controller(name)
-    if name not in EXPERTS:
-        raise UnknownNameError(f"unknown expert {name!r}; known: {', '.join(EXPERTS)}, or mcts(SIMS,DEPTH):CONTROLLER")
-    return EXPERTS[name]()
-
-
 @dataclass(frozen=True)
 class EpisodeTask:
     """One episode to collect.
 
     :param level: the level.
     :param seed: the level seed.
-    :param expert: a name of :data:`EXPERTS` or an ``mcts(SIMS,DEPTH):SPEC``; it labels every recorded decision.
+    :param expert: a labelling name (:func:`~sb3_flatland.registry.expert_names`) or an ``mcts(SIMS,DEPTH):SPEC``; it labels every recorded decision.
     :param record: the layers whose decisions are recorded (``"dispatch"``, ``"routing"``), or ``("timestep",)``
         alone: one conflict-graph row per timestep, with one ``"timestep"`` driver for both layers and no guard.
     :param drivers: per layer, who carries out its decisions: :data:`EXPERT`, a partner name (``greedy``...) or
@@ -199,8 +159,6 @@ def check_task(task: EpisodeTask, build: bool = True) -> None:
 
 def _driver(spec: str, kind: Optional[DecisionKind]) -> Controller:
     """The controller of a layer's driver spec (``kind`` None: the timestep layer, a joint model for both)."""
-    from sb3_flatland.controllers.policy import PolicyController, resolve_partner
-
     if kind is None:
         return PolicyController.load(spec, view=TIMESTEP)
     return resolve_partner(spec, kind)
@@ -210,10 +168,8 @@ class _Recorder:
     """The rows of one layer in one episode."""
 
     def __init__(self, layer: str, sim: Simulator, mapf_layout: str = "paper") -> None:
-        from sb3_flatland.observations.builders import observation_for_view
-
         self.layer = layer
-        self.builder = observation_for_view(layer, sim, mapf_layout=mapf_layout)
+        self.builder = get_view(layer).observation(sim, mapf_layout=mapf_layout)
         self.obs: list = []
         self.cols: dict[str, list] = {k: [] for k in ("mask", "expert_action", "action", "handle", "timestep")}
 
@@ -225,9 +181,9 @@ class _Recorder:
 
     def arrays(self, arrived: np.ndarray) -> dict[str, np.ndarray]:
         p = f"{self.layer}__"
-        n_actions = 2 if self.layer == "dispatch" else 3
+        n_actions = N_ACTIONS[LAYERS[self.layer]]
         out = {}
-        if self.layer == "dispatch":
+        if isinstance(self.builder.space, gym.spaces.Dict):
             for key, space in self.builder.space.spaces.items():
                 parts = [o[key] for o in self.obs]
                 out[f"{p}obs__{key}"] = np.concatenate(parts) if parts else np.zeros((0, *space.shape), dtype=space.dtype)
@@ -261,7 +217,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = Simulator(make_env(task.level, task.seed), decision_set=task.decision_set)
+        sim = Simulator(make_env(task.level, task.seed), options=SimOptions(task.decision_set))
         expert = make_expert(task.expert)
         expert.reset(sim)
         drivers: dict[DecisionKind, Optional[Controller]] = {}
@@ -341,7 +297,7 @@ def _collect_timestep_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray],
     spec = dict(task.drivers)[TIMESTEP]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = Simulator(make_env(task.level, task.seed), decision_set=task.decision_set)
+        sim = Simulator(make_env(task.level, task.seed), options=SimOptions(task.decision_set))
         expert = make_expert(task.expert)
         expert.reset(sim)
         student = None if spec == EXPERT else _driver(spec, None)
@@ -537,7 +493,7 @@ def load_timestep_dataset(paths: Iterable[Path | str], n_slots: int, decision_se
         keep = (cols["pending"] & (cols["mask"].sum(axis=2) > 1)).any(axis=1)
         cols = {k: v[keep] for k, v in cols.items()}
         for k, v in list(cols.items()):
-            if k != "timestep" and v.ndim >= 2:
+            if v.ndim >= 2:  # per-slot columns (the timestep of each row is 1-D)
                 cols[k] = _pad_slots(v, n_slots, fill=2 if k == "kind" else 0)
         cols["mask"][:, S:, 0] = True  # padded slots allow the placeholder only
         n = cols["timestep"].shape[0]
@@ -593,7 +549,7 @@ def load_dataset(
         if layer not in meta.get("record", []):
             raise DatasetError(f"dataset shard {str(f)!r} holds no {layer} decisions (it records {meta.get('record')})")
         sets.add(meta["decision_set"])
-        layouts.add(meta.get("mapf_layout", "paper") if layer == "routing" else "-")
+        layouts.add(meta.get("mapf_layout", "paper") if get_view(layer).takes_mapf_layout else "-")
         cols = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
         n = cols["mask"].shape[0]
         cols["level"] = np.full(n, meta["level"])
@@ -603,7 +559,7 @@ def load_dataset(
     if len(sets) > 1 or (decision_set is not None and sets != {decision_set}):
         want = f" (wanted {decision_set!r})" if decision_set is not None else ""
         raise DatasetError(f"the shards were collected under decision sets {sorted(sets)}{want}; use one set per dataset")
-    if len(layouts) > 1 or (mapf_layout is not None and layer == "routing" and layouts != {mapf_layout}):
+    if len(layouts) > 1 or (mapf_layout is not None and get_view(layer).takes_mapf_layout and layouts != {mapf_layout}):
         want = f" (wanted {mapf_layout!r})" if mapf_layout is not None else ""
         raise DatasetError(f"the shards hold MAPF observations of layouts {sorted(layouts)}{want}; use one layout per dataset")
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -1,6 +1,6 @@
 """Imitation warm start of a PPO run: clone an expert into the run's own network before PPO starts.
 
-``scripts/train_sb3.py --init EXPERT`` (an expert name of :data:`~sb3_flatland.training.trajectories.EXPERTS`
+``scripts/train_sb3.py --init EXPERT`` (an expert name of :func:`~sb3_flatland.registry.expert_names`
 instead of a model file) runs the imitation loop (:mod:`sb3_flatland.training.dagger`) for the view's layer on
 the run's level, behind the run's partner, into ``RUN_DIR/warm_start/``, and PPO starts from the clone. The
 clone has the network of the run's config, so its weights load as they are. A fresh PPO policy explores from
@@ -20,10 +20,11 @@ from typing import Any, Optional
 import yaml
 
 from sb3_flatland.training.dagger import DaggerConfig, DaggerConfigError, run_dagger
-from sb3_flatland.training.trajectories import EXPERTS
+from sb3_flatland.registry import expert_names
+from sb3_flatland.views import LAYER_VIEWS, layer_view
 
 #: The layer a view trains, and the other one (driven by the run's partner).
-VIEW_LAYERS = {"routing": ("routing", "dispatch"), "dispatch": ("dispatch", "routing")}
+VIEW_LAYERS = {v.name: (v.name, layer_view(v.partner_kind).name) for v in LAYER_VIEWS.values()}
 #: Keys of a ``warm_start`` mapping.
 WARM_START_KEYS = {"episodes", "iterations", "beta", "bc", "validation_seeds", "only_arrived"}
 #: Seeds of the warm start's episodes: seed_start + 1000 * iteration + episode, apart from every other stream
@@ -33,7 +34,7 @@ WARM_START_SEEDS = 50_000
 
 def is_expert(name: Optional[str]) -> bool:
     """Whether ``--init`` names an expert (rather than a model file)."""
-    return name in EXPERTS
+    return name in expert_names()
 
 
 def warm_start_section(view: str, level: Any, partner: str, expert: str, decision_set: str, network: dict,

@@ -20,11 +20,18 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sb3_flatland.levels import validation_seeds
+from sb3_flatland.sim.options import SimOptions
+from sb3_flatland.registry import hierarchical
+from sb3_flatland.specs import pair_text
+from sb3_flatland.views import get_view, layer_view
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.tuning.spaces import TARGET_VIEW, bc_network, ppo_kwargs, suggest
 
+#: The expert that labels the trials' data.
+EXPERT_NAME = "pp_decisions"
 #: Who drives the layer a target does not train, while collecting its dataset and while scoring a trial.
-PARTNER = {"dispatch": "results/maze/routing.zip", "routing": "pp_decisions"}
+PARTNER = {"dispatch": "results/maze/routing.zip", "routing": EXPERT_NAME}
 
 
 def finite_parameters(model: Any) -> bool:
@@ -46,7 +53,7 @@ def validation_success(spec: str, level, seeds, decision_set: str) -> float:
     """Mean success rate of the controller ``spec`` over ``seeds`` of ``level`` (in this process)."""
     from sb3_flatland.evaluation import evaluate_episode
 
-    return float(np.mean([evaluate_episode(spec, level, s, decision_set).metrics.success_rate for s in seeds]))
+    return float(np.mean([evaluate_episode(spec, level, s, SimOptions(decision_set)).metrics.success_rate for s in seeds]))
 
 
 @dataclass
@@ -81,15 +88,14 @@ class BCObjective:
         """Collect the fixed dataset once (resumable; shards already there are kept)."""
         from sb3_flatland.training.trajectories import EXPERT, collect, episode_tasks
 
-        other = "routing" if self.layer == "dispatch" else "dispatch"
-        drivers = ((other, PARTNER[self.layer] if self.layer == "dispatch" else EXPERT), (self.layer, EXPERT))
-        tasks = episode_tasks([self.level], range(20_000, 20_000 + self.episodes), expert="pp_decisions",
+        other, partner = layer_view(get_view(self.layer).partner_kind).name, PARTNER[self.layer]
+        drivers = ((other, EXPERT if partner == EXPERT_NAME else partner), (self.layer, EXPERT))
+        tasks = episode_tasks([self.level], range(20_000, 20_000 + self.episodes), expert=EXPERT_NAME,
                               record=(self.layer,), drivers=tuple(sorted(drivers)), beta=1.0, decision_set=self.decision_set)
         collect(tasks, self.dataset_dir, workers=self.workers, progress=progress)
 
     def __call__(self, trial: Any) -> float:
         from sb3_flatland.training.bc import BCConfig, behaviour_clone, new_model, save_model
-        from sb3_flatland.training.dagger import validation_seeds
         from sb3_flatland.training.trajectories import load_dataset
 
         trial.set_user_attr("git_rev", git_revision())
@@ -110,7 +116,8 @@ class BCObjective:
         trial.set_user_attr("val_accuracy", float(best["val_accuracy"]))
         trial.set_user_attr("bc_epochs", len(result.history))
         path = save_model(model, Path(self.trial_dir) / f"trial_{trial.number}" / f"{self.layer}.zip")
-        spec = f"{PARTNER['routing']}+{path}" if self.layer == "routing" else f"{path}+{PARTNER['dispatch']}"
+        view = get_view(self.layer)
+        spec = pair_text({view.layer: str(path), view.partner_kind: PARTNER[self.layer]})
         return validation_success(spec, self.level, validation_seeds(self.val_seeds), self.decision_set)
 
 
@@ -148,14 +155,14 @@ class PPOObjective:
         from sb3_contrib import MaskablePPO
         from stable_baselines3.common.env_util import make_vec_env
 
-        from sb3_flatland.envs import VIEW_CLASSES
         from sb3_flatland.training.sb3 import apply_action_prior, load_hyperparams, tag_decision_set
 
         hp = load_hyperparams(self.conf, self.view, "maskable_ppo")
         env_kwargs = dict(hp.env_kwargs, level=self.level, decision_set=self.decision_set)
-        if self.view != "monolithic":
+        view = get_view(self.view)
+        if view.partner_kind is not None:
             env_kwargs["partner"] = self.partner
-        venv = make_vec_env(VIEW_CLASSES[self.view], n_envs=hp.n_envs, seed=self.seed, env_kwargs=env_kwargs)
+        venv = make_vec_env(view.env_class(), n_envs=hp.n_envs, seed=self.seed, env_kwargs=env_kwargs)
         kwargs = dict(hp.algo_kwargs, **ppo_kwargs(params))
         kwargs["policy_kwargs"] = dict(hp.algo_kwargs.get("policy_kwargs") or {}, **kwargs["policy_kwargs"])
         model = MaskablePPO(hp.policy, venv, seed=self.seed, verbose=0, device="cpu", **kwargs)
@@ -166,10 +173,7 @@ class PPOObjective:
     def __call__(self, trial: Any) -> float:
         import optuna
 
-        from sb3_flatland.controllers.base import HierarchicalController
-        from sb3_flatland.controllers.policy import PolicyController, resolve_partner
-        from sb3_flatland.sim.decisions import DecisionKind
-        from sb3_flatland.training.dagger import validation_seeds
+        from sb3_flatland.controllers.policy import PolicyController
 
         trial.set_user_attr("git_rev", git_revision())
         model = self.model(suggest(trial, f"{self.view}-ppo"))
@@ -186,12 +190,9 @@ class PPOObjective:
             if not finite_parameters(model):
                 raise _diverged(trial, f"NaN or infinite parameters after {trained} decisions")
             learned = PolicyController(model, name=f"trial_{trial.number}")
-            if self.view == "routing":
-                controller = HierarchicalController(resolve_partner(self.partner, DecisionKind.DISPATCH), learned)
-            elif self.view == "dispatch":
-                controller = HierarchicalController(learned, resolve_partner(self.partner, DecisionKind.ROUTING))
-            else:
-                controller = learned
+            view = get_view(self.view)
+            controller = learned if view.partner_kind is None else hierarchical({view.layer: learned,
+                                                                                 view.partner_kind: self.partner})
             success = validation_success(controller, self.level, seeds, self.decision_set)
             trial.report(success, trained)
             if trial.should_prune():
@@ -212,5 +213,5 @@ def objective_for(target: str, trial_dir: str, level: Any = 1, val_seeds: int = 
                            decision_set=decision_set, repeats=repeats, **kw)
     view = TARGET_VIEW[target]
     return PPOObjective(view, Path(trial_dir), level=level, n_timesteps=n_timesteps, eval_every=eval_every,
-                        val_seeds=val_seeds, partner=partner if view != "monolithic" else None, decision_set=decision_set,
+                        val_seeds=val_seeds, partner=partner if get_view(view).partner_kind is not None else None, decision_set=decision_set,
                         conf=ppo_conf)

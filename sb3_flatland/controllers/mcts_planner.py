@@ -1,11 +1,12 @@
-"""Monte-Carlo tree search over one train's decisions, the other trains following the current policies.
+"""The search: Monte-Carlo tree search over one train's decisions, the other trains following the current policies
+(the controller that uses it online is :mod:`~sb3_flatland.controllers.mcts`).
 
 The paper generates its training trajectories with a fixed-budget MCTS (policy logits as priors, Monte-Carlo
 returns as value estimates, depth limits and simulation budgets). :class:`MCTSPlanner` searches the pending
 decision of one train: the tree's nodes are that train's successive decisions, every other decision (of other
 trains, and of this train below the tree) is answered by the current policies, and a simulation ends at the
 depth limit (in timesteps below the root) or at the episode's end. Its value is the global reward (the views'
-reward, :class:`~sb3_flatland.envs.rewards.GlobalReward`) accrued from the root, undiscounted. Selection is
+reward, :class:`~sb3_flatland.sim.rewards.GlobalReward`) accrued from the root, undiscounted. Selection is
 PUCT (Silver et al. 2017): ``Q + c_puct * P * sqrt(N_parent + 1) / (1 + N)`` over the allowed actions, with
 ``P`` the policy's masked action probabilities (uniform over the allowed actions for a policy without them)
 and ``Q`` the mean return min-max normalised over the tree (as MuZero). There is no value bootstrap at the
@@ -33,7 +34,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from sb3_flatland.controllers.base import Controller
-from sb3_flatland.envs.rewards import GlobalReward, RewardConfig
+from sb3_flatland.sim.rewards import GlobalReward, RewardConfig
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.sim.decisions import Decision
 from sb3_flatland.sim.simulator import Simulator
@@ -141,7 +142,7 @@ def policy_priors(policy: Controller, sim: Simulator, decisions: Sequence[Decisi
     part = part_for(policy, decisions[0].kind)
     if isinstance(part, GuardedDispatcher):
         part = part.inner  # the guard only narrows the masks (see admissible)
-    if isinstance(part, PolicyController) and part.view != "monolithic":
+    if isinstance(part, PolicyController) and not part.spec.flatland_actions:
         return part.probabilities(sim, decisions)  # masked by the decisions' own (possibly guarded) masks
     return masks / masks.sum(axis=1, keepdims=True)
 

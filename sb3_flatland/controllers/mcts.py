@@ -1,7 +1,8 @@
-"""``mcts(SIMS,DEPTH[,CONFIDENT]):SPEC``: the MCTS planner used online, searching the decisions of a base controller.
+"""The ``mcts(SIMS,DEPTH[,CONFIDENT]):SPEC`` controller: the MCTS planner (:mod:`~sb3_flatland.controllers.mcts_planner`,
+the search itself) used online, searching the decisions of a base controller.
 
 Every pending decision with a choice is searched, one after the other (each search sees the choices made
-before it in the same timestep), by :class:`~sb3_flatland.controllers.tree_search.MCTSPlanner` with the
+before it in the same timestep), by :class:`~sb3_flatland.controllers.mcts_planner.MCTSPlanner` with the
 base controller ``SPEC`` (e.g. ``maze``, or ``DISPATCHER+ROUTER`` of learned models) as the prior and as the
 policy of every train outside the tree; decisions with a single allowed action take it. ``mcts:SPEC`` uses the
 default budget (16 simulations, depth 20 timesteps).
@@ -15,17 +16,14 @@ where the policy hesitates. With a heuristic base (uniform priors) every decisio
 
 from __future__ import annotations
 
-import re
 from typing import Sequence
 
 import numpy as np
 
 from sb3_flatland.controllers.base import Controller, FlatlandController
-from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.sim.decisions import Decision, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 
-_SPEC = re.compile(r"^mcts(?:\((-?\d+),(-?\d+)(?:,(-?[0-9.]+))?\))?:(.+)$")
 DEFAULT_SIMULATIONS, DEFAULT_DEPTH, DEFAULT_CONFIDENT = 16, 20, 1.0
 
 
@@ -41,7 +39,7 @@ class MCTSController(Controller):
 
     def __init__(self, base: Controller, n_simulations: int = DEFAULT_SIMULATIONS, depth: int = DEFAULT_DEPTH,
                  name: str | None = None, confident: float = DEFAULT_CONFIDENT) -> None:
-        from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError, MCTSPlanner
+        from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSConfigError, MCTSPlanner
 
         if isinstance(base, FlatlandController):
             raise TypeError(f"{base!r} acts on Flatland actions; MCTS needs a decision-level base controller")
@@ -60,7 +58,7 @@ class MCTSController(Controller):
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         from sb3_flatland.controllers.guarded import GuardedDispatcher
-        from sb3_flatland.controllers.tree_search import admissible, part_for, policy_priors
+        from sb3_flatland.controllers.mcts_planner import admissible, part_for, policy_priors
 
         out: dict[int, int] = {}
         narrowed: list[Decision] = []
@@ -116,30 +114,3 @@ def check_priors(base: Controller, decision_set: str) -> None:
             if trained != decision_set:
                 raise PartnerModelError(f"MCTS prior {part.name!r} was trained under decision set {trained!r}, but the "
                                         f"simulator asks the decisions of {decision_set!r}")
-
-
-def is_mcts_spec(name: str) -> bool:
-    return _SPEC.match(name) is not None
-
-
-def mcts_controller(name: str) -> MCTSController:
-    """Build ``mcts(SIMS,DEPTH[,CONFIDENT]):SPEC`` or ``mcts:SPEC``.
-
-    :raises UnknownNameError: for a malformed spec; :class:`MCTSConfigError` for a budget or depth <= 0 or a
-        ``CONFIDENT`` outside (0, 1].
-    """
-    from sb3_flatland.controllers import make_controller
-
-    m = _SPEC.match(name)
-    if m is None:
-        raise UnknownNameError(f"{name!r} is not an MCTS spec: use mcts(SIMULATIONS,DEPTH[,CONFIDENT]):CONTROLLER "
-                               "or mcts:CONTROLLER")
-    sims = int(m.group(1)) if m.group(1) is not None else DEFAULT_SIMULATIONS
-    depth = int(m.group(2)) if m.group(2) is not None else DEFAULT_DEPTH
-    confident = float(m.group(3)) if m.group(3) is not None else DEFAULT_CONFIDENT
-    from sb3_flatland.controllers.tree_search import MCTSConfig, MCTSConfigError
-
-    MCTSConfig(n_simulations=sims, depth=depth)  # a bad budget fails before the base is loaded
-    if not 0.0 < confident <= 1.0:
-        raise MCTSConfigError(f"{name!r}: CONFIDENT={confident:g} must be a probability in (0, 1]")
-    return MCTSController(make_controller(m.group(4)), sims, depth, name=name, confident=confident)
