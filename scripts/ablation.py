@@ -60,14 +60,14 @@ def combinations(dispatch_model: str, routing_model: str) -> dict[str, str]:
 
 def main(argv: list[str] | None = None) -> int:
     interrupt_on_termination()  # SIGTERM keeps the finished episodes, like Ctrl-C
-    from sb3_flatland.controllers.maze import MAZE_DIR
+    from sb3_flatland.models import model_path
 
     parser = ArgumentParser(prog="ablation.py",
                             description="Evaluate {learned MADS, conflict-aware, greedy} dispatching x {learned MAPF, greedy} routing.")
-    parser.add_argument("--dispatch", default=_shown(MAZE_DIR / "dispatch.zip"), metavar="MODEL",
-                        help="the learned MADS dispatcher (default: the shipped results/maze/dispatch.zip)")
-    parser.add_argument("--routing", default=_shown(MAZE_DIR / "routing.zip"), metavar="MODEL",
-                        help="the learned MAPF router (default: the shipped results/maze/routing.zip)")
+    parser.add_argument("--dispatch", default=_shown(model_path("maze_dispatch")), metavar="MODEL",
+                        help="the learned MADS dispatcher (default: the shipped sb3_flatland/models/maze_dispatch.zip)")
+    parser.add_argument("--routing", default=_shown(model_path("maze_routing")), metavar="MODEL",
+                        help="the learned MAPF router (default: the shipped sb3_flatland/models/maze_routing.zip)")
     parser.add_argument("--levels", nargs="+", default=["0-4"], help="level ids: 0-4, 0,2 or 0 3 (default 0-4)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="seeds 0..N-1 per level (default 50)")
     parser.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes (default 2)")

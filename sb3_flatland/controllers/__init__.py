@@ -57,7 +57,7 @@ DESCRIPTIONS = {
     "(the imitation expert; also a DISPATCHER or ROUTER part)",
     "pp_decisions_full_replan": "pp_decisions before plan repair: when the trains leave its plan it replans every "
     "train from where it stands (for comparison)",
-    "maze": "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router (results/maze/, "
+    "maze": "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router (sb3_flatland/models/, "
     "behavioural cloning + DAgger of pp_decisions)",
 }
 

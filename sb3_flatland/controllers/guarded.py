@@ -25,7 +25,7 @@ from sb3_flatland.sim.simulator import Simulator
 
 #: Attribute of a dispatch model (saved in its zip): True when it was trained within the guard, so runs within it.
 DISPATCH_GUARD_ATTR = "sb3_flatland_dispatch_guard"
-#: Spec prefix of a guarded dispatcher part: ``guarded:PART`` (e.g. ``guarded:results/maze/dispatch.zip+ROUTER``).
+#: Spec prefix of a guarded dispatcher part: ``guarded:PART`` (e.g. ``guarded:sb3_flatland/models/maze_dispatch.zip+ROUTER``).
 GUARD_PREFIX = "guarded:"
 
 

@@ -1,7 +1,8 @@
 """``maze``: the shipped Maze-Flatland agent, a learned MADS dispatcher and a learned MAPF router.
 
 Both policies were trained by behavioural cloning and DAgger of the ``pp_decisions`` expert
-(``scripts/train_bc.py``, ``zoo_configs/bc.yml``); the checkpoints live in ``results/maze/``. The paper's
+(``scripts/train_bc.py``, ``zoo_configs/bc.yml``); the checkpoints are package data, ``maze_dispatch`` and
+``maze_routing`` of :data:`sb3_flatland.models.SHIPPED_MODELS` (their training reports: ``results/maze/``). The paper's
 evaluation gives every train its own copy of the two policies. Copies of one network with the same weights
 answer exactly as the one network does, so one batched forward pass per layer and timestep answers every
 pending train (deterministic, the most likely allowed action).
@@ -13,9 +14,7 @@ from pathlib import Path
 
 from sb3_flatland.controllers.base import HierarchicalController
 from sb3_flatland.controllers.policy import PolicyController
-
-#: Where the shipped checkpoints are (``dispatch.zip``: MADS, ``routing.zip``: MAPF).
-MAZE_DIR = Path(__file__).resolve().parents[2] / "results" / "maze"
+from sb3_flatland.models import model_path
 
 
 def maze_controller(dispatch: Path | str | None = None, routing: Path | str | None = None, name: str = "maze") -> HierarchicalController:
@@ -25,8 +24,8 @@ def maze_controller(dispatch: Path | str | None = None, routing: Path | str | No
     """
     from sb3_flatland.controllers.guarded import DISPATCH_GUARD_ATTR, GuardedDispatcher
 
-    d = PolicyController.load(dispatch or MAZE_DIR / "dispatch.zip", view="dispatch", name="maze_dispatch")
-    r = PolicyController.load(routing or MAZE_DIR / "routing.zip", view="routing", name="maze_routing")
+    d = PolicyController.load(dispatch or model_path("maze_dispatch"), view="dispatch", name="maze_dispatch")
+    r = PolicyController.load(routing or model_path("maze_routing"), view="routing", name="maze_routing")
     # A dispatcher trained within the conflict-aware guard runs within it (its model says so).
     dispatcher = GuardedDispatcher(d) if getattr(d.model, DISPATCH_GUARD_ATTR, False) else d
     return HierarchicalController(dispatcher, r, name=name)

@@ -20,11 +20,14 @@ from typing import Any, Optional
 
 import numpy as np
 
+from sb3_flatland.models import model_path
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.tuning.spaces import TARGET_VIEW, bc_network, ppo_kwargs, suggest
 
 #: Who drives the layer a target does not train, while collecting its dataset and while scoring a trial.
-PARTNER = {"dispatch": "results/maze/routing.zip", "routing": "pp_decisions"}
+#: ``dispatch`` trials route with the shipped MAPF (:mod:`sb3_flatland.models`), ``routing`` trials follow the expert's
+#: dispatching.
+PARTNER = {"dispatch": str(model_path("maze_routing")), "routing": "pp_decisions"}
 
 
 def finite_parameters(model: Any) -> bool:

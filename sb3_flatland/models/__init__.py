@@ -1,0 +1,81 @@
+"""The checkpoints shipped with the package, and where each came from.
+
+The files are package data (installed with the package, read from beside this module, never from a checkout's
+``results/``). Each entry of :data:`SHIPPED_MODELS` names its file, the view it was trained on and its
+provenance: the recipe and the stage's command that trained it, and the git revision they ran at. The training
+reports (curves, configs, commands, wall times) stay in the repository's ``results/`` folder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from sb3_flatland.errors import UnknownNameError
+
+#: The folder of the shipped files (this package's own).
+MODELS_DIR = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class ShippedModel:
+    """One shipped checkpoint.
+
+    :param name: registry name (:func:`model_path`).
+    :param file: file name inside this package.
+    :param view: the view it was trained on (``dispatch``: MADS, ``routing``: MAPF).
+    :param recipe: how it was made (make target and config section).
+    :param command: the stage's command, as recorded when it ran (it names the paths of that time).
+    :param revision: the git revision the recipe ran at.
+    :param selected: which of the stage's models was shipped, and why.
+    :param reports: where the stage's training reports are, in the repository.
+    """
+
+    name: str
+    file: str
+    view: str
+    recipe: str
+    command: str
+    revision: str
+    selected: str
+    reports: str
+
+    @property
+    def path(self) -> Path:
+        return MODELS_DIR / self.file
+
+
+_MAZE_RECIPE = "make maze: DAgger + behavioural cloning of pp_decisions (scripts/train_bc.py, zoo_configs/bc.yml section {})"
+_JOINT = "; the joint stage that followed (both layers learned) beat neither, so its starting models were kept"
+
+#: Every shipped checkpoint by name.
+SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
+    ShippedModel(
+        name="maze_routing", file="maze_routing.zip", view="routing",
+        recipe=_MAZE_RECIPE.format("routing"),
+        command="python scripts/train_bc.py --view routing --log-root logs/maze --export results/maze --no-progress",
+        revision="40cfb2d", selected="iteration 3 of its DAgger iterations 0-5, the best on the validation seeds" + _JOINT,
+        reports="results/maze/routing_*"),
+    ShippedModel(
+        name="maze_dispatch", file="maze_dispatch.zip", view="dispatch",
+        recipe=_MAZE_RECIPE.format("dispatch"),
+        command="python scripts/train_bc.py --view dispatch --driver routing=results/maze/routing.zip "
+                "--log-root logs/maze --export results/maze --no-progress",
+        revision="40cfb2d", selected="iteration 2 of its DAgger iterations 0-2, the best on the validation seeds "
+                                     "(validated within the dispatch guard)" + _JOINT,
+        reports="results/maze/dispatch_*"),
+)}
+
+
+def model_path(name: str) -> Path:
+    """The installed file of the shipped model ``name``.
+
+    :raises UnknownNameError: for a name that :data:`SHIPPED_MODELS` does not hold.
+    """
+    try:
+        return SHIPPED_MODELS[name].path
+    except KeyError:
+        raise UnknownNameError(f"unknown shipped model {name!r}; known: {', '.join(SHIPPED_MODELS)}") from None
+
+
+__all__ = ["MODELS_DIR", "SHIPPED_MODELS", "ShippedModel", "model_path"]
