@@ -72,7 +72,7 @@ tables: $(STAMP)
 	done
 	# The Maze-Flatland agent (make maze) and its parts measured one by one: without the dispatch guard, and the
 	# learned router behind the expert's own dispatching within the guard; then the paper's ablation matrix.
-	$(PY) scripts/evaluate.py --controller maze $(MAZE)/dispatch.zip+$(MAZE)/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
+	$(PY) scripts/evaluate.py --controller maze $(MODELS)/maze_dispatch.zip+$(MODELS)/maze_routing.zip guarded:pp_decisions+$(MODELS)/maze_routing.zip \
 	  guarded:pp_decisions+greedy --levels 0-4 --seeds 50 --workers 2 --out results/maze_agent --no-progress
 	$(PY) scripts/ablation.py --workers 2 --out results/ablation --no-progress
 	# How the expert survives answers not its own: the repaired expert, the one before the repair, the heuristic.
@@ -91,8 +91,8 @@ tables: $(STAMP)
 	# Why the guard is off while collecting, and the two MAPF layouts compared (validation seeds 900+).
 	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --levels 1-4 --seeds 8 --seed-start 900 \
 	  --workers 2 --out results/guard_expert --no-progress
-	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+$(MAZE)_paper_layout/routing.zip guarded:pp_decisions+$(MAZE)/routing.zip \
-	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MAZE)/routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
+	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+$(MAZE)_paper_layout/routing.zip guarded:pp_decisions+$(MODELS)/maze_routing.zip \
+	  pp_decisions+$(MAZE)_paper_layout/routing.zip pp_decisions+$(MODELS)/maze_routing.zip --levels 1-4 --seeds 30 --seed-start 900 \
 	  --workers 2 --out results/mapf_layouts --no-progress
 	# The MCTS issue (make mcts): the refined agent and the paper's recipe on 5 levels x 50 seeds; MCTS online at two
 	# budgets on 5 levels x 50 seeds (levels 3-4 in a file of their own: about 2 and 3 hours on one core).
@@ -124,16 +124,22 @@ tables: $(STAMP)
 	  --run "dispatch (greedy router)=results/no_collapse/dispatch" --run "monolithic=results/no_collapse/monolithic" \
 	  --title "validation success, the shipped sections trained for 120,000 decisions" --out results/training_curves_success.png
 
-# The Maze-Flatland agent by imitation (results/maze/): DAgger + behavioural cloning of pp_decisions, MAPF first
-# (pp dispatching), then MADS (the frozen MAPF routing), then a joint round with both learned layers driving
-# (zoo_configs/bc.yml; about 40 minutes on 2 cores). Each stage's run lives in logs/maze/bc/{view}_N/ (resume
-# an interrupted one with scripts/train_bc.py --resume RUN_DIR, then rerun the later stages).
+# The Maze-Flatland agent by imitation: DAgger + behavioural cloning of pp_decisions, MAPF first (pp dispatching),
+# then MADS (the frozen MAPF routing), then a joint round with both learned layers driving (zoo_configs/bc.yml;
+# about 40 minutes on 2 cores). Each stage's run lives in logs/maze/bc/{view}_N/ (resume an interrupted one with
+# scripts/train_bc.py --resume RUN_DIR, then rerun the later stages). Each stage's reports are exported to
+# results/maze/, its models moved into the package (sb3_flatland/models/maze_LAYER.zip; update their provenance in
+# sb3_flatland/models/__init__.py).
 MAZE := results/maze
+MODELS := sb3_flatland/models
 maze: $(STAMP)
 	$(PY) scripts/train_bc.py --view routing --log-root logs/maze --export $(MAZE) --no-progress
-	$(PY) scripts/train_bc.py --view dispatch --driver routing=$(MAZE)/routing.zip --log-root logs/maze --export $(MAZE) --no-progress
-	$(PY) scripts/train_bc.py --view joint --init dispatch=$(MAZE)/dispatch.zip --init routing=$(MAZE)/routing.zip \
+	mv $(MAZE)/routing.zip $(MODELS)/maze_routing.zip
+	$(PY) scripts/train_bc.py --view dispatch --driver routing=$(MODELS)/maze_routing.zip --log-root logs/maze --export $(MAZE) --no-progress
+	mv $(MAZE)/dispatch.zip $(MODELS)/maze_dispatch.zip
+	$(PY) scripts/train_bc.py --view joint --init dispatch=$(MODELS)/maze_dispatch.zip --init routing=$(MODELS)/maze_routing.zip \
 	  --log-root logs/maze --export $(MAZE) --no-progress
+	for layer in dispatch routing; do mv $(MAZE)/$$layer.zip $(MODELS)/maze_$$layer.zip || exit 1; done
 
 # The MCTS issue's agents (sized for 2 cores): MCTS/BC refinement of the maze agent (the best iteration it trained,
 # exported even where the shipped models validate better, to measure it), and the paper's recipe, stage by stage.
@@ -163,8 +169,8 @@ joint_probe: $(STAMP)
 	  --arm "(a) per-train, recovering, 9x data, clone only=$(PROBE)/per_train_recovering_x9_1" \
 	  --arm "(c) joint edges, recovering, 9x data, clone only=$(PROBE)/joint_edges_recovering_x9_1" --workers 2 --out results/joint_probe --no-progress
 	# The joint dispatcher within the dispatch guard, against maze's (validation seeds 900-919 of levels 2-3).
-	$(PY) scripts/evaluate.py --controller "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+$(MAZE)/routing.zip" maze \
-	  "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+greedy" "guarded:$(MAZE)/dispatch.zip+greedy" --levels 2 3 \
+	$(PY) scripts/evaluate.py --controller "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+$(MODELS)/maze_routing.zip" maze \
+	  "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+greedy" "guarded:$(MODELS)/maze_dispatch.zip+greedy" --levels 2 3 \
 	  --seeds 20 --seed-start 900 --workers 2 --out results/joint_guarded_dispatch --no-progress
 	# RL after imitation: MaskablePPO from arm (c)'s clone (zoo_configs/maskable_ppo.yml, section timestep), the clone and
 	# greedy on the 50 test seeds of level 2; the run, its validation curve and both models in results/joint_ppo/.

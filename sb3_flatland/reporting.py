@@ -293,8 +293,8 @@ FAMILIES = {
 
 def method_family(spec: str) -> str:
     """The family of a controller spec in the headline figure: ``planner`` (``pp*``), ``imitation`` (``maze``,
-    ``mcts(...)`` and cloned models under ``results/maze*`` or ``results/paper_recipe``), ``RL`` (any other
-    trained model) or ``heuristic``."""
+    ``mcts(...)`` and cloned models under ``results/maze*``, ``results/paper_recipe`` or shipped as
+    ``sb3_flatland/models/maze_*``), ``RL`` (any other trained model) or ``heuristic``."""
     parts = spec.split(":")[-1].split("+")
     if any(p.startswith("pp") for p in parts) and not any(p.endswith(".zip") for p in parts):
         return "planner"

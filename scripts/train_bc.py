@@ -13,7 +13,8 @@ Examples::
 
 Settings come from ``--conf`` (``zoo_configs/bc.yml``, one section per view). Runs live in
 ``logs/bc/{view}_{N}/`` (see :mod:`sb3_flatland.training.dagger`); ``--export DIR`` copies the best models,
-the config, the command and the curve there (how ``results/maze/`` is made).
+the config, the command and the curve there (how ``results/maze/`` is made; ``make maze`` then moves the
+models into the package, ``sb3_flatland/models/``).
 
 ``--recipe NAME`` runs the stages of a recipe of ``--conf`` in order (:mod:`sb3_flatland.training.recipe`),
 in ``logs/bc/{NAME}_{N}/``; ``--resume`` continues it too.

@@ -6,7 +6,7 @@ Examples::
     python scripts/train_sb3.py --algo maskable_ppo --view routing --level 1 --partner greedy
     python scripts/train_sb3.py --view dispatch --partner logs/maskable_ppo/routing_1/best_model.zip   # hierarchical
     python scripts/train_sb3.py --resume logs/maskable_ppo/routing_1                                   # continue a run
-    python scripts/train_sb3.py --view routing --init results/maze/routing.zip                        # fine-tune a cloned policy
+    python scripts/train_sb3.py --view routing --init sb3_flatland/models/maze_routing.zip             # fine-tune a cloned policy
     python scripts/train_sb3.py --view routing --partner greedy --init pp_decisions                   # clone an expert first
 
 Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Runs live in

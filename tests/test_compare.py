@@ -74,6 +74,7 @@ def test_wall_time_is_a_metric_on_request(records, tmp_path):
     ("pp", "planner"), ("pp_decisions", "planner"), ("guarded:pp_decisions+greedy", "planner"),
     ("maze", "imitation"), ("guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip", "imitation"),
     ("results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip", "imitation"), ("mcts(4,10,0.9):maze", "imitation"),
+    ("guarded:sb3_flatland/models/maze_dispatch.zip+sb3_flatland/models/maze_routing.zip", "imitation"),
     ("greedy+results/routing_level1/best_model.zip", "RL"), ("results/monolithic_level1/best_model.zip", "RL"),
     ("pp_decisions+logs/x/routing.zip", "RL"),
 ])

@@ -25,8 +25,11 @@ SAMPLE = 5
 POOL, CHEAP_S = 20, 1.0
 #: Records files that are not per-episode records.
 NOT_EPISODES = {"joint_probe.csv": "one row per probe arm", "speed_impact.csv": "timetable curves"}
-#: Models named where they were trained that the repository holds elsewhere (`make joint_probe` copies it there).
-COMMITTED_AS = {"logs/probe/bc/joint_edges_recovering_1/timestep.zip": "results/joint_ppo/clone.zip"}
+#: Models that records name where they were trained or first kept, and that the repository holds elsewhere now (`make
+#: joint_probe` copies the clone; the shipped maze models moved from results/maze/ into the package, sb3_flatland.models).
+COMMITTED_AS = {"logs/probe/bc/joint_edges_recovering_1/timestep.zip": "results/joint_ppo/clone.zip",
+                "results/maze/dispatch.zip": "sb3_flatland/models/maze_dispatch.zip",
+                "results/maze/routing.zip": "sb3_flatland/models/maze_routing.zip"}
 RECORD_FILES = sorted(p.name for p in RESULTS.glob("*.csv") if p.name not in NOT_EPISODES)
 
 
@@ -113,13 +116,14 @@ def test_trained_routing_agent_rows_reproduce_from_the_committed_checkpoint(seed
 def test_the_shipped_maze_agent_carries_its_training_settings():
     from sb3_flatland.controllers import make_controller
     from sb3_flatland.controllers.guarded import GuardedDispatcher
+    from sb3_flatland.models import model_path
     from sb3_flatland.training.sb3 import checkpoint_decision_set
 
     maze = make_controller("maze")
     assert isinstance(maze.dispatcher, GuardedDispatcher)  # validated, and so shipped, within the dispatch guard
     assert maze.router.mapf_layout == "look_through"
     for layer in ("dispatch", "routing"):
-        assert checkpoint_decision_set(RESULTS / "maze" / f"{layer}.zip") == "signals"
+        assert checkpoint_decision_set(model_path(f"maze_{layer}")) == "signals"
         assert (RESULTS / "maze" / f"{layer}_command.txt").exists() and (RESULTS / "maze" / f"{layer}_curve.md").exists()
 
 

@@ -56,7 +56,7 @@ routing:
 
 dispatch:
   learn: [dispatch]
-  drivers: {routing: results/maze/routing.zip}   # the frozen MAPF; override with --driver routing=PATH
+  drivers: {routing: sb3_flatland/models/maze_routing.zip}   # the frozen MAPF; override with --driver routing=PATH
   expert: pp_decisions
   decision_set: signals
   levels: [0, 1, 2, 3, 4]
@@ -76,7 +76,7 @@ dispatch:
 
 joint:
   learn: [dispatch, routing]
-  init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
+  init: {dispatch: sb3_flatland/models/maze_dispatch.zip, routing: sb3_flatland/models/maze_routing.zip}
   expert: pp_decisions
   decision_set: signals
   mapf_layout: look_through
@@ -118,7 +118,7 @@ routing_paper_layout:
 # it beats the shipped models on the validation seeds.
 maze_mcts:
   learn: [dispatch, routing]
-  init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
+  init: {dispatch: sb3_flatland/models/maze_dispatch.zip, routing: sb3_flatland/models/maze_routing.zip}
   expert: mcts(4,10,0.9):student
   decision_set: signals
   mapf_layout: look_through
@@ -135,7 +135,7 @@ maze_mcts:
 # iterations of 8 episodes per level (trained as section maze_mcts at c4119dd).
 maze_mcts_l13:
   learn: [dispatch, routing]
-  init: {dispatch: results/maze/dispatch.zip, routing: results/maze/routing.zip}
+  init: {dispatch: sb3_flatland/models/maze_dispatch.zip, routing: sb3_flatland/models/maze_routing.zip}
   expert: mcts(4,10,0.9):student
   decision_set: signals
   mapf_layout: look_through
