@@ -295,8 +295,8 @@ FAMILIES = {
 
 def method_family(spec: str) -> str:
     """The family of a controller spec in the headline figure: ``planner`` (``pp*``), ``imitation`` (``maze``,
-    ``mcts(...)`` and cloned models under ``results/maze*`` or ``results/paper_recipe``), ``RL`` (any other
-    trained model) or ``heuristic``."""
+    ``mcts(...)`` and cloned models under ``results/maze*``, ``results/paper_recipe`` or shipped as
+    ``sb3_flatland/models/maze_*``), ``RL`` (any other trained model) or ``heuristic``."""
     tree = parse_spec(spec)
     parts = leaves(tree)
     models = any(p.is_model_file for p in parts)

@@ -25,7 +25,7 @@ from typing import Mapping, Optional, Union
 from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.sim.decisions import DecisionKind
 
-#: Prefix of a guarded dispatcher part: ``guarded:PART`` (e.g. ``guarded:results/maze_mcts/dispatch.zip+ROUTER``).
+#: Prefix of a guarded dispatcher part: ``guarded:PART`` (e.g. ``guarded:sb3_flatland/models/maze_dispatch.zip+ROUTER``).
 GUARD_PREFIX = "guarded:"
 
 _MCTS = re.compile(r"^mcts(?:\((-?\d+),(-?\d+)(?:,(-?[0-9.]+))?\))?:(.+)$")

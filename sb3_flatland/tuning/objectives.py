@@ -25,13 +25,16 @@ from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.registry import hierarchical
 from sb3_flatland.specs import pair_text
 from sb3_flatland.views import get_view, layer_view
+from sb3_flatland.models import model_path
 from sb3_flatland.reporting import git_revision
 from sb3_flatland.tuning.spaces import TARGET_VIEW, bc_network, ppo_kwargs, suggest
 
 #: The expert that labels the trials' data.
 EXPERT_NAME = "pp_decisions"
 #: Who drives the layer a target does not train, while collecting its dataset and while scoring a trial.
-PARTNER = {"dispatch": "results/maze/routing.zip", "routing": EXPERT_NAME}
+#: ``dispatch`` trials route with the shipped MAPF (:mod:`sb3_flatland.models`), ``routing`` trials follow the expert's
+#: dispatching.
+PARTNER = {"dispatch": str(model_path("maze_routing")), "routing": EXPERT_NAME}
 
 
 def finite_parameters(model: Any) -> bool:
