@@ -339,8 +339,8 @@ def new_model(view: str, policy: str, policy_kwargs: Optional[dict] = None, deci
 
     spec = VIEWS.get(view)
     if spec is None or not spec.clonable:
-        clonable = ", ".join(v.name for v in VIEWS.values() if v.clonable)
-        raise BCConfigError(f"behavioural cloning trains the {clonable} view, not {view!r}")
+        *first, last = [v.name for v in VIEWS.values() if v.clonable]
+        raise BCConfigError(f"behavioural cloning trains the {', '.join(first)} or {last} view, not {view!r}")
     extra = {"mapf_layout": mapf_layout} if spec.takes_mapf_layout else {}
     pk = resolve_policy_kwargs(policy_kwargs)
     if not spec.per_decision:  # one graph of a fixed number of train slots per timestep
