@@ -1,71 +1,9 @@
 #!/usr/bin/env python
 """Speed impact: active-train concurrency of constant vs fractional speed profiles (paper, "Speed Impact").
 
-Example::
+The command is sb3_flatland.commands.speed_analysis (also installed as the console script sb3-flatland-speed-analysis)."""
 
-    python scripts/speed_analysis.py --level 4 --seeds 10 --out results/speed_impact
-
-Writes ``OUT.png`` (mean active trains vs timestep per profile, 95% percentile-bootstrap CI over
-seeds per timestep), ``OUT.md`` (operational window and peak concurrency per profile with CIs, and
-provenance) and ``OUT.csv`` (the curves). ``--mode timetable`` (default) counts trains inside their
-timetable window (earliest_departure <= t <= latest_arrival); ``--mode simulated`` plays the episode
-with ``--controller`` and counts trains on the map.
-"""
-
-from __future__ import annotations
-
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int  # noqa: E402
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="speed_analysis.py", description="Active-train concurrency: constant vs fractional speed.")
-    parser.add_argument("--level", default="4", help="level id 0-4 (default 4)")
-    parser.add_argument("--seeds", type=positive_int, default=10, help="number of seeds (default 10)")
-    parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
-    parser.add_argument("--mode", choices=("timetable", "simulated"), default="timetable",
-                        help="timetable: trains within [earliest_departure, latest_arrival]; simulated: trains on the map")
-    parser.add_argument("--controller", default="pp", help="controller for --mode simulated (default pp)")
-    parser.add_argument("--out", default="results/speed_impact", help="output prefix: writes OUT.png, OUT.md, OUT.csv")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
-
-    from sb3_flatland.analysis import speed
-    from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.levels import get_level
-    from sb3_flatland.reporting import provenance
-
-    try:
-        level = get_level(args.level)
-    except Sb3FlatlandError as exc:
-        fail(parser.prog, str(exc))
-    if args.mode == "simulated":
-        from sb3_flatland.controllers import make_controller
-
-        try:
-            make_controller(args.controller)
-        except Sb3FlatlandError as exc:
-            fail(parser.prog, str(exc))
-    seeds = range(args.seed_start, args.seed_start + args.seeds)
-    try:
-        result = speed.speed_impact(level, seeds, mode=args.mode, controller=args.controller, progress=not args.no_progress)
-    except Sb3FlatlandError as exc:
-        fail(parser.prog, str(exc))
-    out = Path(args.out)
-    command = command_line(__file__, argv)
-    md = speed.markdown_report(result, provenance(command))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text(md)
-    speed.plot(result, out.with_suffix(".png"))
-    speed.write_curves_csv(result, out.with_suffix(".csv"))
-    print(md, end="")
-    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.png')}, {out.with_suffix('.csv')}")
-    return 0
-
+from sb3_flatland.commands.speed_analysis import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

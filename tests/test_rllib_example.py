@@ -13,13 +13,12 @@ import pytest
 from extras import extra
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "scripts"))
 
 
 @pytest.fixture(scope="module")
 def env_class():
     extra("ray.rllib")
-    import train_rllib
+    from sb3_flatland.commands import train_rllib
 
     return train_rllib.make_env_class()
 

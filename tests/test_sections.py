@@ -65,8 +65,7 @@ def test_fork_branches_are_single_lines_into_one_junction():
 
 
 def test_plot_sections_script_writes_the_figure_and_table(tmp_path):
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
-    import plot_sections
+    from sb3_flatland.commands import plot_sections
 
     out = tmp_path / "sections"
     assert plot_sections.main(["--level", "0", "--seed", "0", "--out", str(out)]) == 0

@@ -1,0 +1,108 @@
+"""Evaluate controllers on the paper's levels: per-episode CSV, markdown summary with 95% CIs, PNG figure.
+
+Example::
+
+    python scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines
+
+Writes ``OUT.csv`` (one row per episode, appended as each finishes; a rerun skips finished
+episodes), ``OUT.md`` (summary table with the command and git revision) and ``OUT.png``.
+``--backend ray [--address HEAD:6379]`` runs the episodes on a Ray cluster instead of local processes.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from sb3_flatland.cli import (
+    ArgumentParser, add_decision_set_option, add_shield_option, check_decision_set_option, command_line, fail,
+    interrupt_on_termination, level_option, non_negative_int, positive_int,
+)
+from sb3_flatland.parallel import BACKENDS
+
+
+def main(argv: list[str] | None = None) -> int:
+    interrupt_on_termination()  # SIGTERM keeps the finished episodes, like Ctrl-C
+    from sb3_flatland.controllers import DESCRIPTIONS
+
+    parser = ArgumentParser(
+        prog="evaluate.py",
+        description="Evaluate controllers over levels x seeds with the shared simulator and metrics.",
+        epilog="controllers: " + "; ".join(f"{k}: {v}" for k, v in DESCRIPTIONS.items())
+        + "; DISPATCHER+ROUTER: a partner name or trained model path per layer; a monolithic model .zip",
+    )
+    parser.add_argument("--controller", nargs="+", default=["greedy"], metavar="NAME", help="one or several controller names")
+    parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
+    parser.add_argument("--seeds", type=positive_int, default=50, help="number of seeds per level (default 50)")
+    parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
+    parser.add_argument("--workers", type=positive_int, default=1,
+                        help="parallel worker processes (default 1); with --backend ray and no --address, the CPUs of "
+                        "the local Ray instance")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="where the episodes run: local processes (default) or ray (needs pip install -e '.[ray]')")
+    parser.add_argument("--address", metavar="HOST:PORT",
+                        help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
+    parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
+    add_decision_set_option(parser, "; records of another set are named CONTROLLER@SET")
+    add_shield_option(parser)
+    parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.address is not None and args.backend != "ray":
+        fail(parser.prog, "--address needs --backend ray")
+
+    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.evaluation import check_shield_applies, controller_name, evaluate
+
+    for spec in args.controller:
+        try:
+            built = make_controller(spec)
+        except Sb3FlatlandError as exc:
+            fail(parser.prog, str(exc))
+        try:
+            check_shield_applies(built, args.shield, spec)
+        except ValueError as exc:
+            fail(parser.prog, f"--shield: {exc}")
+    check_decision_set_option(parser.prog, args.decision_set)
+    levels = level_option(parser.prog, args.levels)
+    if args.render and not args.render.lower().endswith(".gif"):
+        fail(parser.prog, f"--render path {args.render!r} must end in .gif")
+
+    from sb3_flatland.reporting import write_report
+
+    out = Path(args.out)
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    try:
+        rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
+                        decision_set=args.decision_set, shield=args.shield, backend=args.backend, address=args.address)
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished episodes are kept in {out.with_suffix('.csv')} and skipped on rerun", file=sys.stderr)
+        return 130
+    wanted = {(controller_name(c, args.decision_set, args.shield), str(lv)) for c in args.controller for lv in levels}
+    rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
+    command = command_line(__file__, argv)
+    table = write_report(
+        rows, out,
+        heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}"
+        f", decision set {args.decision_set}" + (", shielded" if args.shield else ""),
+        intro="Mean over episodes with 95% bootstrap confidence interval.",
+        command=command,
+        figure_title=f"Mean over {args.seeds} seeds per level (95% CI)",
+    )
+    print(table)
+    print(f"\nwrote {out.with_suffix('.csv')}, {out.with_suffix('.md')}, {out.with_suffix('.png')}")
+
+    if args.render:
+        from sb3_flatland.rendering import render_episode
+
+        m = render_episode(make_controller(args.controller[0]), levels[0], seeds.start, args.render,
+                           decision_set=args.decision_set, shield=args.shield)
+        print(f"rendered {args.controller[0]} on level {levels[0]} seed {seeds.start} to {args.render} (success {m.success_rate:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
