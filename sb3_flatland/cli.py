@@ -1,5 +1,6 @@
-"""Shared command-line helpers: one-line errors with exit code 2, level, seed and KEY=VALUE parsing,
-and the command line recorded beside a result."""
+"""Shared command-line helpers of :mod:`sb3_flatland.commands`: one-line errors with exit code 2, level, seed and
+KEY=VALUE parsing, the options several commands share (the simulator's, the backend's), the command line recorded
+beside a result and the report tail that writes it."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
-from typing import NoReturn, Sequence
+from typing import Callable, Mapping, NoReturn, Sequence
 
 from sb3_flatland.errors import Sb3FlatlandError
 
@@ -42,29 +43,90 @@ def interrupt_on_termination() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
 
 
-def add_decision_set_option(parser: argparse.ArgumentParser, note: str = "") -> None:
-    """``--decision-set SET`` (default ``signals``), with the known sets in its help; check it with
-    :func:`check_decision_set_option`."""
+def add_sim_options(parser: argparse.ArgumentParser, note: str = "", decision_set: bool = True, shield: bool = True) -> None:
+    """The simulator's options: ``--decision-set SET`` (default ``signals``, the known sets in its help) and
+    ``--shield``, each where its flag is set; read them with :func:`sim_options`.
+
+    :param note: appended to the default in ``--decision-set``'s help.
+    """
     from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
 
-    parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
-                        help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
-                        + f" (default {DEFAULT_DECISION_SET}{note})")
+    if decision_set:
+        parser.add_argument("--decision-set", default=DEFAULT_DECISION_SET, metavar="SET",
+                            help="where on-map trains are asked: " + "; ".join(f"{k}: {v}" for k, v in DECISION_SETS.items())
+                            + f" (default {DEFAULT_DECISION_SET}{note})")
+    if shield:
+        parser.add_argument("--shield", action="store_true",
+                            help="run under the shield: moves onto track an oncoming train will use before the mover can be "
+                            "held again are masked (records are named CONTROLLER@shield)")
 
 
-def add_shield_option(parser: argparse.ArgumentParser) -> None:
-    """``--shield``: run the simulator under the shield (:mod:`sb3_flatland.sim.shield`)."""
-    parser.add_argument("--shield", action="store_true",
-                        help="run under the shield: moves onto track an oncoming train will use before the mover can be "
-                        "held again are masked (records are named CONTROLLER@shield)")
+def sim_options(prog: str, args: argparse.Namespace):
+    """The :class:`~sb3_flatland.sim.options.SimOptions` of the options of :func:`add_sim_options` (the defaults for
+    those the command does not have); an unknown ``--decision-set`` is one error line and exit 2."""
+    from sb3_flatland.sim.decision_sets import DECISION_SETS, DEFAULT_DECISION_SET
+    from sb3_flatland.sim.options import SimOptions
 
-
-def check_decision_set_option(prog: str, name: str) -> None:
-    """Exit 2 with one line for an unknown ``--decision-set``."""
-    from sb3_flatland.sim.decision_sets import DECISION_SETS
-
+    name = getattr(args, "decision_set", DEFAULT_DECISION_SET)
     if name not in DECISION_SETS:
         fail(prog, f"unknown --decision-set {name!r}; known: {', '.join(DECISION_SETS)}")
+    return SimOptions(decision_set=name, shield=bool(getattr(args, "shield", False)))
+
+
+def add_backend_options(parser: argparse.ArgumentParser, workers: int, workers_help: str, runs: str, note: str = "") -> None:
+    """``--workers N``, ``--backend {local,ray}`` and ``--address HOST:PORT``; check them with :func:`check_backend_options`.
+
+    :param workers: ``--workers``' default.
+    :param workers_help: what the workers are (``parallel worker processes``).
+    :param runs: what runs on the backend (``the episodes``).
+    :param note: appended to ``--backend``'s help.
+    """
+    from sb3_flatland.parallel import BACKENDS
+
+    parser.add_argument("--workers", type=positive_int, default=workers,
+                        help=f"{workers_help} (default {workers}); with --backend ray and no --address, the CPUs of "
+                        "the local Ray instance")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help=f"where {runs} run: local processes (default) or ray (needs pip install -e '.[ray]'){note}")
+    parser.add_argument("--address", metavar="HOST:PORT",
+                        help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
+
+
+def check_backend_options(prog: str, args: argparse.Namespace, connect: bool = False) -> None:
+    """Exit 2 with one line for an ``--address`` without ``--backend ray``; with ``connect``, also connect to the Ray
+    cluster (or start the local instance) now, so that a missing Ray or an unreachable ``--address`` is one line and
+    exit 2 before anything is written."""
+    if args.address is not None and args.backend != "ray":
+        fail(prog, "--address needs --backend ray")
+    if connect and args.backend == "ray":
+        from sb3_flatland.parallel import connect_ray
+
+        try:
+            connect_ray(args.address, args.workers)
+        except Sb3FlatlandError as exc:
+            fail(prog, str(exc))
+
+
+def write_outputs(outputs: Mapping[Path | str, str | Callable[[Path], object] | None], shown: str | None = None) -> None:
+    """The tail of a report command: write ``outputs`` in order (their folders made), print ``shown`` (the table),
+    then one line naming the files.
+
+    :param outputs: ``{path: what}``: a str is the file's text (``OUT.md``, whose provenance names
+        :func:`command_line`), a callable writes the file at the path it is given (``OUT.png``), None names a file
+        written already (the records, ``OUT.csv``).
+    """
+    written = []
+    for path, what in outputs.items():
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(what, str):
+            path.write_text(what)
+        elif what is not None:
+            what(path)
+        written.append(str(path))
+    if shown is not None:
+        print(shown)
+    print("wrote " + (", ".join(written[:-1]) + " and " if len(written) > 1 else "") + written[-1])
 
 
 def parse_levels(values: Sequence[str]) -> list[int]:
@@ -144,6 +206,7 @@ def command_line(script: str, argv: Sequence[str] | None) -> str:
 
 
 __all__ = [
-    "ArgumentParser", "Sb3FlatlandError", "command_line", "fail", "interrupt_on_termination", "key_value_pairs", "level_option",
-    "non_negative_int", "parse_levels", "positive_int",
+    "ArgumentParser", "Sb3FlatlandError", "add_backend_options", "add_sim_options", "check_backend_options", "command_line", "fail",
+    "interrupt_on_termination", "key_value_pairs", "level_option", "non_negative_int", "parse_levels", "positive_int", "sim_options",
+    "write_outputs",
 ]

@@ -211,13 +211,18 @@ def write_report(rows: Sequence[dict], prefix: Path | str, heading: str, intro: 
     :return: the markdown table.
     """
     prefix = Path(prefix)
-    summary = summarize(rows)
-    table = markdown_table(summary)
-    prefix.with_suffix(".md").write_text(
-        f"# {heading}\n\n{intro}\n\n{table}\n\n{provenance(command, [r.get('git_rev', '') for r in rows])}\n"
-    )
+    summary, table, markdown = summary_report(rows, heading, intro, command)
+    prefix.with_suffix(".md").write_text(markdown)
     plot_summary(summary, prefix.with_suffix(".png"), title=figure_title)
     return table
+
+
+def summary_report(rows: Sequence[dict], heading: str, intro: str, command: str) -> tuple[list[dict], str, str]:
+    """``(summary, table, markdown)`` of ``rows``: :func:`summarize`, its :func:`markdown_table`, and the markdown of
+    :func:`write_report` (heading, intro, table, provenance)."""
+    summary = summarize(rows)
+    table = markdown_table(summary)
+    return summary, table, f"# {heading}\n\n{intro}\n\n{table}\n\n{provenance(command, [r.get('git_rev', '') for r in rows])}\n"
 
 
 def save_figure(fig, path: Path | str) -> Path:

@@ -21,8 +21,8 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, interrupt_on_termination,
-    level_option, positive_int,
+    ArgumentParser, add_sim_options, command_line, fail, interrupt_on_termination,
+    level_option, positive_int, sim_options, write_outputs,
 )
 
 #: The paper's four metrics, in its order.
@@ -68,12 +68,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--levels", nargs="+", default=["0-4"], help="level ids: 0-4, 0,2 or 0 3 (default 0-4)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="seeds 0..N-1 per level (default 50)")
     parser.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes (default 2)")
-    add_decision_set_option(parser, "; records of another set are named CONTROLLER@SET")
+    add_sim_options(parser, note="; records of another set are named CONTROLLER@SET", shield=False)
     parser.add_argument("--out", default="results/ablation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
-    check_decision_set_option(parser.prog, args.decision_set)
+    options = sim_options(parser.prog, args)
     levels = level_option(parser.prog, args.levels)
     for option, path in (("--dispatch", args.dispatch), ("--routing", args.routing)):
         if not (Path(path).is_file() or Path(path).with_suffix(".zip").is_file()):
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.seeds)
     try:
         rows = evaluate(list(combos), levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
-                        decision_set=args.decision_set)
+                        decision_set=options.decision_set)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
     # OUT.csv may hold more (other levels, seeds or models of earlier runs): report this ablation only.
-    labels = {controller_name(spec, args.decision_set): label for spec, label in combos.items()}
+    labels = {controller_name(spec, options.decision_set): label for spec, label in combos.items()}
     level_names = {str(lv) for lv in levels}
     rows = [r for r in rows if r["controller"] in labels and str(r["level"]) in level_names and r["seed"] < args.seeds]
     order = {name: i for i, name in enumerate(labels)}
@@ -115,14 +115,15 @@ def main(argv: list[str] | None = None) -> int:
         "# Ablation: dispatching x routing\n",
         f"Every dispatcher (learned MADS `{args.dispatch}`, conflict-aware, greedy) with every router (learned MAPF "
         f"`{args.routing}`, greedy) on levels {', '.join(map(str, levels))}, seeds 0-{args.seeds - 1}, decision set "
-        f"{args.decision_set}. Mean over episodes with 95% bootstrap confidence interval; {episode_span(summary)} "
+        f"{options.decision_set}. Mean over episodes with 95% bootstrap confidence interval; {episode_span(summary)} "
         f"episodes per cell. Records: `{out.with_suffix('.csv')}`.\n",
         "Combinations: " + "; ".join(f"{label} = `{name}`" for name, label in labels.items()) + ".\n",
     ]
-    out.with_suffix(".md").write_text(pivot_report(summary, METRICS, header, command, [r.get("git_rev", "") for r in rows]))
-    plot_summary(summary, out.with_suffix(".png"), title=f"Ablation: mean over {args.seeds} seeds per level (95% CI)", lines=True)
-    print(pivot_table(summary, "success_rate"))
-    print(f"\nwrote {out.with_suffix('.csv')}, {out.with_suffix('.md')}, {out.with_suffix('.png')}")
+    title = f"Ablation: mean over {args.seeds} seeds per level (95% CI)"
+    write_outputs({out.with_suffix(".csv"): None,
+                   out.with_suffix(".md"): pivot_report(summary, METRICS, header, command, [r.get("git_rev", "") for r in rows]),
+                   out.with_suffix(".png"): lambda path: plot_summary(summary, path, title=title, lines=True)},
+                  shown=pivot_table(summary, "success_rate"))
     return 0
 
 

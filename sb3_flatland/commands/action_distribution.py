@@ -20,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, non_negative_int, positive_int,
+    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, positive_int, sim_options, write_outputs,
 )
 
 #: Policies usable without a model on the MonolithicView (no named controller decides in Flatland actions there).
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=positive_int, default=20, help="episodes (default 20)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first level seed (default 0)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="RNG seed of the random policy (default 0)")
-    add_decision_set_option(parser)
+    add_sim_options(parser, shield=False)
     parser.add_argument("--out", default="results/action_distribution", help="output prefix: writes OUT.png, OUT.md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         level = get_level(args.level)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
-    check_decision_set_option(parser.prog, args.decision_set)
+    options = sim_options(parser.prog, args)
     model, label = None, None
     if args.model is not None:
         if not Path(args.model).is_file():
@@ -73,18 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dist = actions.collect_action_distribution(
             level, args.episodes, model=model, seed=args.seed, seed_start=args.seed_start,
-            progress=not args.no_progress, label=label, decision_set=args.decision_set,
+            progress=not args.no_progress, label=label, decision_set=options.decision_set,
         )
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     out = Path(args.out)
     command = command_line(__file__, argv)
     md = actions.markdown_report(dist, provenance(command))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text(md)
-    actions.plot(dist, out.with_suffix(".png"))
-    print(md, end="")
-    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.png')}")
+    write_outputs({out.with_suffix(".md"): md, out.with_suffix(".png"): lambda path: actions.plot(dist, path)}, shown=md.rstrip("\n"))
     return 0
 
 

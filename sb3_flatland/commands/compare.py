@@ -20,7 +20,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs
+from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs, write_outputs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,13 +85,12 @@ def main(argv: list[str] | None = None) -> int:
               + ", ".join(f"`{p}`" for p in args.records) + ".\n"]
     if labels:
         header.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
-    out.with_suffix(".md").write_text(pivot_report(summary, metrics, header, command, [r.get("git_rev", "") for r in rows]))
     families = {labels.get(spec, spec): family_of.get(spec) or method_family(spec) for spec in wanted}
-    plot_headline(summary, out.with_suffix(".png"), families, title="trains delivered (success rate) per level")
-    bars = out.with_name(out.name + "_metrics.png")
-    plot_summary(summary, bars, title="all controllers")
-    print(pivot_table(summary, "success_rate"))
-    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.png')} and {bars}")
+    write_outputs({
+        out.with_suffix(".md"): pivot_report(summary, metrics, header, command, [r.get("git_rev", "") for r in rows]),
+        out.with_suffix(".png"): lambda path: plot_headline(summary, path, families, title="trains delivered (success rate) per level"),
+        out.with_name(out.name + "_metrics.png"): lambda path: plot_summary(summary, path, title="all controllers"),
+    }, shown=pivot_table(summary, "success_rate"))
     return 0
 
 

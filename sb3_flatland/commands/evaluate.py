@@ -15,10 +15,9 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_decision_set_option, add_shield_option, check_decision_set_option, command_line, fail,
-    interrupt_on_termination, level_option, non_negative_int, positive_int,
+    ArgumentParser, add_backend_options, add_sim_options, check_backend_options, command_line, fail, interrupt_on_termination,
+    level_option, non_negative_int, positive_int, sim_options, write_outputs,
 )
-from sb3_flatland.parallel import BACKENDS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,21 +34,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="number of seeds per level (default 50)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
-    parser.add_argument("--workers", type=positive_int, default=1,
-                        help="parallel worker processes (default 1); with --backend ray and no --address, the CPUs of "
-                        "the local Ray instance")
-    parser.add_argument("--backend", choices=BACKENDS, default="local",
-                        help="where the episodes run: local processes (default) or ray (needs pip install -e '.[ray]')")
-    parser.add_argument("--address", metavar="HOST:PORT",
-                        help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
+    add_backend_options(parser, workers=1, workers_help="parallel worker processes", runs="the episodes")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
-    add_decision_set_option(parser, "; records of another set are named CONTROLLER@SET")
-    add_shield_option(parser)
+    add_sim_options(parser, note="; records of another set are named CONTROLLER@SET")
     parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    if args.address is not None and args.backend != "ray":
-        fail(parser.prog, "--address needs --backend ray")
+    check_backend_options(parser.prog, args)
 
     from sb3_flatland.controllers import make_controller
     from sb3_flatland.errors import Sb3FlatlandError
@@ -64,42 +55,41 @@ def main(argv: list[str] | None = None) -> int:
             check_shield_applies(built, args.shield, spec)
         except ValueError as exc:
             fail(parser.prog, f"--shield: {exc}")
-    check_decision_set_option(parser.prog, args.decision_set)
+    options = sim_options(parser.prog, args)
     levels = level_option(parser.prog, args.levels)
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
 
-    from sb3_flatland.reporting import write_report
+    from sb3_flatland.reporting import plot_summary, summary_report
 
     out = Path(args.out)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
         rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
-                        decision_set=args.decision_set, shield=args.shield, backend=args.backend, address=args.address)
+                        decision_set=options.decision_set, shield=options.shield, backend=args.backend, address=args.address)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished episodes are kept in {out.with_suffix('.csv')} and skipped on rerun", file=sys.stderr)
         return 130
-    wanted = {(controller_name(c, args.decision_set, args.shield), str(lv)) for c in args.controller for lv in levels}
+    wanted = {(controller_name(c, options.decision_set, options.shield), str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
-    command = command_line(__file__, argv)
-    table = write_report(
-        rows, out,
+    summary, table, markdown = summary_report(
+        rows,
         heading=f"Evaluation: {', '.join(args.controller)} on levels {', '.join(map(str, levels))}, seeds {seeds.start}-{seeds.stop - 1}"
-        f", decision set {args.decision_set}" + (", shielded" if args.shield else ""),
+        f", decision set {options.decision_set}" + (", shielded" if options.shield else ""),
         intro="Mean over episodes with 95% bootstrap confidence interval.",
-        command=command,
-        figure_title=f"Mean over {args.seeds} seeds per level (95% CI)",
+        command=command_line(__file__, argv),
     )
-    print(table)
-    print(f"\nwrote {out.with_suffix('.csv')}, {out.with_suffix('.md')}, {out.with_suffix('.png')}")
+    title = f"Mean over {args.seeds} seeds per level (95% CI)"
+    write_outputs({out.with_suffix(".csv"): None, out.with_suffix(".md"): markdown,
+                   out.with_suffix(".png"): lambda path: plot_summary(summary, path, title=title)}, shown=table)
 
     if args.render:
         from sb3_flatland.rendering import render_episode
 
         m = render_episode(make_controller(args.controller[0]), levels[0], seeds.start, args.render,
-                           decision_set=args.decision_set, shield=args.shield)
+                           decision_set=options.decision_set, shield=options.shield)
         print(f"rendered {args.controller[0]} on level {levels[0]} seed {seeds.start} to {args.render} (success {m.success_rate:.2f})")
     return 0
 

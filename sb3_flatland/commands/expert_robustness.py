@@ -18,7 +18,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, add_shield_option, command_line, fail, non_negative_int, positive_int
+from sb3_flatland.cli import (
+    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, positive_int, sim_options, write_outputs,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0, the test seeds)")
     parser.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
     parser.add_argument("--out", default="results/expert_robustness", help="output prefix: OUT.csv, OUT.md, OUT.png")
-    add_shield_option(parser)
+    add_sim_options(parser, decision_set=False)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
@@ -46,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.evaluation import evaluate, split_controller_name
     from sb3_flatland.reporting import provenance
 
+    options = sim_options(parser.prog, args)
     levels = level_option(parser.prog, args.levels)
     try:
         specs = robustness_specs(args.controller, args.epsilons, args.mode, args.layers,
@@ -57,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
         rows = evaluate([s["spec"] for s in specs], levels, seeds, out.with_suffix(".csv"), workers=args.workers,
-                        progress=not args.no_progress, shield=args.shield)
+                        progress=not args.no_progress, shield=options.shield)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:
@@ -67,22 +70,23 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r for r in rows if str(r["level"]) in wanted and args.seed_start <= int(r["seed"]) < args.seed_start + args.seeds]
     # Records are named by spec and simulator options; keep this run's options and summarise by spec.
     named = [(split_controller_name(r["controller"]), r) for r in rows]
-    rows = [{**r, "controller": spec} for (spec, options), r in named if options.shield == args.shield]
-    if args.shield:
+    rows = [{**r, "controller": spec} for (spec, named_options), r in named if named_options.shield == options.shield]
+    if options.shield:
         for s in specs:
             s["controller"] += "@shield"
     summary = robustness_summary(rows, specs)
     table = robustness_table(summary)
-    plot_robustness(summary, out.with_suffix(".png"), title=f"foreign answers ({args.mode}, layers {args.layers}{', shielded' if args.shield else ''})")
-    out.with_suffix(".md").write_text(
-        f"# Robustness to foreign answers ({args.mode}, layers {args.layers}{', shielded' if args.shield else ''})\n\n"
+    shielded = ", shielded" if options.shield else ""
+    markdown = (
+        f"# Robustness to foreign answers ({args.mode}, layers {args.layers}{shielded})\n\n"
         f"With probability epsilon, a decision with a choice is answered by {'another' if args.mode == 'flip' else 'any'} "
         "allowed action instead of the controller's (`perturbed(EPS,MODE,LAYERS[,KIND]):CONTROLLER`); 'foreign "
         "answers' names the kinds of replacement allowed. Mean over episodes with 95% bootstrap CI; seeds "
         f"{seeds.start}-{seeds.stop - 1}. Records: `{out.with_suffix('.csv')}`.\n\n{table}\n\n"
         f"{provenance(command_line(__file__, argv), [r.get('git_rev', '') for r in rows])}\n")
-    print(table)
-    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.png')} and {out.with_suffix('.csv')}")
+    title = f"foreign answers ({args.mode}, layers {args.layers}{shielded})"
+    write_outputs({out.with_suffix(".csv"): None, out.with_suffix(".png"): lambda path: plot_robustness(summary, path, title=title),
+                   out.with_suffix(".md"): markdown}, shown=table)
     return 0
 
 

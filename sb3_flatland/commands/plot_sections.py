@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_decision_set_option, check_decision_set_option, command_line, fail, non_negative_int,
+    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, sim_options, write_outputs,
 )
 
 
@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="plot_sections.py", description="The section model of one map.")
     parser.add_argument("--level", default="2", help="level id 0-4 (default 2)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="level seed (default 0)")
-    add_decision_set_option(parser, note="; the figure marks its holds")
+    add_sim_options(parser, note="; the figure marks its holds", shield=False)
     parser.add_argument("--out", default="results/sections", help="output prefix: writes OUT.png, OUT.md")
     args = parser.parse_args(argv)
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
         level = get_level(args.level)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
-    check_decision_set_option(parser.prog, args.decision_set)
+    options = sim_options(parser.prog, args)
 
     from sb3_flatland.analysis.sections import plot_sections, sections_table
     from sb3_flatland.reporting import git_revision, provenance
@@ -47,13 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     model = sections(graph)
     out = Path(args.out)
     name = f"level {args.level}, seed {args.seed} ({graph.height} x {graph.width})"
-    plot_sections(graph, model, out.with_suffix(".png"), args.decision_set, title=f"sections of {name}")
     table = sections_table(graph, model)
-    out.with_suffix(".md").write_text(
-        f"# Sections of {name}\n\n![sections]({out.with_suffix('.png').name})\n\n{table}\n\n"
-        f"{provenance(command_line(__file__, argv), [git_revision()])}\n")
-    print(table)
-    print(f"wrote {out.with_suffix('.png')} and {out.with_suffix('.md')}")
+    markdown = (f"# Sections of {name}\n\n![sections]({out.with_suffix('.png').name})\n\n{table}\n\n"
+                f"{provenance(command_line(__file__, argv), [git_revision()])}\n")
+    write_outputs({out.with_suffix(".png"): lambda path: plot_sections(graph, model, path, options.decision_set, title=f"sections of {name}"),
+                   out.with_suffix(".md"): markdown}, shown=table)
     return 0
 
 

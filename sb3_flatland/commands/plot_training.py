@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs
+from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs, write_outputs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,11 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         out = plot_curves(runs, args.out, title=title, metric=args.metric)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
-    md = Path(args.out).with_suffix(".md")
-    md.write_text(f"# {title}\n\n{label[0].upper() + label[1:]} (mean ± std over the validation seeds) of each run.\n\n"
-                  f"{table}\n\n{provenance(command_line(__file__, argv))}\n")
-    print(table)
-    print(f"wrote {out} and {md}")
+    write_outputs({out: None, Path(args.out).with_suffix(".md"):
+                   f"# {title}\n\n{label[0].upper() + label[1:]} (mean ± std over the validation seeds) of each run.\n\n"
+                   f"{table}\n\n{provenance(command_line(__file__, argv))}\n"}, shown=table)
     return 0
 
 

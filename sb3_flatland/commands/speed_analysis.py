@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int
+from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int, write_outputs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,12 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     command = command_line(__file__, argv)
     md = speed.markdown_report(result, provenance(command))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text(md)
-    speed.plot(result, out.with_suffix(".png"))
-    speed.write_curves_csv(result, out.with_suffix(".csv"))
-    print(md, end="")
-    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.png')}, {out.with_suffix('.csv')}")
+    write_outputs({out.with_suffix(".md"): md, out.with_suffix(".png"): lambda path: speed.plot(result, path),
+                   out.with_suffix(".csv"): lambda path: speed.write_curves_csv(result, path)}, shown=md.rstrip("\n"))
     return 0
 
 

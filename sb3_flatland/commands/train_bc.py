@@ -28,9 +28,9 @@ from pathlib import Path
 import yaml
 
 from sb3_flatland.cli import (
-    ArgumentParser, command_line, fail, interrupt_on_termination, key_value_pairs, positive_int,
+    ArgumentParser, add_backend_options, check_backend_options, command_line, fail, interrupt_on_termination, key_value_pairs,
+    positive_int,
 )
-from sb3_flatland.parallel import BACKENDS
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository of an editable install
 
@@ -47,14 +47,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--init", action="append", default=[], metavar="LAYER=MODEL", help="starting model of a learned layer (repeatable)")
     p.add_argument("--iterations", type=positive_int, help="DAgger iterations (overrides the config; extends a resumed run)")
     p.add_argument("--episodes-per-level", type=positive_int, help="episodes per training level and iteration (overrides the config)")
-    p.add_argument("--workers", type=positive_int, default=2,
-                   help="processes for collection and validation (default 2); with --backend ray and no --address, the "
-                   "CPUs of the local Ray instance")
-    p.add_argument("--backend", choices=BACKENDS, default="local",
-                   help="where collection and validation episodes run: local processes (default) or ray (needs "
-                   "pip install -e '.[ray]'); cloning runs in this process either way")
-    p.add_argument("--address", metavar="HOST:PORT",
-                   help="with --backend ray: the Ray cluster's head (default: start a local Ray instance)")
+    add_backend_options(p, workers=2, workers_help="processes for collection and validation", runs="collection and validation episodes",
+                        note="; cloning runs in this process either way")
     p.add_argument("--torch-threads", type=positive_int, default=1,
                    help="torch threads of the cloning (default 1: small networks gain little from more, and they "
                    "slow down badly when the cores are busy)")
@@ -80,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     prog = parser.prog
     if args.export_trained and not args.export:
         fail(prog, "--export-trained needs --export DIR")
-    if args.address is not None and args.backend != "ray":
-        fail(prog, "--address needs --backend ray")
+    check_backend_options(prog, args)
     saved = None
     if args.resume:
         run_dir = Path(args.resume)
@@ -122,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                 _check_init(cfg.init[layer], layer, cfg.decision_set)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
-    connect_backend(prog, args)
+    check_backend_options(prog, args, connect=True)
 
     if run_dir is None:
         run_dir = next_run_dir(Path(args.log_root), "bc", view)
@@ -152,20 +145,6 @@ def main(argv: list[str] | None = None) -> int:
         k = export(run_dir, Path(args.export), cfg.learn, view, trained=args.export_trained)
         print(f"exported the models of iteration {k} of {run_dir} to {args.export}")
     return 0
-
-
-def connect_backend(prog: str, args) -> None:
-    """With ``--backend ray``: connect to the cluster (or start the local instance) now, so that a missing Ray or an
-    unreachable ``--address`` is one line and exit 2 before any run folder is made."""
-    if args.backend != "ray":
-        return
-    from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.parallel import connect_ray
-
-    try:
-        connect_ray(args.address, args.workers)
-    except Sb3FlatlandError as exc:
-        fail(prog, str(exc))
 
 
 def read_conf(prog: str, conf: str) -> dict:
@@ -201,7 +180,7 @@ def run_recipe_command(args, prog: str, argv_used: list[str], saved: dict | None
         stages = recipe_stages(data, name)
     except Sb3FlatlandError as exc:
         fail(prog, str(exc))
-    connect_backend(prog, args)
+    check_backend_options(prog, args, connect=True)
     run_dir = Path(args.resume) if saved is not None else next_run_dir(Path(args.log_root), "bc", name)
     (run_dir / "config.yml").write_text(yaml.safe_dump({"recipe": name, "stages": [list(s) for s in stages]}, sort_keys=False))
     with (run_dir / "command.txt").open("a") as f:

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, positive_int
+from sb3_flatland.cli import ArgumentParser, add_sim_options, command_line, fail, positive_int, sim_options
 
 LAYERS = ("dispatch", "routing")
 
@@ -158,8 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--entropy", type=float, default=0.01, help="entropy coefficient (default 0.01)")
     parser.add_argument("--epochs", type=positive_int, default=3, help="SGD epochs per batch (default 3)")
     parser.add_argument("--val-seeds", type=positive_int, default=10, help="validation seeds 900.. (default 10)")
-    parser.add_argument("--decision-set", default="signals", help="decision set (default signals)")
-    parser.add_argument("--shield", action="store_true", help="train and validate under the shield")
+    add_sim_options(parser)  # --decision-set, --shield: the env's simulator (training and validation)
     parser.add_argument("--seed", type=int, default=0, help="RLlib's seed (default 0)")
     parser.add_argument("--out", default="logs/rllib/level0", help="output folder (curve, checkpoint, command)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
@@ -176,13 +175,12 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as exc:
         fail(parser.prog, f"RLlib is not installed ({exc}); pip install -e '.[rllib]' (or make rllib)")
     from sb3_flatland.levels import get_level
-    from sb3_flatland.sim.decision_sets import check_decision_set
 
     try:
         level = get_level(args.level).name
-        check_decision_set(args.decision_set)
     except (KeyError, ValueError) as exc:
         fail(parser.prog, str(exc).strip("'\""))
+    options = sim_options(parser.prog, args)
     out = Path(args.out)
     checkpoint = (out / "checkpoint").resolve()
     if args.resume and not checkpoint.is_dir():
@@ -212,8 +210,8 @@ def main(argv: list[str] | None = None) -> int:
                           model_config={"head_fcnet_hiddens": [64, 64], "head_fcnet_activation": "tanh"})
     config = (
         PPOConfig()
-        .environment("sb3_flatland_trains", env_config={"level": level, "decision_set": args.decision_set,
-                                                        "shield": args.shield})
+        .environment("sb3_flatland_trains", env_config={"level": level, "decision_set": options.decision_set,
+                                                        "shield": options.shield})
         # Whole episodes per batch: RLlib 2.40 fails to finalise an episode cut while some agents wait for their next
         # observation (which decision skipping makes the rule here).
         .env_runners(num_env_runners=0, batch_mode="complete_episodes")
@@ -231,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = [line.split(",") for line in curve_csv.read_text().splitlines()[1:]] if curve_csv.exists() else []
     val_seeds = range(900, 900 + args.val_seeds)
     if not rows:
-        rows.append(["0", "0", f"{greedy_success(algo, env_class, level, val_seeds, args.decision_set, args.shield):.4f}", "0"])
+        rows.append(["0", "0", f"{greedy_success(algo, env_class, level, val_seeds, options.decision_set, options.shield):.4f}", "0"])
         print(f"iteration 0: validation success {rows[-1][2]}")
     done_before = int(rows[-1][1])  # decisions of the iterations already in the curve (a resumed run)
     start = time.perf_counter() - float(rows[-1][3])
@@ -239,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         for it in range(len(rows), args.iterations + 1):
             algo.train()
             steps = done_before + env_class.trained_decisions
-            success = greedy_success(algo, env_class, level, val_seeds, args.decision_set, args.shield)
+            success = greedy_success(algo, env_class, level, val_seeds, options.decision_set, options.shield)
             best = max(float(r[2]) for r in rows)
             rows.append([str(it), str(int(steps)), f"{success:.4f}", f"{time.perf_counter() - start:.1f}"])
             algo.save(str(checkpoint))
