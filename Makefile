@@ -1,5 +1,7 @@
 # Two entry points: `make run` (set up, then the main job) and `make test` (set up, then the test suite).
 # Both create .venv and install on first use; later runs reuse it.
+# The targets run scripts/NAME.py, shims of sb3_flatland/commands/NAME.py (the editable install also puts them on PATH
+# as .venv/bin/sb3-flatland-NAME); the install is redone when setup.cfg (its entry points among them) changes.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
