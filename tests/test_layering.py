@@ -1,4 +1,4 @@
-"""The package's layers import downwards only, as the layout in ``docs/architecture.md`` orders them.
+"""The package's layers import downwards only, as the README's layout section orders them.
 
 Every module of ``sb3_flatland`` belongs to one layer (:data:`LAYERS`, lowest first) and may import modules of its
 own layer or of a lower one, at module level or inside a function alike. ``controllers/`` reach each other by name
@@ -19,9 +19,9 @@ PACKAGE = Path(__file__).resolve().parents[1] / "sb3_flatland"
 #: The layers, lowest first: a module may import its own layer and the layers before it.
 LAYERS: list[tuple[str, ...]] = [
     ("errors",),
-    ("levels", "parallel", "reporting", "specs", "models"),
+    ("levels", "parallel"),
     ("sim",),
-    ("observations", "planning"),
+    ("reporting", "specs", "observations", "planning", "models"),
     ("views", "nets"),
     ("controllers",),
     ("registry",),
