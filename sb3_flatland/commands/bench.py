@@ -46,6 +46,7 @@ from pathlib import Path
 from sb3_flatland.registry import make_controller
 from sb3_flatland.levels import Level, LevelLike, make_env
 from sb3_flatland.sim.simulator import Simulator
+from sb3_flatland.sim.options import SimOptions
 
 
 class _Recorder(Simulator):
@@ -367,7 +368,7 @@ def bench_mcts_online(level: int, seed: int, decision_set: str, spec: str = "mct
     from sb3_flatland.evaluation import make_simulator, run_episode
 
     controller = make_controller(spec)
-    sim = make_simulator(controller, level, seed, decision_set=decision_set)
+    sim = make_simulator(controller, level, seed, options=SimOptions(decision_set))
     t0 = time.perf_counter()
     m = run_episode(controller, sim)
     wall = time.perf_counter() - t0

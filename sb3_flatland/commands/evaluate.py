@@ -46,16 +46,16 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.errors import Sb3FlatlandError
     from sb3_flatland.evaluation import check_shield_applies, controller_name, evaluate
 
+    options = sim_options(parser.prog, args)
     for spec in args.controller:
         try:
             built = make_controller(spec)
         except Sb3FlatlandError as exc:
             fail(parser.prog, str(exc))
         try:
-            check_shield_applies(built, args.shield, spec)
+            check_shield_applies(built, options, spec)
         except ValueError as exc:
             fail(parser.prog, f"--shield: {exc}")
-    options = sim_options(parser.prog, args)
     levels = level_option(parser.prog, args.levels)
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished episodes are kept in {out.with_suffix('.csv')} and skipped on rerun", file=sys.stderr)
         return 130
-    wanted = {(controller_name(c, options.decision_set, options.shield), str(lv)) for c in args.controller for lv in levels}
+    wanted = {(controller_name(c, options), str(lv)) for c in args.controller for lv in levels}
     rows = [r for r in rows if (r["controller"], str(r["level"])) in wanted and args.seed_start <= r["seed"] < args.seed_start + args.seeds]
     summary, table, markdown = summary_report(
         rows,

@@ -26,6 +26,7 @@ import yaml
 
 from sb3_flatland.training.sb3 import ALGOS, ConfigError
 from sb3_flatland.observations.conflict_graph import GRAPH_HORIZON_ATTR
+from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.specs import pair_text
 from sb3_flatland.views import VIEWS as VIEW_TABLE, get_view, view_of_space
 
@@ -377,19 +378,20 @@ class SB3Run:
         from sb3_flatland.evaluation import controller_name, drop_records, evaluate
         from sb3_flatland.reporting import write_report
 
-        run_dir, decision_set, level = self.run_dir, self.decision_set_, self.level_
+        run_dir, level = self.run_dir, self.level_
+        options = SimOptions(self.decision_set_)
         specs = self.evaluation_specs()
         if self.remaining > 0:
             # Rows of an earlier session of this run describe an older checkpoint; the partner's stay valid.
-            drop_records(run_dir / "evaluation.csv", controller_name(specs[0], decision_set))
+            drop_records(run_dir / "evaluation.csv", controller_name(specs[0], options))
         rows = evaluate(specs, [level], range(self.eval_seeds), run_dir / "evaluation.csv", workers=self.eval_workers,
-                        progress=not self.no_progress, decision_set=decision_set)
-        names = [controller_name(spec, decision_set) for spec in specs]
+                        progress=not self.no_progress, options=options)
+        names = [controller_name(spec, options) for spec in specs]
         rows = [r for r in rows if r["controller"] in names and r["seed"] < self.eval_seeds]
         return write_report(
             rows, run_dir / "evaluation",
             heading=f"{self.algo} {self.view} view, level {level.name}: evaluation on seeds 0-{self.eval_seeds - 1}, "
-            f"decision set {decision_set}",
+            f"decision set {options.decision_set}",
             intro=f"Trained for {self.model.num_timesteps} decisions ({self.wall:.0f} s wall time this session, {self.n_envs_} envs).",
             command=self.command,
             figure_title=f"{self.view} view, level {level.name}",
