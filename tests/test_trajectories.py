@@ -17,7 +17,7 @@ from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.training.bc import new_model, save_model
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.training.trajectories import (
-    FORMAT_VERSION, DatasetError, EpisodeTask, collect, collect_episode, episode_tasks, load_dataset, read_shard, write_shard,
+    FORMAT_VERSION, DatasetError, EpisodeTask, check_task, collect, collect_episode, episode_tasks, load_dataset, read_shard, write_shard,
 )
 
 LEVEL0 = get_level(0)
@@ -32,7 +32,7 @@ def tiny_router(tmp_path_factory):
 def replay(task: EpisodeTask, arrays: dict) -> Simulator:
     """Play the task's episode again, carrying out the recorded routing actions and dispatching greedily;
     assert that every routing decision comes up exactly where the shard says."""
-    sim = Simulator(make_env(task.level, task.seed), options=SimOptions(task.decision_set))
+    sim = Simulator(make_env(task.level, task.seed), options=task.options)
     rows = iter(zip(arrays["routing__handle"].tolist(), arrays["routing__timestep"].tolist(), arrays["routing__action"].tolist()))
     while not sim.done:
         answers = {}
@@ -181,3 +181,20 @@ def test_collect_resumes_keeps_shards_and_checks_tasks_first(tmp_path):
     with pytest.raises(ValueError, match="beta"):
         collect(episode_tasks([0], [1], beta=1.5), tmp_path / "x", progress=False)
     assert not (tmp_path / "x").exists()  # nothing half-made
+
+
+def test_shards_carry_the_simulator_options_and_a_dataset_takes_one_set(tmp_path):
+    task = EpisodeTask(level=LEVEL0, seed=9, expert="greedy", record=("routing",), options=SimOptions(shield=True))
+    arrays, meta = collect_episode(task)
+    assert (meta["decision_set"], meta["shield"]) == ("signals", True)
+    write_shard(tmp_path / "a" / "shielded.npz", arrays, meta)
+    assert len(load_dataset([tmp_path / "a"], "routing", options=SimOptions(shield=True))) == len(arrays["routing__mask"])
+    with pytest.raises(DatasetError, match=r"shield settings \['shield'\] \(wanted 'no shield'\)"):
+        load_dataset([tmp_path / "a"], "routing", options=SimOptions())
+    old = dict(meta)
+    del old["shield"]  # a shard from before the shield was stored: collected without it
+    write_shard(tmp_path / "a" / "old.npz", arrays, old)
+    with pytest.raises(DatasetError, match=r"shield settings \['no shield', 'shield'\]"):
+        load_dataset([tmp_path / "a"], "routing")
+    with pytest.raises(TypeError, match="options must be a SimOptions"):
+        check_task(EpisodeTask(level=LEVEL0, seed=9, options="shield"))

@@ -13,6 +13,7 @@
 #   expert              labels every recorded decision: pp_decisions, conflict_aware, greedy, or MCTS:
 #                       mcts(SIMS,DEPTH[,CONFIDENT]):SPEC, SPEC 'student' for the current students (see below)
 #   decision_set        the simulator's decision set (signals, the default; decision_points is the paper's)
+#   shield              run collection and validation under the shield (sim/shield.py; default false)
 #   levels              training levels, mixed: every iteration collects episodes_per_level episodes of each;
 #                       a level is an id (0-4) or a mapping of Level fields ({n_trains: 15, width: 30, ...})
 #   iterations, beta    DAgger iterations and the expert share of each (the last value repeats); with no init,

@@ -16,7 +16,7 @@ On one level-4 instance (80 trains):
    both layers (planning, simulation and observations included; absolute, for orientation).
 7. behavioural cloning: training samples per second of the routing MLP (256, 256) on four level-2 episodes,
    one torch thread (absolute, for orientation).
-3c. the shield (``Simulator(shield=True)``, sim/shield.py): its time per simulated timestep (every call of its rule
+3c. the shield (``Simulator(options=SimOptions(shield=True))``, sim/shield.py): its time per simulated timestep (every call of its rule
    in a shielded greedy episode, route caches filled as met) against a raw step replaying the same Flatland actions,
    at level 4 (target <= 0.2) and on a larger network of 320 trains, 70 x 70 cells, 20 cities (target <= 0.5).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
@@ -74,7 +74,7 @@ def bench_step(level: int, seed: int, repeats: int, decision_set: str) -> tuple[
         env = make_env(level, seed)
         gc.collect()
         t0 = time.perf_counter()
-        sim = _Recorder(env, decision_set=decision_set)
+        sim = _Recorder(env, options=SimOptions(decision_set))
         controller.reset(sim)
         while not sim.done:
             sim.step(controller.act(sim, sim.pending))
@@ -143,7 +143,7 @@ def _timed_per_timestep(level: int, seed: int, decision_set: str, make_builder, 
     """(``build(builder, pending)``, one raw step) per timestep in s, averaged over the timesteps of a greedy episode
     that have pending decisions; the raw step is timed on the same state (snapshot, step, restore)."""
     controller = make_controller("greedy")
-    sim = Simulator(make_env(level, seed), decision_set=decision_set)
+    sim = Simulator(make_env(level, seed), options=SimOptions(decision_set))
     builder = make_builder(sim)
     controller.reset(sim)
     build_t, step_t = [], []
@@ -199,7 +199,7 @@ def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str) -
         controller = make_controller("greedy")
         env = make_env(level, seed)
         gc.collect()
-        sim = _Recorder(env, decision_set=decision_set, shield=True)
+        sim = _Recorder(env, options=SimOptions(decision_set, True))
         rule, spent = sim.shield.allowed, [0.0]
 
         def timed(*args, rule=rule, spent=spent):
@@ -287,7 +287,7 @@ def bench_decisions_per_episode(level: int, seeds: range) -> dict[str, float]:
 
     out = {}
     for name in DECISION_SETS:
-        counts = [run_episode(make_controller("pp_decisions"), Simulator(make_env(level, s), decision_set=name)).n_decisions
+        counts = [run_episode(make_controller("pp_decisions"), Simulator(make_env(level, s), options=SimOptions(name))).n_decisions
                   for s in seeds]
         out[name] = statistics.mean(counts)
     return out
@@ -297,11 +297,11 @@ def bench_collection(level: int, seeds: range, decision_set: str) -> tuple[float
     """(expert-labelled decisions per second, decisions) of ``pp_decisions`` collecting ``seeds`` of ``level``
     with both layers recorded, as ``scripts/train_bc.py`` collects them (one process)."""
     from sb3_flatland.levels import get_level
-    from sb3_flatland.training.trajectories import EpisodeTask, collect_episode
+    from sb3_flatland.training.trajectories import LAYERS, EpisodeTask, collect_episode
 
     n, total = 0, 0.0
     for seed in seeds:
-        task = EpisodeTask(level=get_level(level), seed=seed, record=("dispatch", "routing"), decision_set=decision_set)
+        task = EpisodeTask(level=get_level(level), seed=seed, record=tuple(LAYERS), options=SimOptions(decision_set))
         t0 = time.perf_counter()
         arrays, _ = collect_episode(task)
         total += time.perf_counter() - t0
@@ -323,7 +323,7 @@ def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, i
 
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds:
-            task = EpisodeTask(level=get_level(2), seed=seed, record=("routing",), decision_set=decision_set)
+            task = EpisodeTask(level=get_level(2), seed=seed, record=("routing",), options=SimOptions(decision_set))
             write_shard(Path(tmp) / task.shard_name, *collect_episode(task))
         dataset = load_dataset([tmp], "routing")
     model = new_model("routing", "MlpPolicy", {"net_arch": [256, 256]}, decision_set=decision_set)
@@ -345,7 +345,7 @@ def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, 
     from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSPlanner
 
     base = make_controller("maze")
-    sim = Simulator(make_env(level, seed), decision_set=decision_set)
+    sim = Simulator(make_env(level, seed), options=SimOptions(decision_set))
     base.reset(sim)
     planner = MCTSPlanner(base, MCTSConfig(n_simulations=simulations, depth=depth, reuse=reuse))
     searched, total, steps = 0, 0.0, 0

@@ -29,7 +29,7 @@ from sb3_flatland.errors import InvalidLevelError, Sb3FlatlandError
 from sb3_flatland.levels import Level, get_level, validation_seeds
 from sb3_flatland.registry import expert_names, partner_names
 from sb3_flatland.reporting import git_revision
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
+from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.specs import GUARD_PREFIX, is_search_spec
@@ -48,7 +48,7 @@ DEFAULT_NETWORKS = {
     TIMESTEP: {"policy": "JointPolicy", "policy_kwargs": {"embed_dim": 64, "n_heads": 4, "n_rounds": 2, "use_edges": True,
                                                           "n_slots": 80}},
 }
-SECTION_KEYS = {"expert", "decision_set", "mapf_layout", "dispatch_guard", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
+SECTION_KEYS = {"expert", "decision_set", "shield", "mapf_layout", "dispatch_guard", "learn", "drivers", "init", "levels", "episodes_per_level", "iterations", "beta",
                 "only_arrived", "seed_start", "networks", "bc", "validation", "until"}
 #: In an MCTS expert spec, ``mcts(SIMS,DEPTH[,CONFIDENT]):student`` stands for the current students (with the
 #: configured drivers): the paper's loop, where the policy being trained is the search's prior and roll-out policy.
@@ -88,6 +88,7 @@ class DaggerConfig:
     learn: list
     expert: str = "pp_decisions"
     decision_set: str = DEFAULT_DECISION_SET
+    shield: bool = False
     mapf_layout: str = "paper"
     dispatch_guard: bool = False
     drivers: dict = field(default_factory=dict)
@@ -173,10 +174,10 @@ class DaggerConfig:
         if self.until is not None and not 0.0 <= float(self.until) < 1.0:
             raise DaggerConfigError(f"[{name}]: until={self.until} must be a success rate in [0, 1)")
         try:
-            check_decision_set(self.decision_set)
+            self.options
             for lv in list(self.levels) + list(self.validation.get("levels", [])):
                 get_level(lv)
-        except Sb3FlatlandError as exc:
+        except (Sb3FlatlandError, TypeError) as exc:
             raise DaggerConfigError(f"[{name}]: {exc}") from None
         for key in ("episodes_per_level", "iterations"):
             if int(getattr(self, key)) < 1:
@@ -221,6 +222,11 @@ class DaggerConfig:
         if layer == TIMESTEP:  # the configured policy_kwargs complete the default ones
             net["policy_kwargs"] = {**DEFAULT_NETWORKS[layer]["policy_kwargs"], **(net.get("policy_kwargs") or {})}
         return net
+
+    @property
+    def options(self) -> SimOptions:
+        """The simulator's options of collection and validation (``decision_set``, ``shield``)."""
+        return SimOptions(self.decision_set, self.shield)
 
     @property
     def n_slots(self) -> int:
@@ -287,7 +293,7 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
             drivers = tuple((layer, students.get(layer, EXPERT) if layer in cfg.learn else str(cfg.drivers[layer]))
                             for layer in LAYERS)
         tasks = episode_tasks(cfg.levels, range(cfg.seed_start + 1000 * k, cfg.seed_start + 1000 * k + cfg.episodes_per_level),
-                              expert=cfg.expert_at(students), record=tuple(cfg.learn), drivers=drivers, beta=beta, decision_set=cfg.decision_set,
+                              expert=cfg.expert_at(students), record=tuple(cfg.learn), drivers=drivers, beta=beta, options=cfg.options,
                               mapf_layout=cfg.mapf_layout, dispatch_guard=bool(cfg.dispatch_guard))
         log(f"iteration {k}: collecting {len(tasks)} episodes (expert share {beta:g}, drivers {dict(drivers)})")
         t0 = time.perf_counter()
@@ -297,9 +303,9 @@ def run_dagger(run_dir: Path | str, cfg: DaggerConfig, workers: int = 1, progres
         for layer in cfg.learn:
             shards = [run_dir / f"iter_{j}" / "data" for j in range(k + 1)]
             if layer == TIMESTEP:
-                data = load_timestep_dataset(shards, cfg.n_slots, decision_set=cfg.decision_set, mapf_layout=cfg.mapf_layout)
+                data = load_timestep_dataset(shards, cfg.n_slots, options=cfg.options, mapf_layout=cfg.mapf_layout)
             else:
-                data = load_dataset(shards, layer, only_arrived=cfg.only_arrived, decision_set=cfg.decision_set,
+                data = load_dataset(shards, layer, only_arrived=cfg.only_arrived, options=cfg.options,
                                     mapf_layout=cfg.mapf_layout)
             this_iter = np.array([Path(f).parent == it_dir / "data" for f in data.shards])
             decisions_new += int(this_iter[data.episode].sum())
@@ -377,7 +383,7 @@ def validate(cfg: DaggerConfig, models: dict, out_csv: Path, workers: int = 1, p
     spec = controller_spec(cfg, models)
     seeds = validation_seeds(cfg.validation["seeds"])
     rows = evaluate([spec], cfg.validation["levels"], seeds, out_csv, workers=workers, progress=progress,
-                    options=SimOptions(cfg.decision_set), backend=backend, address=address)
+                    options=cfg.options, backend=backend, address=address)
     out = {"val_success": float(np.mean([r["success_rate"] for r in rows])),
            "val_deadlock": float(np.mean([r["deadlock_rate"] for r in rows]))}
     for lv in cfg.validation["levels"]:

@@ -63,11 +63,10 @@ from sb3_flatland.errors import Sb3FlatlandError, UnknownNameError
 from sb3_flatland.levels import Level, LevelLike, get_level, make_env
 from sb3_flatland.parallel import check_backend, init_worker, run_tasks
 from sb3_flatland.registry import make_expert, resolve_partner
-from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET, check_decision_set
 from sb3_flatland.sim.decisions import N_ACTIONS, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.views import get_view
-from sb3_flatland.sim.options import SimOptions
+from sb3_flatland.sim.options import DEFAULT_OPTIONS, SimOptions
 
 #: Version of the shard layout written (2: the ``timestep`` layer); shards of a version not in
 #: :data:`READABLE_VERSIONS` are refused.
@@ -101,7 +100,8 @@ class EpisodeTask:
         a trained model path. At a recorded layer driven by a model (the student), the expert's action is taken
         with probability ``beta`` instead (DAgger's mixture).
     :param beta: expert share at recorded decisions of a student-driven layer, in ``[0, 1]``.
-    :param decision_set: the simulator's decision set.
+    :param options: the simulator's options (:class:`~sb3_flatland.sim.options.SimOptions`: decision set, shield),
+        stored in the shard's meta.
     :param rng_seed: seed of the mixture's coin flips.
     :param mapf_layout: layout of the recorded routing observations
         (:data:`~sb3_flatland.observations.mapf.MAPF_LAYOUTS`).
@@ -116,10 +116,15 @@ class EpisodeTask:
     record: tuple = ("routing",)
     drivers: tuple = (("dispatch", EXPERT), ("routing", EXPERT))
     beta: float = 1.0
-    decision_set: str = DEFAULT_DECISION_SET
+    options: SimOptions = DEFAULT_OPTIONS
     rng_seed: int = 0
     mapf_layout: str = "paper"
     dispatch_guard: bool = False
+
+    @property
+    def decision_set(self) -> str:
+        """The options' decision set."""
+        return self.options.decision_set
 
     @property
     def shard_name(self) -> str:
@@ -134,7 +139,8 @@ def check_task(task: EpisodeTask, build: bool = True) -> None:
     :raises ValueError: for a beta outside [0, 1].
     :raises PartnerModelError: for a driver model of the wrong view.
     """
-    check_decision_set(task.decision_set)
+    if not isinstance(task.options, SimOptions):
+        raise TypeError(f"options must be a SimOptions, not {type(task.options).__name__}")
     from sb3_flatland.observations.mapf import MAPF_LAYOUTS
 
     if task.mapf_layout not in MAPF_LAYOUTS:
@@ -217,7 +223,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = Simulator(make_env(task.level, task.seed), options=SimOptions(task.decision_set))
+        sim = Simulator(make_env(task.level, task.seed), options=task.options)
         expert = make_expert(task.expert)
         expert.reset(sim)
         drivers: dict[DecisionKind, Optional[Controller]] = {}
@@ -275,7 +281,7 @@ def collect_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray], dict]:
         arrays.update(rec.arrays(arrived))
     meta = {
         "format_version": FORMAT_VERSION, "level": task.level.name, "level_params": _level_params(task.level),
-        "seed": int(task.seed), "decision_set": task.decision_set, "expert": task.expert, "record": list(task.record),
+        "seed": int(task.seed), **task.options.as_dict(), "expert": task.expert, "record": list(task.record),
         "drivers": {layer: spec for layer, spec in task.drivers}, "beta": float(task.beta), "rng_seed": int(task.rng_seed),
         "mapf_layout": task.mapf_layout, "dispatch_guard": bool(task.dispatch_guard),
         "metrics": {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.as_dict().items()},
@@ -297,7 +303,7 @@ def _collect_timestep_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray],
     spec = dict(task.drivers)[TIMESTEP]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sim = Simulator(make_env(task.level, task.seed), options=SimOptions(task.decision_set))
+        sim = Simulator(make_env(task.level, task.seed), options=task.options)
         expert = make_expert(task.expert)
         expert.reset(sim)
         student = None if spec == EXPERT else _driver(spec, None)
@@ -338,7 +344,7 @@ def _collect_timestep_episode(task: EpisodeTask) -> tuple[dict[str, np.ndarray],
     arrays[p + "arrived"] = np.repeat(arrived[None], arrays[p + "mask"].shape[0], axis=0)
     meta = {
         "format_version": FORMAT_VERSION, "level": task.level.name, "level_params": _level_params(task.level),
-        "seed": int(task.seed), "decision_set": task.decision_set, "expert": task.expert, "record": [TIMESTEP],
+        "seed": int(task.seed), **task.options.as_dict(), "expert": task.expert, "record": [TIMESTEP],
         "drivers": {TIMESTEP: spec}, "beta": float(task.beta), "rng_seed": int(task.rng_seed),
         "mapf_layout": task.mapf_layout, "dispatch_guard": False,
         "metrics": {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.as_dict().items()},
@@ -469,22 +475,23 @@ def _pad_slots(a: np.ndarray, n_slots: int, fill=0) -> np.ndarray:
     return np.pad(a, pad, constant_values=fill)
 
 
-def load_timestep_dataset(paths: Iterable[Path | str], n_slots: int, decision_set: Optional[str] = None,
+def load_timestep_dataset(paths: Iterable[Path | str], n_slots: int, options: Optional[SimOptions] = None,
                           mapf_layout: Optional[str] = None) -> TimestepDataset:
     """Load ``timestep``-layer shards, padding every level's slots to ``n_slots``; timesteps with no informative
     decision are dropped.
 
+    :param options: if given, every shard must have been collected under these simulator options.
     :raises DatasetError: for a bad shard, one without the layer, a level with more trains than ``n_slots``, mixed
-        decision sets or MAPF layouts, or no shard at all.
+        simulator options or MAPF layouts, or no shard at all.
     """
     files = _shard_files(paths)
-    parts, sets, layouts = [], set(), set()
+    parts, found, layouts = [], [], set()
     p = f"{TIMESTEP}__"
     for i, f in enumerate(files):
         arrays, meta = read_shard(f)
         if TIMESTEP not in meta.get("record", []):
             raise DatasetError(f"dataset shard {str(f)!r} holds no {TIMESTEP} rows (it records {meta.get('record')})")
-        sets.add(meta["decision_set"])
+        found.append(_shard_options(meta))
         layouts.add(meta.get("mapf_layout", "paper"))
         cols = {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)}
         S = cols["mask"].shape[1]
@@ -502,11 +509,11 @@ def load_timestep_dataset(paths: Iterable[Path | str], n_slots: int, decision_se
         cols["episode"] = np.full(n, i, dtype=np.int64)
         cols.pop("arrived", None)
         parts.append(cols)
-    _check_one(sets, decision_set, "decision sets")
+    collected = _one_options(found, options)
     _check_one(layouts, mapf_layout, "MAPF layouts")
     merged = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
     obs = {k[len("obs__"):]: merged.pop(k) for k in [k for k in merged if k.startswith("obs__")]}
-    return TimestepDataset(sets.pop(), obs, shards=[str(f) for f in files], **merged)
+    return TimestepDataset(collected.decision_set, obs, shards=[str(f) for f in files], **merged)
 
 
 def _shard_files(paths: Iterable[Path | str]) -> list[Path]:
@@ -520,6 +527,22 @@ def _shard_files(paths: Iterable[Path | str]) -> list[Path]:
     return files
 
 
+def _shard_options(meta: dict) -> SimOptions:
+    """The simulator options a shard was collected under (shards from before the shield was stored: none)."""
+    return SimOptions(meta["decision_set"], bool(meta.get("shield", False)))
+
+
+def _one_options(found: Sequence[SimOptions], wanted: Optional[SimOptions]) -> SimOptions:
+    """The one set of options of a dataset's shards.
+
+    :raises DatasetError: for shards of several decision sets, with and without the shield, or not ``wanted``.
+    """
+    _check_one({o.decision_set for o in found}, None if wanted is None else wanted.decision_set, "decision sets")
+    _check_one({"shield" if o.shield else "no shield" for o in found},
+               None if wanted is None else ("shield" if wanted.shield else "no shield"), "shield settings")
+    return found[0]
+
+
 def _check_one(found: set, wanted: Optional[str], what: str) -> None:
     if len(found) > 1 or (wanted is not None and found != {wanted}):
         want = f" (wanted {wanted!r})" if wanted is not None else ""
@@ -527,28 +550,28 @@ def _check_one(found: set, wanted: Optional[str], what: str) -> None:
 
 
 def load_dataset(
-    paths: Iterable[Path | str], layer: str, only_arrived: bool = False, decision_set: Optional[str] = None,
+    paths: Iterable[Path | str], layer: str, only_arrived: bool = False, options: Optional[SimOptions] = None,
     mapf_layout: Optional[str] = None,
 ) -> Dataset:
     """Load the ``layer`` decisions of shards (files, or folders whose ``*.npz`` are read).
 
     :param only_arrived: keep only decisions of trains that reached their target (the paper's filter).
-    :param decision_set: if given, every shard must have been collected under it.
+    :param options: if given, every shard must have been collected under these simulator options.
     :param mapf_layout: if given (routing), every shard must hold observations of this MAPF layout.
-    :raises DatasetError: for a bad shard, a shard without the layer, mixed decision sets, or no shard at all.
+    :raises DatasetError: for a bad shard, a shard without the layer, mixed simulator options, or no shard at all.
     """
     if layer == TIMESTEP:
         raise UnknownNameError(f"the {TIMESTEP} layer loads with load_timestep_dataset (it needs the model's slot count)")
     if layer not in LAYERS:
         raise UnknownNameError(f"unknown layer {layer!r}; known: {', '.join(LAYERS)}")
     files = _shard_files(paths)
-    parts, sets, layouts = [], set(), set()
+    parts, found, layouts = [], [], set()
     prefix = f"{layer}__"
     for i, f in enumerate(files):
         arrays, meta = read_shard(f)
         if layer not in meta.get("record", []):
             raise DatasetError(f"dataset shard {str(f)!r} holds no {layer} decisions (it records {meta.get('record')})")
-        sets.add(meta["decision_set"])
+        found.append(_shard_options(meta))
         layouts.add(meta.get("mapf_layout", "paper") if get_view(layer).takes_mapf_layout else "-")
         cols = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
         n = cols["mask"].shape[0]
@@ -556,16 +579,14 @@ def load_dataset(
         cols["seed"] = np.full(n, meta["seed"], dtype=np.int64)
         cols["episode"] = np.full(n, i, dtype=np.int64)
         parts.append(cols)
-    if len(sets) > 1 or (decision_set is not None and sets != {decision_set}):
-        want = f" (wanted {decision_set!r})" if decision_set is not None else ""
-        raise DatasetError(f"the shards were collected under decision sets {sorted(sets)}{want}; use one set per dataset")
+    collected = _one_options(found, options)
     if len(layouts) > 1 or (mapf_layout is not None and get_view(layer).takes_mapf_layout and layouts != {mapf_layout}):
         want = f" (wanted {mapf_layout!r})" if mapf_layout is not None else ""
         raise DatasetError(f"the shards hold MAPF observations of layouts {sorted(layouts)}{want}; use one layout per dataset")
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     obs_keys = [k for k in merged if k.startswith("obs__")]
     obs = {k[len("obs__"):]: merged.pop(k) for k in obs_keys} if obs_keys else merged.pop("obs")
-    ds = Dataset(layer, sets.pop(), obs, shards=[str(f) for f in files], **merged)
+    ds = Dataset(layer, collected.decision_set, obs, shards=[str(f) for f in files], **merged)
     return ds.subset(ds.arrived) if only_arrived else ds
 
 

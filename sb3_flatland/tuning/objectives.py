@@ -94,7 +94,7 @@ class BCObjective:
         other, partner = layer_view(get_view(self.layer).partner_kind).name, PARTNER[self.layer]
         drivers = ((other, EXPERT if partner == EXPERT_NAME else partner), (self.layer, EXPERT))
         tasks = episode_tasks([self.level], range(20_000, 20_000 + self.episodes), expert=EXPERT_NAME,
-                              record=(self.layer,), drivers=tuple(sorted(drivers)), beta=1.0, decision_set=self.decision_set)
+                              record=(self.layer,), drivers=tuple(sorted(drivers)), beta=1.0, options=SimOptions(self.decision_set))
         collect(tasks, self.dataset_dir, workers=self.workers, progress=progress)
 
     def __call__(self, trial: Any) -> float:
@@ -106,7 +106,7 @@ class BCObjective:
         net = bc_network(self.target, params["activation"], int(params["width"]))
         model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.decision_set,
                           seed=int(params["seed"]))
-        data = load_dataset([self.dataset_dir], self.layer, decision_set=self.decision_set)
+        data = load_dataset([self.dataset_dir], self.layer, options=SimOptions(self.decision_set))
         try:
             result = behaviour_clone(model, data, BCConfig.from_dict({**self.bc, "seed": int(params["seed"])}), progress=False)
         except ValueError as exc:  # torch's distributions refuse NaN logits
