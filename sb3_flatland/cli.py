@@ -163,6 +163,16 @@ def level_option(prog: str, values: Sequence[str]) -> list[int]:
     return levels
 
 
+def one_level(prog: str, value: object):
+    """The :class:`~sb3_flatland.levels.Level` of a script's ``--level``; else one error line and exit 2."""
+    from sb3_flatland.levels import get_level
+
+    try:
+        return get_level(value)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+
+
 def _int_at_least(text: str, minimum: int) -> int:
     try:
         value = int(text)

@@ -63,3 +63,13 @@ def test_unknown_view_and_unknown_space():
     with pytest.raises(UnknownNameError, match="unknown view 'joint'; known: dispatch, routing, monolithic, timestep"):
         get_view("joint")
     assert view_of_space(gym.spaces.Box(0, 1, (7,))) is None
+
+
+def test_the_gymnasium_ids_point_at_the_tables_env_classes():
+    """``sb3_flatland/__init__.py`` registers the ids without importing the table (``import sb3_flatland`` stays
+    light); the entry points it names are the table's."""
+    import sb3_flatland
+
+    assert sorted(sb3_flatland.ENV_IDS.values()) == sorted(spec.env for spec in VIEWS.values())
+    for gym_id, entry in sb3_flatland.ENV_IDS.items():
+        assert gym.spec(gym_id).entry_point == entry

@@ -20,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, positive_int, sim_options, write_outputs,
+    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, one_level, positive_int, sim_options, write_outputs,
 )
 
 #: Policies usable without a model on the MonolithicView (no named controller decides in Flatland actions there).
@@ -43,12 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.levels import get_level
 
-    try:
-        level = get_level(args.level)
-    except Sb3FlatlandError as exc:
-        fail(parser.prog, str(exc))
+    level = one_level(parser.prog, args.level)
     options = sim_options(parser.prog, args)
     model, label = None, None
     if args.model is not None:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, sim_options, write_outputs,
+    ArgumentParser, add_sim_options, command_line, non_negative_int, one_level, sim_options, write_outputs,
 )
 
 
@@ -28,13 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results/sections", help="output prefix: writes OUT.png, OUT.md")
     args = parser.parse_args(argv)
 
-    from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.levels import get_level, make_env
+    from sb3_flatland.levels import make_env
 
-    try:
-        level = get_level(args.level)
-    except Sb3FlatlandError as exc:
-        fail(parser.prog, str(exc))
+    level = one_level(parser.prog, args.level)
     options = sim_options(parser.prog, args)
 
     from sb3_flatland.analysis.sections import plot_sections, sections_table

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int, write_outputs
+from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, one_level, positive_int, write_outputs
 from sb3_flatland.registry import make_controller
 
 
@@ -33,13 +33,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from sb3_flatland.analysis import speed
     from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.levels import get_level
     from sb3_flatland.reporting import provenance
 
-    try:
-        level = get_level(args.level)
-    except Sb3FlatlandError as exc:
-        fail(parser.prog, str(exc))
+    level = one_level(parser.prog, args.level)
     if args.mode == "simulated":
 
         try:

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, add_sim_options, command_line, fail, positive_int, sim_options
+from sb3_flatland.cli import ArgumentParser, add_sim_options, command_line, fail, one_level, positive_int, sim_options
 
 from sb3_flatland.sim.decisions import N_ACTIONS, DecisionKind
 from sb3_flatland.views import LAYER_VIEWS
@@ -179,12 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         from ray.tune.registry import register_env
     except ImportError as exc:
         fail(parser.prog, f"RLlib is not installed ({exc}); pip install -e '.[rllib]' (or make rllib)")
-    from sb3_flatland.levels import get_level
-
-    try:
-        level = get_level(args.level).name
-    except (KeyError, ValueError) as exc:
-        fail(parser.prog, str(exc).strip("'\""))
+    level = one_level(parser.prog, args.level).name
     options = sim_options(parser.prog, args)
     out = Path(args.out)
     checkpoint = (out / "checkpoint").resolve()
