@@ -120,3 +120,17 @@ def test_stage_references_and_level_mappings():
     cfg = DaggerConfig.from_section({**TOY["mapf_a"], "dispatch_guard": True}, "x")
     assert cfg.expert_at({}) == "mcts(2,4):guarded:conflict_aware+greedy"
     assert cfg.expert_at({"routing": "m.zip"}) == "mcts(2,4):guarded:conflict_aware+m.zip"
+
+
+def test_a_section_takes_the_shield_as_one_of_its_simulator_options():
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.training.dagger import DaggerConfig, DaggerConfigError
+
+    base = {"learn": ["routing"], "drivers": {"dispatch": "expert"}, "levels": [0], "validation": {"levels": [0], "seeds": 1}}
+    assert DaggerConfig.from_section(base, "r").options == SimOptions()
+    cfg = DaggerConfig.from_section({**base, "decision_set": "decision_points", "shield": True}, "r")
+    assert cfg.options == SimOptions("decision_points", shield=True)
+    with pytest.raises(DaggerConfigError, match=r"\[r\]: shield='yes' must be True or False"):
+        DaggerConfig.from_section({**base, "shield": "yes"}, "r")
+    with pytest.raises(DaggerConfigError, match=r"\[r\]: unknown decision set 'junctions'"):
+        DaggerConfig.from_section({**base, "decision_set": "junctions"}, "r")

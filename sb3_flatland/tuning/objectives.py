@@ -21,7 +21,7 @@ from typing import Any, Optional
 import numpy as np
 
 from sb3_flatland.levels import validation_seeds
-from sb3_flatland.sim.options import SimOptions
+from sb3_flatland.sim.options import DEFAULT_OPTIONS, SimOptions
 from sb3_flatland.registry import hierarchical
 from sb3_flatland.specs import pair_text
 from sb3_flatland.views import get_view, layer_view
@@ -52,11 +52,11 @@ def _diverged(trial: Any, message: str):
     return optuna.TrialPruned(f"diverged: {message}")
 
 
-def validation_success(spec: str, level, seeds, decision_set: str) -> float:
+def validation_success(spec: str, level, seeds, options: SimOptions) -> float:
     """Mean success rate of the controller ``spec`` over ``seeds`` of ``level`` (in this process)."""
     from sb3_flatland.evaluation import evaluate_episode
 
-    return float(np.mean([evaluate_episode(spec, level, s, SimOptions(decision_set)).metrics.success_rate for s in seeds]))
+    return float(np.mean([evaluate_episode(spec, level, s, options).metrics.success_rate for s in seeds]))
 
 
 @dataclass
@@ -78,7 +78,7 @@ class BCObjective:
     level: Any = 1
     episodes: int = 6
     val_seeds: int = 6
-    decision_set: str = "signals"
+    options: SimOptions = DEFAULT_OPTIONS
     bc: dict = field(default_factory=lambda: {"epochs": 15, "batch_size": 256, "learning_rate": 1e-3, "patience": 3})
     workers: int = 1
     repeats: int = 1
@@ -94,7 +94,7 @@ class BCObjective:
         other, partner = layer_view(get_view(self.layer).partner_kind).name, PARTNER[self.layer]
         drivers = ((other, EXPERT if partner == EXPERT_NAME else partner), (self.layer, EXPERT))
         tasks = episode_tasks([self.level], range(20_000, 20_000 + self.episodes), expert=EXPERT_NAME,
-                              record=(self.layer,), drivers=tuple(sorted(drivers)), beta=1.0, options=SimOptions(self.decision_set))
+                              record=(self.layer,), drivers=tuple(sorted(drivers)), beta=1.0, options=self.options)
         collect(tasks, self.dataset_dir, workers=self.workers, progress=progress)
 
     def __call__(self, trial: Any) -> float:
@@ -104,9 +104,9 @@ class BCObjective:
         trial.set_user_attr("git_rev", git_revision())
         params = suggest(trial, self.target, self.repeats)
         net = bc_network(self.target, params["activation"], int(params["width"]))
-        model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.decision_set,
+        model = new_model(self.layer, net["policy"], net["policy_kwargs"], decision_set=self.options.decision_set,
                           seed=int(params["seed"]))
-        data = load_dataset([self.dataset_dir], self.layer, options=SimOptions(self.decision_set))
+        data = load_dataset([self.dataset_dir], self.layer, options=self.options)
         try:
             result = behaviour_clone(model, data, BCConfig.from_dict({**self.bc, "seed": int(params["seed"])}), progress=False)
         except ValueError as exc:  # torch's distributions refuse NaN logits
@@ -121,7 +121,7 @@ class BCObjective:
         path = save_model(model, Path(self.trial_dir) / f"trial_{trial.number}" / f"{self.layer}.zip")
         view = get_view(self.layer)
         spec = pair_text({view.layer: str(path), view.partner_kind: PARTNER[self.layer]})
-        return validation_success(spec, self.level, validation_seeds(self.val_seeds), self.decision_set)
+        return validation_success(spec, self.level, validation_seeds(self.val_seeds), self.options)
 
 
 #: The hyper-parameter file whose view sections PPO trials start from.
@@ -149,7 +149,7 @@ class PPOObjective:
     eval_every: int = 5_000
     val_seeds: int = 6
     partner: Optional[str] = "greedy"
-    decision_set: str = "signals"
+    options: SimOptions = DEFAULT_OPTIONS
     seed: int = 0
     conf: str = PPO_CONF
 
@@ -161,7 +161,7 @@ class PPOObjective:
         from sb3_flatland.training.sb3 import apply_action_prior, load_hyperparams, tag_decision_set
 
         hp = load_hyperparams(self.conf, self.view, "maskable_ppo")
-        env_kwargs = dict(hp.env_kwargs, level=self.level, decision_set=self.decision_set)
+        env_kwargs = dict(hp.env_kwargs, level=self.level, **self.options.as_dict())
         view = get_view(self.view)
         if view.partner_kind is not None:
             env_kwargs["partner"] = self.partner
@@ -170,7 +170,7 @@ class PPOObjective:
         kwargs["policy_kwargs"] = dict(hp.algo_kwargs.get("policy_kwargs") or {}, **kwargs["policy_kwargs"])
         model = MaskablePPO(hp.policy, venv, seed=self.seed, verbose=0, device="cpu", **kwargs)
         apply_action_prior(model, hp.action_prior)
-        tag_decision_set(model, self.decision_set)
+        tag_decision_set(model, self.options.decision_set)
         return model
 
     def __call__(self, trial: Any) -> float:
@@ -196,7 +196,7 @@ class PPOObjective:
             view = get_view(self.view)
             controller = learned if view.partner_kind is None else hierarchical({view.layer: learned,
                                                                                  view.partner_kind: self.partner})
-            success = validation_success(controller, self.level, seeds, self.decision_set)
+            success = validation_success(controller, self.level, seeds, self.options)
             trial.report(success, trained)
             if trial.should_prune():
                 trial.set_user_attr("pruned", f"median pruner after {trained} decisions")
@@ -205,7 +205,7 @@ class PPOObjective:
         return success
 
 
-def objective_for(target: str, trial_dir: str, level: Any = 1, val_seeds: int = 6, decision_set: str = "signals",
+def objective_for(target: str, trial_dir: str, level: Any = 1, val_seeds: int = 6, options: Optional[SimOptions] = None,
                   dataset_dir: Optional[str] = None, episodes: int = 6, bc: Optional[dict] = None,
                   n_timesteps: int = 20_000, eval_every: int = 5_000, partner: Optional[str] = "greedy",
                   ppo_conf: str = PPO_CONF, repeats: int = 1):
@@ -213,8 +213,8 @@ def objective_for(target: str, trial_dir: str, level: Any = 1, val_seeds: int = 
     if target in ("mads", "mapf"):
         kw = {"bc": bc} if bc else {}
         return BCObjective(target, Path(dataset_dir), Path(trial_dir), level=level, episodes=episodes, val_seeds=val_seeds,
-                           decision_set=decision_set, repeats=repeats, **kw)
+                           options=SimOptions.of(options), repeats=repeats, **kw)
     view = TARGET_VIEW[target]
     return PPOObjective(view, Path(trial_dir), level=level, n_timesteps=n_timesteps, eval_every=eval_every,
-                        val_seeds=val_seeds, partner=partner if get_view(view).partner_kind is not None else None, decision_set=decision_set,
+                        val_seeds=val_seeds, partner=partner if get_view(view).partner_kind is not None else None, options=SimOptions.of(options),
                         conf=ppo_conf)
