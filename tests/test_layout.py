@@ -15,25 +15,32 @@ def _layout() -> str:
     return re.search(r"```\n(.*?)```", section, flags=re.S).group(1)
 
 
-def _listed() -> set[str]:
-    """Module paths relative to the package, as the layout's indentation nests them."""
+def listed(layout: str) -> set[str]:
+    """Module paths relative to the package: the ``NAME.py`` of a top-level entry (indented by two), and the ``NAME.py``
+    named in a package's entry (``NAME/`` indented by two, with its continuation lines)."""
     out, folder = set(), None
-    for line in _layout().splitlines():
-        m = re.match(r"^( *)(\S+)", line)
-        if not m:
-            continue
-        indent, name = len(m.group(1)), m.group(2)
-        if indent == 2:
+    for line in layout.splitlines():
+        m = re.match(r"^  (\S+)", line)
+        if m:  # a new entry of the package
+            name = m.group(1)
             folder = name.rstrip("/") if name.endswith("/") else None
             if name.endswith(".py"):
                 out.add(name)
-        elif indent == 4 and folder and name.endswith(".py"):
-            out.add(f"{folder}/{name}")
+                continue
+        elif not line.startswith("   "):  # an entry outside the package
+            folder = None
+        if folder:
+            out.update(f"{folder}/{module}" for module in re.findall(r"\b(\w+\.py)\b", line))
     return out
 
 
 def test_every_module_is_listed_and_every_listed_module_exists():
     modules = {str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py") if p.name != "__init__.py"}
-    listed = _listed()
-    assert sorted(modules - listed) == [], "modules missing from the README's layout"
-    assert sorted(listed - modules) == [], "the README's layout lists modules that do not exist"
+    found = listed(_layout())
+    assert sorted(modules - found) == [], "modules missing from the README's layout"
+    assert sorted(found - modules) == [], "the README's layout lists modules that do not exist"
+
+
+def test_the_parse_reads_packages_and_their_continuation_lines():
+    layout = "pkg/\n  a.py       x\n  sub/       b.py, c.py\n             d.py (e.py is inside)\nother/     f.py\n"
+    assert listed(layout) == {"a.py", "sub/b.py", "sub/c.py", "sub/d.py", "sub/e.py"}

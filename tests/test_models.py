@@ -49,7 +49,7 @@ def test_provenance_is_the_training_reports(name):
 
 
 def test_the_maze_controller_loads_the_shipped_models(monkeypatch):
-    from sb3_flatland.controllers import make_controller
+    from sb3_flatland.registry import make_controller
     from sb3_flatland.controllers.policy import PolicyController
 
     loaded = []

@@ -69,7 +69,7 @@ def reproduced() -> dict[tuple, dict]:
         mp.chdir(RESULTS.parent)  # the specs name checkpoints relative to the repository
         for rec in run_tasks(_evaluate_task, list(wanted), workers=2, initializer=init_worker, order=lambda t: -cost[t]):
             spec, options = split_controller_name(rec.controller)
-            for key in wanted[(spec, rec.level, rec.seed, options.decision_set, options.shield)]:
+            for key in wanted[(spec, rec.level, rec.seed, options)]:
                 out[key] = rec.metrics.as_dict()
     return out
 
