@@ -392,3 +392,20 @@ def test_critic_warmup_of_the_joint_policy_freezes_the_graph_extractor_and_the_h
     model.learn(32, callback=critic_warmup_callback(64))
     changed = {k for k, v in model.policy.state_dict().items() if not torch.equal(v, before[k])}
     assert changed and all(k.startswith(("mlp_extractor.value", "value_net")) for k in changed), sorted(changed)
+
+
+def test_the_shield_option_reaches_every_env_the_warm_start_and_the_evaluation(tmp_path):
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.training.experiment import RESUMED_SETTINGS, SB3Run
+
+    conf = str(ROOT / "zoo_configs" / "maskable_ppo.yml")
+    run = SB3Run(view="routing", level=0, shield=True, init="greedy", conf=conf, log_root=str(tmp_path))
+    run.check()
+    run.setup()
+    assert run.options_ == SimOptions(shield=True) and run.env_kwargs["shield"] is True
+    assert run.view_cls(**run.env_kwargs).options == SimOptions(shield=True)
+    assert (run.warm_section["decision_set"], run.warm_section["shield"]) == ("signals", True)
+    assert "shield" in RESUMED_SETTINGS and run.settings()["shield"] is True
+    plain = SB3Run(view="routing", level=0, conf=conf, log_root=str(tmp_path))
+    plain.setup()
+    assert plain.options_ == SimOptions() and "shield" not in plain.env_kwargs

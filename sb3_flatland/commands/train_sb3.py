@@ -33,6 +33,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--decision-set", metavar="SET",
                    help="where on-map trains are asked: signals, single_signals, decision_points or every_cell (default: the config's "
                    "env_kwargs, else signals); a resumed run must keep the set its checkpoint was trained under")
+    p.add_argument("--shield", action="store_true",
+                   help="train and evaluate under the shield (sim/shield.py: moves onto track an oncoming train will use "
+                   "are masked); a resumed run keeps its own setting")
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
     p.add_argument("--n-envs", type=positive_int, help="parallel envs (default: the config's n_envs)")
     p.add_argument("--vec-env", default="dummy", help="dummy (default) or subproc")

@@ -33,7 +33,7 @@ from sb3_flatland.views import VIEWS as VIEW_TABLE, get_view, view_of_space
 #: The views SB3 trains.
 VIEWS = tuple(VIEW_TABLE)
 #: Settings a resumed run takes from its ``config.yml`` unless they are given again.
-RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "seed", "conf", "n_envs", "vec_env", "init")
+RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "shield", "seed", "conf", "n_envs", "vec_env", "init")
 
 
 def _plain(value) -> str:
@@ -124,6 +124,7 @@ class SB3Run:
     timesteps: Optional[int] = None
     partner: Optional[str] = None
     decision_set: Optional[str] = None
+    shield: bool = False
     seed: int = 0
     n_envs: Optional[int] = None
     vec_env: str = "dummy"
@@ -212,7 +213,14 @@ class SB3Run:
         env_kwargs = dict(hp.env_kwargs, level=level.name if level.name.isdigit() else level, partner=partner)
         if self.decision_set is not None:
             env_kwargs["decision_set"] = self.decision_set
-        self.decision_set_ = decision_set = env_kwargs.setdefault("decision_set", DEFAULT_DECISION_SET)
+        if self.shield:
+            env_kwargs["shield"] = True
+        env_kwargs.setdefault("decision_set", DEFAULT_DECISION_SET)
+        try:  # the run's simulator options, checked once: every env, the warm start and the final evaluation use them
+            self.options_ = SimOptions(env_kwargs["decision_set"], env_kwargs.get("shield", False))
+        except TypeError as exc:
+            raise ConfigError(f"{self.conf} [{self.view}] env_kwargs: {exc}") from None
+        self.decision_set_ = decision_set = self.options_.decision_set
         if self._resumed:
             check_checkpoint_decision_set(self.resume_ckpt, decision_set)
         # On a resumed run, init is only the record of what the run started from: the checkpoint is loaded.
@@ -220,7 +228,7 @@ class SB3Run:
         if self.init and not self._resumed and is_expert(self.init):
             # Checked now (a bad warm_start mapping, the monolithic view), the clone is made once the run folder is.
             network = {"policy": hp.policy, "policy_kwargs": dict(hp.raw.get("policy_kwargs") or {})}
-            self.warm_section = warm_start_section(self.view, self.level, partner or "greedy", self.init, decision_set, network,
+            self.warm_section = warm_start_section(self.view, self.level, partner or "greedy", self.init, self.options_, network,
                                                    hp.warm_start, mapf_layout=env_kwargs.get("mapf_layout", "paper"))
         self.init_model = (load_init_model(self.init, self.view, decision_set)
                            if self.init and not self._resumed and self.warm_section is None else None)
@@ -379,7 +387,7 @@ class SB3Run:
         from sb3_flatland.reporting import write_report
 
         run_dir, level = self.run_dir, self.level_
-        options = SimOptions(self.decision_set_)
+        options = self.options_
         specs = self.evaluation_specs()
         if self.remaining > 0:
             # Rows of an earlier session of this run describe an older checkpoint; the partner's stay valid.
@@ -391,7 +399,7 @@ class SB3Run:
         return write_report(
             rows, run_dir / "evaluation",
             heading=f"{self.algo} {self.view} view, level {level.name}: evaluation on seeds 0-{self.eval_seeds - 1}, "
-            f"decision set {options.decision_set}",
+            f"decision set {options.decision_set}" + (", under the shield" if options.shield else ""),
             intro=f"Trained for {self.model.num_timesteps} decisions ({self.wall:.0f} s wall time this session, {self.n_envs_} envs).",
             command=self.command,
             figure_title=f"{self.view} view, level {level.name}",

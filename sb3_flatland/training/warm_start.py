@@ -21,6 +21,7 @@ import yaml
 
 from sb3_flatland.training.dagger import DaggerConfig, DaggerConfigError, run_dagger
 from sb3_flatland.registry import expert_names
+from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.views import LAYER_VIEWS, layer_view
 
 #: The layer a view trains, and the other one (driven by the run's partner).
@@ -37,7 +38,7 @@ def is_expert(name: Optional[str]) -> bool:
     return name in expert_names()
 
 
-def warm_start_section(view: str, level: Any, partner: str, expert: str, decision_set: str, network: dict,
+def warm_start_section(view: str, level: Any, partner: str, expert: str, options: SimOptions, network: dict,
                        settings: Optional[dict], mapf_layout: str = "paper") -> dict:
     """The imitation loop that makes the starting policy of a ``view`` run, as a section of ``zoo_configs/bc.yml``
     (checked: a section the loop would refuse raises here).
@@ -46,6 +47,7 @@ def warm_start_section(view: str, level: Any, partner: str, expert: str, decisio
     :param level: the run's level (the loop collects and validates there).
     :param partner: the run's partner, which drives the other layer while collecting.
     :param expert: the expert that labels (and, in iteration 0, carries out) the view's decisions.
+    :param options: the run's simulator options (decision set, shield): the loop collects and validates under them.
     :param network: ``{"policy": ..., "policy_kwargs": ...}`` of the run's config, so the clone loads into PPO.
     :param settings: the config's ``warm_start`` mapping (see the module docstring); None: the defaults.
     :raises DaggerConfigError: for the monolithic view, an unknown key, or settings the loop refuses.
@@ -62,7 +64,7 @@ def warm_start_section(view: str, level: Any, partner: str, expert: str, decisio
         "learn": [layer],
         "drivers": {other: partner},
         "expert": expert,
-        "decision_set": decision_set,
+        **options.as_dict(),
         "mapf_layout": mapf_layout,
         "levels": [level],
         "episodes_per_level": int(s.get("episodes", 40)),
