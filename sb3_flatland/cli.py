@@ -163,6 +163,27 @@ def level_option(prog: str, values: Sequence[str]) -> list[int]:
     return levels
 
 
+def add_speed_profile_option(parser: argparse.ArgumentParser) -> None:
+    """``--speed-profile NAME``: the levels' speed profile (:data:`~sb3_flatland.levels.SPEED_PROFILES`); check it with
+    :func:`with_speed_profile`."""
+    from sb3_flatland.levels import SPEED_PROFILES
+
+    parser.add_argument("--speed-profile", default="constant", metavar="PROFILE",
+                        help=f"the trains' speeds: {', '.join(SPEED_PROFILES)} (default constant: every train at speed 1, "
+                        "the paper's levels; fractional: speeds 1, 1/2, 1/3, 1/4 in equal shares, the 2020 challenge's; "
+                        "records name the level N-PROFILE)")
+
+
+def with_speed_profile(prog: str, levels: Sequence, profile: str) -> list:
+    """``levels`` (ids) under the speed profile ``profile``: the ids themselves for ``constant``, else ``"N-PROFILE"``
+    (:func:`~sb3_flatland.levels.get_level` resolves them); an unknown profile is one error line and exit 2."""
+    from sb3_flatland.levels import SPEED_PROFILES
+
+    if profile not in SPEED_PROFILES:
+        fail(prog, f"unknown --speed-profile {profile!r}; known: {', '.join(SPEED_PROFILES)}")
+    return list(levels) if profile == "constant" else [f"{lv}-{profile}" for lv in levels]
+
+
 def one_level(prog: str, value: object):
     """The :class:`~sb3_flatland.levels.Level` of a script's ``--level``; else one error line and exit 2."""
     from sb3_flatland.levels import get_level

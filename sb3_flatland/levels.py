@@ -95,7 +95,12 @@ class Level:
         return dict(self.speed_profile)
 
     def with_speed_profile(self, profile: Union[str, Mapping[float, float]]) -> "Level":
-        """This level with another speed profile (e.g. ``"fractional"``)."""
+        """This level with another speed profile (e.g. ``"fractional"``), named ``NAME-PROFILE``.
+
+        :raises UnknownNameError: for an unknown profile name.
+        """
+        if isinstance(profile, str) and profile not in SPEED_PROFILES:
+            raise UnknownNameError(f"unknown speed profile {profile!r}; known: {', '.join(SPEED_PROFILES)}")
         suffix = profile if isinstance(profile, str) else "custom-speed"
         return dataclasses.replace(self, speed_profile=profile, name=f"{self.name}-{suffix}")
 
@@ -113,7 +118,8 @@ LevelLike = Union[int, str, Level]
 
 
 def get_level(level: LevelLike) -> Level:
-    """Resolve a level id (0-4, ``"3"``, ``"level3"``) or pass a :class:`Level` through.
+    """Resolve a level id (0-4, ``"3"``, ``"level3"``), a level id with a named speed profile (``"4-fractional"``: the
+    name :meth:`Level.with_speed_profile` gives, so a record's level resolves again), or pass a :class:`Level` through.
 
     :raises UnknownNameError: for an id that is not one of the paper's levels.
     """
@@ -121,6 +127,9 @@ def get_level(level: LevelLike) -> Level:
         return level
     key = level
     if isinstance(key, str):
+        base, sep, profile = key.rpartition("-")
+        if sep and base and profile in SPEED_PROFILES:
+            return get_level(base).with_speed_profile(profile)
         stripped = key.lower().removeprefix("level").removeprefix("test").strip("_- ")
         key = int(stripped) if stripped.isdigit() else key
     if isinstance(key, numbers.Integral) and not isinstance(key, bool) and int(key) in LEVELS:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from sb3_flatland.evaluation import read_records
+
 ROOT = Path(__file__).resolve().parent.parent
 EVALUATE = ROOT / "scripts" / "evaluate.py"
 
@@ -38,6 +40,7 @@ def test_evaluate_writes_csv_md_png(tmp_path):
         (["--seeds", "1.5"], "not an integer"),
         (["--render", "out.png"], "must end in .gif"),
         (["--decision-set", "junctions"], "unknown --decision-set 'junctions'; known: signals"),
+        (["--speed-profile", "warp"], "unknown --speed-profile 'warp'; known: constant, fractional"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
@@ -61,3 +64,17 @@ def test_key_value_pairs(capsys):
     with pytest.raises(SystemExit) as exc:
         key_value_pairs("p", "--run", ["a="], "LABEL=DIR")
     assert exc.value.code == 2 and capsys.readouterr().err == "p: error: --run 'a=' must be LABEL=DIR\n"
+
+
+def test_a_speed_profile_names_the_levels_of_the_records_and_they_resolve_again(tmp_path):
+    from sb3_flatland.levels import LEVELS, get_level
+
+    out = tmp_path / "fractional"
+    res = run("--controller", "greedy", "--levels", "0", "--seeds", "1", "--speed-profile", "fractional", "--out", str(out),
+              "--no-progress")
+    assert res.returncode == 0, res.stderr
+    (row,) = read_records(out.with_suffix(".csv"))
+    assert row["level"] == "0-fractional"
+    level = get_level(row["level"])
+    assert level == LEVELS[0].with_speed_profile("fractional") and sorted(level.speeds) == [0.25, 1 / 3, 0.5, 1.0]
+    assert get_level("level2-constant").speeds == {1.0: 1.0}

@@ -409,3 +409,7 @@ def test_the_shield_option_reaches_every_env_the_warm_start_and_the_evaluation(t
     plain = SB3Run(view="routing", level=0, conf=conf, log_root=str(tmp_path))
     plain.setup()
     assert plain.options_ == SimOptions() and "shield" not in plain.env_kwargs
+    fractional = SB3Run(view="routing", level="0-fractional", conf=conf, log_root=str(tmp_path))  # --speed-profile
+    fractional.setup()
+    assert fractional.level_.name == "0-fractional" and len(fractional.level_.speeds) == 4
+    assert fractional.view_cls(**fractional.env_kwargs).level == fractional.level_

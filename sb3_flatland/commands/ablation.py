@@ -21,8 +21,7 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_sim_options, command_line, fail, interrupt_on_termination,
-    level_option, positive_int, sim_options, write_outputs,
+    ArgumentParser, add_sim_options, add_speed_profile_option, command_line, fail, interrupt_on_termination, level_option, positive_int, sim_options, with_speed_profile, write_outputs,
 )
 from sb3_flatland.registry import make_controller
 from sb3_flatland.models import model_path
@@ -69,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="the learned MAPF router (default: the shipped sb3_flatland/models/maze_routing.zip)")
     parser.add_argument("--levels", nargs="+", default=["0-4"], help="level ids: 0-4, 0,2 or 0 3 (default 0-4)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="seeds 0..N-1 per level (default 50)")
+    add_speed_profile_option(parser)
     parser.add_argument("--workers", type=positive_int, default=2, help="parallel worker processes (default 2)")
     add_sim_options(parser, note="; records of another set are named CONTROLLER@SET", shield=False)
     parser.add_argument("--out", default="results/ablation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
@@ -77,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
 
     options = sim_options(parser.prog, args)
     levels = level_option(parser.prog, args.levels)
+    levels = with_speed_profile(parser.prog, levels, args.speed_profile)
     for option, path in (("--dispatch", args.dispatch), ("--routing", args.routing)):
         if not (Path(path).is_file() or Path(path).with_suffix(".zip").is_file()):
             fail(parser.prog, f"{option} model {path!r} does not exist (train it with scripts/train_bc.py, or pass {option} MODEL)")

@@ -20,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, one_level, positive_int, sim_options, write_outputs,
+    ArgumentParser, add_sim_options, add_speed_profile_option, command_line, fail, non_negative_int, one_level, positive_int, sim_options, with_speed_profile, write_outputs,
 )
 
 #: Policies usable without a model on the MonolithicView (no named controller decides in Flatland actions there).
@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     who.add_argument("--model", metavar="PATH.zip", help="trained MonolithicView model (MaskablePPO)")
     who.add_argument("--controller", metavar="NAME", help=f"policy without a model: {', '.join(POLICIES)} (seeded, masked)")
     parser.add_argument("--level", default="0", help="level id 0-4 (default 0)")
+    add_speed_profile_option(parser)
     parser.add_argument("--episodes", type=positive_int, default=20, help="episodes (default 20)")
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first level seed (default 0)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="RNG seed of the random policy (default 0)")
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sb3_flatland.errors import Sb3FlatlandError
 
-    level = one_level(parser.prog, args.level)
+    level = one_level(parser.prog, with_speed_profile(parser.prog, [args.level], args.speed_profile)[0])
     options = sim_options(parser.prog, args)
     model, label = None, None
     if args.model is not None:

@@ -15,8 +15,7 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_backend_options, add_sim_options, check_backend_options, command_line, fail, interrupt_on_termination,
-    level_option, non_negative_int, positive_int, sim_options, write_outputs,
+    ArgumentParser, add_backend_options, add_sim_options, add_speed_profile_option, check_backend_options, command_line, fail, interrupt_on_termination, level_option, non_negative_int, positive_int, sim_options, with_speed_profile, write_outputs,
 )
 from sb3_flatland.registry import make_controller
 from sb3_flatland.registry import descriptions
@@ -34,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controller", nargs="+", default=["greedy"], metavar="NAME", help="one or several controller names")
     parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="number of seeds per level (default 50)")
+    add_speed_profile_option(parser)
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
     add_backend_options(parser, workers=1, workers_help="parallel worker processes", runs="the episodes")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             fail(parser.prog, f"--shield: {exc}")
     levels = level_option(parser.prog, args.levels)
+    levels = with_speed_profile(parser.prog, levels, args.speed_profile)
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
 

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_sim_options, command_line, fail, non_negative_int, positive_int, sim_options, write_outputs,
+    ArgumentParser, add_sim_options, add_speed_profile_option, command_line, fail, non_negative_int, positive_int, sim_options, with_speed_profile, write_outputs,
 )
 
 
@@ -27,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="expert_robustness.py", description="Metrics against the probability of a foreign answer.")
     parser.add_argument("--controller", nargs="+", required=True, help="controller specs (decision-level)")
     parser.add_argument("--levels", nargs="+", default=["2"], help="levels, e.g. 2 3 or 2-4 (default 2)")
+    add_speed_profile_option(parser)
     parser.add_argument("--epsilons", nargs="+", type=float, default=[0.0, 0.02, 0.05, 0.1],
                         help="probabilities of a foreign answer per decision with a choice (default 0 0.02 0.05 0.1)")
     parser.add_argument("--mode", default="flip", help="flip (another allowed action, default) or random (any allowed action)")
@@ -50,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
 
     options = sim_options(parser.prog, args)
     levels = level_option(parser.prog, args.levels)
+    levels = with_speed_profile(parser.prog, levels, args.speed_profile)
     try:
         specs = robustness_specs(args.controller, args.epsilons, args.mode, args.layers,
                                  True if args.by_kind else (args.by_kind_at or False))

@@ -19,7 +19,9 @@ import csv
 import sys
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, key_value_pairs, positive_int
+from sb3_flatland.cli import (
+    ArgumentParser, add_speed_profile_option, command_line, fail, key_value_pairs, positive_int, with_speed_profile,
+)
 from sb3_flatland.training.trajectories import LAYERS
 
 FIELDS = ["arm", "network", "expert", "label_acc_dispatch", "label_acc_routing", "label_acc_all", "agree_dispatch",
@@ -32,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arm", action="append", required=True, metavar="NAME=RUN_DIR", help="an imitation run folder (repeatable)")
     parser.add_argument("--levels", nargs="+", default=["2", "3"], help="levels of the probe episodes (default 2 3)")
     parser.add_argument("--seeds", type=positive_int, default=10, help="validation seeds per level, 900, 901, ... (default 10)")
+    add_speed_profile_option(parser)
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--work", default="logs/probe/agreement", help="where the probe episodes are collected")
     parser.add_argument("--out", default="results/joint_probe", help="output prefix (OUT.csv, OUT.md)")
@@ -51,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.training.trajectories import collect
 
     levels = level_option(parser.prog, args.levels)
+
+    levels = with_speed_profile(parser.prog, levels, args.speed_profile)
     seeds = validation_seeds(args.seeds)
     rows = []
     try:

@@ -16,13 +16,14 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_sim_options, command_line, non_negative_int, one_level, sim_options, write_outputs,
+    ArgumentParser, add_sim_options, add_speed_profile_option, command_line, non_negative_int, one_level, sim_options, with_speed_profile, write_outputs,
 )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="plot_sections.py", description="The section model of one map.")
     parser.add_argument("--level", default="2", help="level id 0-4 (default 2)")
+    add_speed_profile_option(parser)
     parser.add_argument("--seed", type=non_negative_int, default=0, help="level seed (default 0)")
     add_sim_options(parser, note="; the figure marks its holds", shield=False)
     parser.add_argument("--out", default="results/sections", help="output prefix: writes OUT.png, OUT.md")
@@ -30,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sb3_flatland.levels import make_env
 
-    level = one_level(parser.prog, args.level)
+    level = one_level(parser.prog, with_speed_profile(parser.prog, [args.level], args.speed_profile)[0])
     options = sim_options(parser.prog, args)
 
     from sb3_flatland.analysis.sections import plot_sections, sections_table

@@ -13,13 +13,14 @@ import warnings
 
 import numpy as np
 
-from sb3_flatland.cli import ArgumentParser, fail, parse_levels
+from sb3_flatland.cli import ArgumentParser, add_speed_profile_option, fail, parse_levels, with_speed_profile
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="sweep_conflict_aware.py", description=__doc__.split("\n")[0])
     parser.add_argument("--levels", nargs="+", default=["1-4"])
     parser.add_argument("--seeds", default="100-107", help="seed range a-b (inclusive)")
+    add_speed_profile_option(parser)
     parser.add_argument("--margins", type=int, nargs="+", default=[0, 2, 5])
     args = parser.parse_args(argv)
     try:
@@ -27,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = parse_levels([args.seeds])
     except ValueError as exc:
         fail(parser.prog, str(exc))
+    levels = with_speed_profile(parser.prog, levels, args.speed_profile)
     from sb3_flatland.controllers import ConflictAwareDispatcher, GreedyRouter, HierarchicalController
     from sb3_flatland.evaluation import make_simulator, run_episode
 

@@ -23,7 +23,9 @@ import sys
 import time
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, add_sim_options, command_line, fail, one_level, positive_int, sim_options
+from sb3_flatland.cli import (
+    ArgumentParser, add_sim_options, add_speed_profile_option, command_line, fail, one_level, positive_int, sim_options, with_speed_profile,
+)
 
 from sb3_flatland.sim.decisions import N_ACTIONS, DecisionKind
 from sb3_flatland.views import LAYER_VIEWS
@@ -157,6 +159,7 @@ def greedy_success(algo, env_class, level, seeds, decision_set: str, shield: boo
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="train_rllib.py", description="Multi-agent PPO (RLlib) on the trains' parallel env.")
     parser.add_argument("--level", default="0", help="level id (default 0)")
+    add_speed_profile_option(parser)
     parser.add_argument("--iterations", type=positive_int, default=10, help="PPO iterations (default 10)")
     parser.add_argument("--batch", type=positive_int, default=2000, help="decisions per iteration (default 2000)")
     parser.add_argument("--lr", type=float, default=1e-4, help="learning rate (default 1e-4)")
@@ -179,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         from ray.tune.registry import register_env
     except ImportError as exc:
         fail(parser.prog, f"RLlib is not installed ({exc}); pip install -e '.[rllib]' (or make rllib)")
-    level = one_level(parser.prog, args.level).name
+    level = one_level(parser.prog, with_speed_profile(parser.prog, [args.level], args.speed_profile)[0]).name
     options = sim_options(parser.prog, args)
     out = Path(args.out)
     checkpoint = (out / "checkpoint").resolve()

@@ -18,7 +18,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from sb3_flatland.cli import ArgumentParser, command_line, fail, interrupt_on_termination, non_negative_int, positive_int
+from sb3_flatland.cli import (
+    ArgumentParser, add_speed_profile_option, command_line, fail, interrupt_on_termination, non_negative_int, positive_int,
+    with_speed_profile,
+)
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository of an editable install
 
@@ -28,6 +31,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--algo", default="maskable_ppo", help="maskable_ppo (default) or ppo (no masks, for comparison)")
     p.add_argument("--view", default="routing", help="routing (default), dispatch, monolithic or timestep (the joint student)")
     p.add_argument("--level", type=non_negative_int, default=1, help="training level 0-4 (default 1)")
+    add_speed_profile_option(p)
     p.add_argument("--timesteps", type=positive_int, help="total decisions to train on (default: the config's n_timesteps)")
     p.add_argument("--partner", help="the other layer: a heuristic name or a trained model path (default: greedy)")
     p.add_argument("--decision-set", metavar="SET",
@@ -70,7 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.init and args.resume:
         # A resumed run continues its own checkpoint; the weights it started from are in its config.yml.
         fail(parser.prog, "--init starts a new run and cannot be combined with --resume")
-    run = SB3Run(**vars(args), command=command_line(__file__, argv_used))
+    settings = vars(args)
+    settings["level"] = with_speed_profile(parser.prog, [args.level], settings.pop("speed_profile"))[0]
+    run = SB3Run(**settings, command=command_line(__file__, argv_used))
     try:
         if args.resume:
             # The settings given again on the command line win over the run's config.yml.

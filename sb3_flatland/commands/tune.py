@@ -20,7 +20,9 @@ import time
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, command_line, fail, interrupt_on_termination, non_negative_int, positive_int)
+    ArgumentParser, add_speed_profile_option, command_line, fail, interrupt_on_termination, non_negative_int, positive_int,
+    with_speed_profile,
+)
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository of an editable install
 
@@ -38,6 +40,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--study-name", help="study name (default TARGET_SAMPLER); the same name and storage resume it")
     p.add_argument("--n-jobs", type=positive_int, default=1, help="worker processes sharing the study (default 1)")
     p.add_argument("--level", default="1", help="level of training and validation (default 1)")
+    add_speed_profile_option(p)
     p.add_argument("--val-seeds", type=positive_int, default=6, help="validation seeds 900, 901, ... per evaluation (default 6)")
     p.add_argument("--episodes", type=positive_int, default=6, help="BC targets: episodes of the fixed dataset (default 6)")
     p.add_argument("--epochs", type=positive_int, default=15, help="BC targets: maximum epochs per trial (default 15)")
@@ -89,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(args.root)
     try:
         check(args.target, args.sampler)
-        level = get_level(args.level).name
+        level = get_level(with_speed_profile(prog, [args.level], args.speed_profile)[0]).name
         if args.repeats > 1 and not is_bc(args.target):
             raise TuneError(f"--repeats repeats the cells of a BC target (mads, mapf); {args.target!r} has none")
     except Sb3FlatlandError as exc:

@@ -25,6 +25,7 @@ from typing import Collection, Optional
 import yaml
 
 from sb3_flatland.training.sb3 import ALGOS, ConfigError
+from sb3_flatland.levels import LevelLike
 from sb3_flatland.observations.conflict_graph import GRAPH_HORIZON_ATTR
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.specs import pair_text
@@ -120,7 +121,7 @@ class SB3Run:
 
     algo: str = "maskable_ppo"
     view: str = "routing"
-    level: int = 1
+    level: LevelLike = 1
     timesteps: Optional[int] = None
     partner: Optional[str] = None
     decision_set: Optional[str] = None
