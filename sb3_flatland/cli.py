@@ -175,13 +175,19 @@ def add_speed_profile_option(parser: argparse.ArgumentParser) -> None:
 
 
 def with_speed_profile(prog: str, levels: Sequence, profile: str) -> list:
-    """``levels`` (ids) under the speed profile ``profile``: the ids themselves for ``constant``, else ``"N-PROFILE"``
-    (:func:`~sb3_flatland.levels.get_level` resolves them); an unknown profile is one error line and exit 2."""
-    from sb3_flatland.levels import SPEED_PROFILES
+    """``levels`` (ids) under the speed profile ``profile``: the ids themselves for ``constant``, else the names
+    :meth:`~sb3_flatland.levels.Level.with_speed_profile` gives (``"N-PROFILE"``, which
+    :func:`~sb3_flatland.levels.get_level` resolves); an unknown profile or level is one error line and exit 2."""
+    from sb3_flatland.levels import SPEED_PROFILES, get_level
 
     if profile not in SPEED_PROFILES:
         fail(prog, f"unknown --speed-profile {profile!r}; known: {', '.join(SPEED_PROFILES)}")
-    return list(levels) if profile == "constant" else [f"{lv}-{profile}" for lv in levels]
+    if profile == "constant":
+        return list(levels)
+    try:
+        return [get_level(lv).with_speed_profile(profile).name for lv in levels]
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
 
 
 def one_level(prog: str, value: object):

@@ -105,7 +105,6 @@ class DecisionView(gym.Env):
         super().__init__()
         #: The simulator's options, built and checked once, passed whole to every episode's simulator.
         self.options = SimOptions(decision_set, shield)
-        self.decision_set, self.shield = self.options.decision_set, self.options.shield
         self.level = get_level(level)
         self.seeds = [check_seed(s) for s in seeds] if seeds is not None else None
         if self.seeds is not None and not self.seeds:

@@ -71,7 +71,6 @@ class TrainsParallelEnv(ParallelEnv):
         self.level = get_level(level)
         #: The simulator's options, built and checked once, passed whole to every episode's simulator.
         self.options = SimOptions(decision_set, shield)
-        self.decision_set, self.shield = self.options.decision_set, self.options.shield
         self.reward_config = RewardConfig.from_dict(reward)
         if mapf_layout not in MAPF_LAYOUTS:
             raise UnknownNameError(f"unknown mapf_layout {mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")

@@ -113,7 +113,6 @@ class Simulator:
     :raises TypeError: for options that are not a :class:`SimOptions`.
 
     :ivar options: the options.
-    :ivar decision_set: the decision set's name.
     :ivar shield: the :class:`~sb3_flatland.sim.shield.Shield`, or None when the simulator runs unshielded.
     :ivar is_decision_state: bool ``[n_states]``, the states of the decision set (read-only).
     """
@@ -125,13 +124,11 @@ class Simulator:
         if not isinstance(options, SimOptions):
             raise TypeError(f"options must be a SimOptions, not {type(options).__name__}")
         self.options = options
-        decision_set = options.decision_set
         self.env = env
         self.skip_steps = skip_steps
         self.graph = graph if graph is not None else RailGraph(env.rail)
         g = self.graph
-        self.is_decision_state = decision_states(g, decision_set)
-        self.decision_set = decision_set
+        self.is_decision_state = decision_states(g, options.decision_set)
         agents = env.agents
         n = len(agents)
         self.n_trains = n
@@ -224,6 +221,11 @@ class Simulator:
         return cls(make_env(level, seed), **kwargs)
 
     # ------------------------------------------------------------- properties
+    @property
+    def decision_set(self) -> str:
+        """The decision set's name (of :attr:`options`)."""
+        return self.options.decision_set
+
     @property
     def elapsed_steps(self) -> int:
         """Timesteps simulated so far."""

@@ -221,7 +221,7 @@ class SB3Run:
             self.options_ = SimOptions(env_kwargs["decision_set"], env_kwargs.get("shield", False))
         except TypeError as exc:
             raise ConfigError(f"{self.conf} [{self.view}] env_kwargs: {exc}") from None
-        self.decision_set_ = decision_set = self.options_.decision_set
+        decision_set = self.options_.decision_set
         if self._resumed:
             check_checkpoint_decision_set(self.resume_ckpt, decision_set)
         # On a resumed run, init is only the record of what the run started from: the checkpoint is loaded.
@@ -278,7 +278,7 @@ class SB3Run:
             start_model = warm_start(self.run_dir, self.warm_section, workers=self.eval_workers, progress=not self.no_progress)
             with (Path(self.run_dir) / "training_time.txt").open("a") as f:
                 f.write(f"warm start: {time.perf_counter() - t0:.1f} s this session\n")
-            self.init_model = load_init_model(str(start_model), self.view, self.decision_set_)
+            self.init_model = load_init_model(str(start_model), self.view, self.options_.decision_set)
         if self._resumed:
             model = cls.load(self.resume_ckpt, env=self.venv, device=self.device)
         else:
@@ -292,7 +292,7 @@ class SB3Run:
                     raise
             else:
                 apply_action_prior(model, hp.action_prior)
-        tag_decision_set(model, self.decision_set_)
+        tag_decision_set(model, self.options_.decision_set)
         if get_view(self.view).takes_mapf_layout:
             from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR
 
