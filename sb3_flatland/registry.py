@@ -23,6 +23,7 @@ from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
 from sb3_flatland.controllers.guarded import GuardedDispatcher
+from sb3_flatland.controllers.judge import JudgeDispatcher
 from sb3_flatland.controllers.maze import maze_controller
 from sb3_flatland.controllers.mcts import DEFAULT_CONFIDENT, DEFAULT_DEPTH, DEFAULT_SIMULATIONS, MCTSController
 from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSConfigError
@@ -31,6 +32,7 @@ from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
+from sb3_flatland.nets.judge import JUDGE_SUFFIX
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.specs import GUARD_PREFIX, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
 
@@ -158,6 +160,10 @@ def _build_part(part: Any, kind: DecisionKind, text: str) -> Controller:
     entry = REGISTRY.get(part.text)
     if entry is not None and entry.part(kind) is not None:
         return entry.part(kind)()
+    if part.text.endswith(JUDGE_SUFFIX):
+        if kind != DecisionKind.DISPATCH:
+            raise UnknownNameError(f"{text!r}: a judge ({JUDGE_SUFFIX}) answers dispatch decisions only")
+        return JudgeDispatcher.load(part.text)
     if _is_model_file(part.text):
         # A joint (timestep-view) model can serve as either layer alone, the other left to a heuristic.
         view = "routing" if kind == DecisionKind.ROUTING else "dispatch"

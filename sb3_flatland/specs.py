@@ -8,7 +8,8 @@ A spec is one of::
     mcts(SIMS,DEPTH[,CONFIDENT]):SPEC      MCTS online over the base controller SPEC (mcts:SPEC: the default budget)
     perturbed(EPS[,MODE[,LAYERS[,KINDS]]]):SPEC   SPEC's answers, some replaced (KINDS joined by +)
 
-    PART := NAME | MODEL.zip | guarded:PART    a layer's partner; guarded: (a dispatcher) runs within the guard
+    PART := NAME | MODEL.zip | JUDGE.judge | guarded:PART    a layer's partner; a .judge file is a judge
+                                           dispatcher; guarded: (a dispatcher) runs within the guard
 
 :func:`parse_spec` turns a spec into a tree of the node types below; :mod:`sb3_flatland.registry` builds the
 controller from the tree, and anything else that needs to know what a spec is made of (the expert check of

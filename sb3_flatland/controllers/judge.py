@@ -1,0 +1,108 @@
+"""The judge: a dispatcher that releases a train when it predicts the train will arrive.
+
+At every timestep the waiting trains are scored by a learned ``P(arrive | released now)``
+(:class:`~sb3_flatland.nets.judge.JudgeNet`) and considered best first; each is released while its probability,
+re-scored with the trains released before it in the same timestep, is at least the threshold (after JBR_HSE's
+judge, the 2020 Flatland challenge's RL-track winner). The judge is trained on its own roll-outs behind the router
+it dispatches for (:mod:`sb3_flatland.training.judge`), so that its estimate is calibrated to that router.
+
+Without a network the judge is the conflict-aware rule (:class:`~sb3_flatland.controllers.conflict_aware.
+ConflictAwareDispatcher`, k=2, margin 0): probability 0 where a candidate path meets an active or an
+already-released train head-on, else 1. The training loop starts from it.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import numpy as np
+
+from sb3_flatland.controllers.base import Controller
+from sb3_flatland.nets.judge import JudgeNet, load_judge
+from sb3_flatland.observations.judge import RELEASED_HEAD_ON, ReleaseFeatures
+from sb3_flatland.sim.conflicts import Reservations
+from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction
+from sb3_flatland.sim.simulator import Simulator
+
+_DISPATCH, _WAIT = int(DispatchAction.DISPATCH), int(DispatchAction.WAIT)
+_HEAD_ON_PATHS = 6  # JUDGE_FEATURES.index("head_on_paths")
+
+
+class JudgeDispatcher(Controller):
+    """Release the waiting trains whose predicted chance of arriving is at least ``threshold``.
+
+    :param net: the judge's network (None: the conflict-aware rule).
+    :param threshold: release threshold in [0, 1] (None: the network's own, 0.5 for the rule).
+    :param explore: probability of releasing a train the judge would hold (for the roll-outs it learns from).
+    :param seed: seed of the exploration's generator (reset with every episode, so episodes replay exactly).
+    :param record: keep :attr:`releases`: one ``(handle, timestep, features, probability, explored)`` per release.
+    :param name: how records name it.
+    """
+
+    kinds = frozenset({DecisionKind.DISPATCH})
+
+    def __init__(self, net: Optional[JudgeNet] = None, threshold: Optional[float] = None, explore: float = 0.0,
+                 seed: int = 0, record: bool = False, name: str = "judge") -> None:
+        threshold = (net.threshold if net is not None else 0.5) if threshold is None else float(threshold)
+        if not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"threshold={threshold!r} must be in [0, 1]")
+        if not 0.0 <= explore <= 1.0:
+            raise ValueError(f"explore={explore!r} must be in [0, 1]")
+        self.net = net
+        self.threshold = threshold
+        self.explore = float(explore)
+        self.seed = int(seed)
+        self.record = record
+        self.name = name
+        self.features = ReleaseFeatures()
+        self.releases: list[tuple[int, int, np.ndarray, float, bool]] = []
+        self._rng = np.random.default_rng(self.seed)
+
+    @classmethod
+    def load(cls, path: str, **kwargs) -> "JudgeDispatcher":
+        """The judge saved at ``path`` (:func:`~sb3_flatland.nets.judge.save_judge`), named by its path.
+
+        :raises PartnerModelError: for a file that is not a saved judge.
+        """
+        net, _ = load_judge(path)
+        kwargs.setdefault("name", str(path))
+        return cls(net, **kwargs)
+
+    @property
+    def stateless(self) -> bool:  # exploration draws from a generator
+        return self.explore == 0.0
+
+    def __repr__(self) -> str:
+        what = "rule" if self.net is None else "net"
+        return f"JudgeDispatcher({what}, threshold={self.threshold:g}, explore={self.explore:g})"
+
+    def reset(self, sim: Simulator) -> None:
+        self.releases = []
+        self._rng = np.random.default_rng(self.seed)
+
+    def probabilities(self, rows: np.ndarray) -> np.ndarray:
+        """float64 ``[m]``: ``P(arrive | released now)`` of feature rows ``[m, n_features]``."""
+        if self.net is None:
+            return 1.0 - ((rows[:, _HEAD_ON_PATHS] > 0) | (rows[:, RELEASED_HEAD_ON] > 0)).astype(np.float64)
+        return self.net.predict(rows)
+
+    def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
+        actions = {d.handle: _WAIT for d in decisions}
+        free = [d.handle for d in decisions if d.mask[_DISPATCH]]
+        if not free:
+            return actions
+        rows = self.features.build(sim, free)
+        first = self.probabilities(rows)
+        released, n_released = Reservations(sim, handles=[]), 0
+        for i in np.argsort(-first, kind="stable").tolist():
+            h = free[i]
+            row = self.features.with_released(sim, rows[i], h, released, n_released)
+            p = float(self.probabilities(row[None])[0]) if n_released else float(first[i])
+            explored = p < self.threshold and self.explore > 0 and bool(self._rng.random() < self.explore)
+            if p >= self.threshold or explored:
+                actions[h] = _DISPATCH
+                released.add(h, sim.planned_path(h), offset=1)
+                n_released += 1
+                if self.record:
+                    self.releases.append((h, sim.elapsed_steps, row, p, explored))
+        return actions

@@ -1,0 +1,87 @@
+"""The judge's network: the probability that a train released now arrives, from its release features.
+
+A small MLP over the standardised features of :mod:`sb3_flatland.observations.judge`, one logit per train. A
+saved judge (``*.judge``, a ``torch.save`` of plain tensors and numbers) holds the weights, the feature
+standardisation, the feature names it was trained on and its release threshold.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from sb3_flatland.errors import PartnerModelError
+from sb3_flatland.nets.common import mlp
+from sb3_flatland.observations.judge import JUDGE_FEATURES
+
+#: How a saved judge's file name ends.
+JUDGE_SUFFIX = ".judge"
+
+
+class JudgeNet(nn.Module):
+    """``P(arrive | released now)`` of each row of features.
+
+    :param n_features: features per row.
+    :param hidden: widths of the hidden layers.
+    :param threshold: release threshold carried with the weights (set by the training loop on validation seeds).
+    """
+
+    def __init__(self, n_features: int = len(JUDGE_FEATURES), hidden: Sequence[int] = (64, 64),
+                 threshold: float = 0.5) -> None:
+        super().__init__()
+        self.hidden = [int(h) for h in hidden]
+        self.body = nn.Sequential(mlp(n_features, self.hidden, "relu"), nn.Linear(self.hidden[-1] if self.hidden else n_features, 1))
+        self.register_buffer("mean", torch.zeros(n_features))
+        self.register_buffer("std", torch.ones(n_features))
+        self.threshold = float(threshold)
+
+    def set_standardisation(self, x: np.ndarray) -> None:
+        """Standardise inputs with the mean and std of ``x`` (float32 ``[m, n_features]``)."""
+        t = torch.as_tensor(x, dtype=torch.float32)
+        self.mean.copy_(t.mean(dim=0))
+        self.std.copy_(t.std(dim=0).clamp_min(1e-3))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Logits ``[m]`` of float32 features ``[m, n_features]``."""
+        return self.body((x - self.mean) / self.std).squeeze(-1)
+
+    @torch.no_grad()
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """float64 ``[m]`` probabilities of float32 features ``[m, n_features]``."""
+        return torch.sigmoid(self(torch.as_tensor(np.asarray(x, dtype=np.float32)))).double().numpy()
+
+
+def save_judge(net: JudgeNet, path: Path | str, meta: dict[str, Any] | None = None) -> Path:
+    """Write ``net`` (with its threshold) and ``meta`` (plain values: how it was made) to ``path``."""
+    path = Path(path)
+    if path.suffix != JUDGE_SUFFIX:
+        raise ValueError(f"a judge's file name ends with {JUDGE_SUFFIX}, not {path.name!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({"state_dict": net.state_dict(), "hidden": net.hidden, "features": list(JUDGE_FEATURES),
+                "threshold": net.threshold, "meta": dict(meta or {})}, tmp)
+    tmp.replace(path)  # a run interrupted mid-write keeps the previous judge
+    return path
+
+
+def load_judge(path: Path | str) -> tuple[JudgeNet, dict[str, Any]]:
+    """The judge saved at ``path`` and its meta.
+
+    :raises PartnerModelError: for a missing or unreadable file, or one trained on other features.
+    """
+    path = Path(path)
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+        features, hidden = saved["features"], saved["hidden"]
+    except (OSError, RuntimeError, KeyError, TypeError) as e:
+        raise PartnerModelError(f"{path}: not a saved judge ({e})") from None
+    if list(features) != list(JUDGE_FEATURES):
+        raise PartnerModelError(f"{path}: a judge of other features ({len(features)}); retrain it")
+    net = JudgeNet(len(features), hidden, saved["threshold"])
+    net.load_state_dict(saved["state_dict"])
+    net.eval()
+    return net, saved["meta"]

@@ -1,0 +1,342 @@
+"""Training the judge on its own roll-outs: release, see what happened, refit, choose the threshold, repeat.
+
+One round of :func:`train_judge`:
+
+1. **Roll-outs.** The current judge (round 0: the conflict-aware rule) dispatches behind the router on training
+   seeds, under the run's simulator options, releasing a train it would hold with probability ``explore`` (so that
+   the data also holds releases the judge would not make). Every release is recorded with its features.
+2. **Labels.** When the episode ends, each release is labelled with what happened to the released train: 1 if it
+   arrived, else 0 (:func:`release_labels`).
+3. **Fit.** A fresh :class:`~sb3_flatland.nets.judge.JudgeNet` is fitted on the releases of every round so far
+   (the data are aggregated, as in DAgger), with a held-out tenth for its log-loss and AUC.
+4. **Threshold.** Each threshold of a grid is played on the validation seeds; the one with the highest mean success
+   becomes the judge's threshold, and the round's judge is saved.
+
+The run folder holds ``config.yml`` (with the command), ``data/round_R.npz``, ``round_R.judge``, ``best.judge``
+(the round of highest validation success) and ``curve.csv`` / ``curve.md`` / ``curve.png``; an interrupted run
+resumes from its last complete round.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterator, Optional, Sequence
+
+import numpy as np
+import torch
+import yaml
+
+from sb3_flatland.controllers.base import HierarchicalController
+from sb3_flatland.controllers.judge import JudgeDispatcher
+from sb3_flatland.errors import ResultsFileError
+from sb3_flatland.evaluation import make_simulator, run_episode
+from sb3_flatland.levels import get_level, validation_seeds
+from sb3_flatland.nets.judge import JudgeNet, load_judge, save_judge
+from sb3_flatland.observations.judge import N_JUDGE_FEATURES
+from sb3_flatland.parallel import run_tasks
+from sb3_flatland.registry import resolve_partner
+from sb3_flatland.reporting import git_revision
+from sb3_flatland.sim.decisions import DecisionKind
+from sb3_flatland.sim.options import SimOptions
+from sb3_flatland.sim.simulator import Simulator
+
+#: First level seed of round 0's roll-outs; round ``r`` uses ``TRAIN_SEED_START + r * 100_000 + ...``, beyond the
+#: validation (900-999) and test (0-49) seeds.
+TRAIN_SEED_START = 10_000
+
+
+@dataclass(frozen=True)
+class JudgeConfig:
+    """A judge training run.
+
+    :param router: the routing part the judge dispatches for (a partner spec: ``greedy``, a routing model ``.zip``).
+    :param levels: level names of the roll-outs and the validation.
+    :param rounds: roll-out / fit / threshold rounds.
+    :param episodes: roll-out episodes per level and round.
+    :param explore: probability of releasing a train the judge would hold, in the roll-outs.
+    :param validation_seeds: validation seeds per level for the threshold.
+    :param thresholds: the threshold grid.
+    :param hidden: widths of the network's hidden layers.
+    :param epochs: passes over the data per fit.
+    :param lr: Adam's learning rate.
+    :param seed: seed of the fits and of the exploration.
+    :param decision_set: the simulator's decision set.
+    :param shield: run the simulator under the shield.
+    """
+
+    router: str = "greedy"
+    levels: tuple = ("1", "2", "3", "4")
+    rounds: int = 4
+    episodes: int = 30
+    explore: float = 0.1
+    validation_seeds: int = 10
+    thresholds: tuple = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+    hidden: tuple = (64, 64)
+    epochs: int = 30
+    lr: float = 1e-3
+    seed: int = 0
+    decision_set: str = "signals"
+    shield: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "episodes", "validation_seeds", "epochs"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        if not 0.0 <= self.explore <= 1.0:
+            raise ValueError(f"explore={self.explore!r} must be in [0, 1]")
+        if not self.thresholds or not all(0.0 <= t <= 1.0 for t in self.thresholds):
+            raise ValueError(f"thresholds {self.thresholds!r} must be a non-empty list of values in [0, 1]")
+        for level in self.levels:
+            get_level(level)
+        validation_seeds(self.validation_seeds)
+        self.options  # checks the decision set
+
+    @property
+    def options(self) -> SimOptions:
+        """The simulator's options of the run."""
+        return SimOptions(self.decision_set, self.shield)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def release_labels(sim: Simulator, releases: Sequence[tuple]) -> np.ndarray:
+    """int8 ``[len(releases)]``: 1 where the released train (each release's first item, its handle) arrived by the
+    end of ``sim``'s episode, else 0 (deadlocked, stuck on the map, or still travelling at the end)."""
+    agents = sim.env.agents
+    return np.array([agents[r[0]].arrival_time is not None for r in releases], dtype=np.int8)
+
+
+@dataclass(frozen=True)
+class JudgeEpisode:
+    """One episode of the judge behind a router.
+
+    :param judge: a saved judge's path (None: the conflict-aware rule).
+    :param threshold: its release threshold (None: the judge's own).
+    """
+
+    router: str
+    level: str
+    seed: int
+    options: SimOptions
+    judge: Optional[str] = None
+    threshold: Optional[float] = None
+    explore: float = 0.0
+    explore_seed: int = 0
+
+
+@dataclass
+class JudgeEpisodeResult:
+    """What :func:`play_judge_episode` returns: the episode's metrics and its labelled releases
+    (``features`` float32 ``[m, N_JUDGE_FEATURES]``, ``labels`` int8 ``[m]``)."""
+
+    task: JudgeEpisode
+    metrics: dict
+    features: np.ndarray
+    labels: np.ndarray
+    wall_time_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def play_judge_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
+    """Play one episode of ``task`` (a worker function of :func:`~sb3_flatland.parallel.run_tasks`)."""
+    start = time.perf_counter()
+    torch.set_num_threads(1)
+    net = load_judge(task.judge)[0] if task.judge is not None else None
+    judge = JudgeDispatcher(net, task.threshold, explore=task.explore, seed=task.explore_seed, record=True)
+    controller = HierarchicalController(judge, resolve_partner(task.router, DecisionKind.ROUTING))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = make_simulator(controller, task.level, task.seed, options=task.options)
+        metrics = run_episode(controller, sim)
+    releases = judge.releases
+    features = np.stack([r[2] for r in releases]) if releases else np.zeros((0, N_JUDGE_FEATURES), np.float32)
+    return JudgeEpisodeResult(task, metrics.as_dict(), features.astype(np.float32), release_labels(sim, releases),
+                              time.perf_counter() - start)
+
+
+def fit_judge(x: np.ndarray, y: np.ndarray, hidden: Sequence[int] = (64, 64), epochs: int = 30, lr: float = 1e-3,
+              seed: int = 0, holdout: float = 0.1) -> tuple[JudgeNet, dict]:
+    """A fresh judge fitted to releases ``x`` (float32 ``[m, N_JUDGE_FEATURES]``) and outcomes ``y`` ({0, 1}
+    ``[m]``) by binary cross-entropy, and its held-out ``{"logloss", "auc", "positive_rate", "samples"}``.
+
+    :raises ValueError: for fewer than 20 releases, or releases of one outcome only.
+    """
+    x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
+    if len(x) < 20 or y.min() == y.max():
+        raise ValueError(f"{len(x)} releases with outcomes {sorted(set(y.tolist()))}: too few to fit a judge")
+    gen = np.random.default_rng(seed)
+    order = gen.permutation(len(x))
+    n_hold = max(1, int(holdout * len(x)))
+    hold, fit = order[:n_hold], order[n_hold:]
+    torch.manual_seed(seed)
+    net = JudgeNet(x.shape[1], hidden)
+    net.set_standardisation(x[fit])
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=1e-5)
+    xt, yt = torch.as_tensor(x[fit]), torch.as_tensor(y[fit])
+    loss_fn = torch.nn.BCEWithLogitsLoss()
+    batch = 256
+    for _ in range(epochs):
+        perm = torch.as_tensor(gen.permutation(len(fit)))
+        for i in range(0, len(fit), batch):
+            idx = perm[i:i + batch]
+            opt.zero_grad()
+            loss_fn(net(xt[idx]), yt[idx]).backward()
+            opt.step()
+    net.eval()
+    p = np.clip(net.predict(x[hold]), 1e-6, 1 - 1e-6)
+    logloss = float(-np.mean(y[hold] * np.log(p) + (1 - y[hold]) * np.log(1 - p)))
+    return net, {"logloss": logloss, "auc": auc(y[hold], p), "positive_rate": float(y.mean()), "samples": int(len(x))}
+
+
+def auc(y: np.ndarray, p: np.ndarray) -> float:
+    """Area under the ROC curve of scores ``p`` for labels ``y`` (ties counted half; nan with one class)."""
+    y = np.asarray(y) > 0
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if not n_pos or not n_neg:
+        return float("nan")
+    order = np.argsort(p, kind="stable")
+    ranks = np.empty(len(p))
+    sp = np.asarray(p)[order]
+    # average ranks of ties
+    _, first, counts = np.unique(sp, return_index=True, return_counts=True)
+    avg = first + (counts - 1) / 2.0 + 1
+    ranks[order] = np.repeat(avg, counts)
+    return float((ranks[y].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+class JudgeRun:
+    """A resumable judge training run in ``out_dir`` (see the module docstring).
+
+    :param config: the run's :class:`JudgeConfig`.
+    :param workers: roll-out processes (:func:`~sb3_flatland.parallel.run_tasks`).
+    :param backend: ``local`` or ``ray``.
+    :param progress: show a progress bar per stage.
+    :param command: the command line recorded in ``config.yml``.
+    """
+
+    def __init__(self, config: JudgeConfig, out_dir: Path | str, workers: int = 1, backend: str = "local",
+                 progress: bool = True, command: str = "") -> None:
+        self.config, self.out = config, Path(out_dir)
+        self.workers, self.backend, self.progress, self.command = workers, backend, progress, command
+
+    # ------------------------------------------------------------- the folder
+    def _check_config(self) -> None:
+        path = self.out / "config.yml"
+        mine = self.config.as_dict()
+        if path.is_file():
+            saved = (yaml.safe_load(path.read_text()) or {}).get("config")
+            if saved != mine:
+                raise ResultsFileError(f"{path} is of another run ({saved}); use another folder")
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        path.write_text(yaml.safe_dump({"config": mine, "command": self.command, "git_revision": git_revision()},
+                                       sort_keys=False))
+
+    def judge_path(self, r: int) -> Path:
+        return self.out / f"round_{r}.judge"
+
+    def _data_path(self, r: int) -> Path:
+        return self.out / "data" / f"round_{r}.npz"
+
+    def _curve_rows(self) -> list[dict]:
+        path = self.out / "curve.csv"
+        if not path.is_file():
+            return []
+        with path.open(newline="") as f:
+            return list(csv.DictReader(f))
+
+    # ------------------------------------------------------------ the stages
+    def _play(self, tasks: list[JudgeEpisode], what: str) -> Iterator[JudgeEpisodeResult]:
+        results = run_tasks(play_judge_episode, tasks, self.workers, self.backend,
+                            order=lambda t: -get_level(t.level).n_trains)
+        if self.progress:
+            from tqdm import tqdm
+
+            results = tqdm(results, total=len(tasks), desc=what, unit="ep")
+        return results
+
+    def rollouts(self, r: int, judge: Optional[str]) -> None:
+        """Round ``r``'s roll-outs with ``judge`` (None: the rule), saved to ``data/round_r.npz``."""
+        c = self.config
+        tasks = [JudgeEpisode(c.router, str(level), TRAIN_SEED_START + r * 100_000 + li * 10_000 + i, c.options, judge,
+                              explore=c.explore, explore_seed=c.seed * 1_000_003 + r * 10_007 + i)
+                 for li, level in enumerate(c.levels) for i in range(c.episodes)]
+        xs, ys, success = [], [], []
+        for res in self._play(tasks, f"round {r}: roll-outs"):
+            xs.append(res.features)
+            ys.append(res.labels)
+            success.append(res.metrics["success_rate"])
+        path = self._data_path(r)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path.with_suffix(".tmp.npz"), features=np.concatenate(xs), labels=np.concatenate(ys),
+                            rollout_success=np.asarray(success))
+        path.with_suffix(".tmp.npz").replace(path)
+
+    def validate(self, judge: Optional[str], thresholds: Sequence[Optional[float]]) -> dict:
+        """``{threshold: {level: mean success}}`` of ``judge`` on the validation seeds."""
+        c = self.config
+        tasks = [JudgeEpisode(c.router, str(level), s, c.options, judge, t)
+                 for t in thresholds for level in c.levels for s in validation_seeds(c.validation_seeds)]
+        got: dict = {t: {str(level): [] for level in c.levels} for t in thresholds}
+        for res in self._play(tasks, "validation"):
+            got[res.task.threshold][res.task.level].append(res.metrics["success_rate"])
+        return {t: {lv: float(np.mean(v)) for lv, v in per.items()} for t, per in got.items()}
+
+    def run(self) -> Path:
+        """Play every round not done yet; return the path of the best judge."""
+        c = self.config
+        self._check_config()
+        rows = self._curve_rows()
+        if not rows:
+            rule = self.validate(None, [None])[None]
+            rows.append(self._row(-1, None, rule, {}))
+            self._write_curve(rows)
+        for r in range(c.rounds):
+            if self.judge_path(r).is_file() and any(int(row["round"]) == r for row in rows):
+                continue
+            previous = str(self.judge_path(r - 1)) if r > 0 else None
+            if not self._data_path(r).is_file():
+                self.rollouts(r, previous)
+            data = [np.load(self._data_path(q)) for q in range(r + 1)]
+            x = np.concatenate([d["features"] for d in data])
+            y = np.concatenate([d["labels"] for d in data])
+            net, stats = fit_judge(x, y, c.hidden, c.epochs, c.lr, c.seed + r)
+            save_judge(net, self.judge_path(r), {"round": r, **stats})
+            scores = self.validate(str(self.judge_path(r)), list(c.thresholds))
+            best = max(c.thresholds, key=lambda t: (round(np.mean(list(scores[t].values())), 6), -t))
+            net.threshold = float(best)
+            save_judge(net, self.judge_path(r), {"round": r, **stats, "threshold_scores": {
+                str(t): v for t, v in scores.items()}, "config": c.as_dict()})
+            rows.append(self._row(r, best, scores[best], stats))
+            self._write_curve(rows)
+        best_row = max((row for row in rows if int(row["round"]) >= 0), key=lambda row: float(row["mean_success"]))
+        best = self.out / "best.judge"
+        net, meta = load_judge(self.judge_path(int(best_row["round"])))
+        save_judge(net, best, meta)
+        return best
+
+    def _row(self, r: int, threshold: Optional[float], success: dict, stats: dict) -> dict:
+        row = {"round": r, "threshold": "" if threshold is None else threshold,
+               "samples": stats.get("samples", ""), "positive_rate": _fmt(stats.get("positive_rate")),
+               "logloss": _fmt(stats.get("logloss")), "auc": _fmt(stats.get("auc")),
+               "mean_success": _fmt(float(np.mean(list(success.values()))))}
+        row.update({f"success_L{lv}": _fmt(v) for lv, v in success.items()})
+        return row
+
+    def _write_curve(self, rows: list[dict]) -> None:
+        path = self.out / "curve.csv"
+        with path.with_suffix(".tmp").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        path.with_suffix(".tmp").replace(path)
+
+
+def _fmt(v) -> str:
+    return "" if v is None else f"{float(v):.4f}"
