@@ -37,6 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=positive_int, default=30, help="roll-out episodes per level and round (default 30)")
     parser.add_argument("--explore", type=_probability, default=0.1,
                         help="probability of releasing a train the judge would hold, in the roll-outs (default 0.1)")
+    parser.add_argument("--label", choices=["arrival", "advantage"], default="arrival",
+                        help="arrival: whether the released train arrived (default); advantage: whether releasing it "
+                        "delivered more trains than holding it, the episode played on both ways")
+    parser.add_argument("--samples", type=positive_int, default=20,
+                        help="with --label advantage: decisions per roll-out episode played on both ways (default 20)")
     parser.add_argument("--validation-seeds", type=positive_int, default=10,
                         help="validation seeds per level (900, 901, ...) for the threshold (default 10)")
     parser.add_argument("--thresholds", type=_probability, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8])
@@ -49,16 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     levels = with_speed_profile(parser.prog, level_option(parser.prog, args.levels), args.speed_profile)
     options = sim_options(parser.prog, args)
     check_backend_options(parser.prog, args, connect=True)
-    from sb3_flatland.registry import resolve_partner
-    from sb3_flatland.sim.decisions import DecisionKind
     from sb3_flatland.training.judge import JudgeConfig, JudgeRun
 
     try:
-        resolve_partner(args.router, DecisionKind.ROUTING)
         config = JudgeConfig(router=args.router, levels=tuple(str(lv) for lv in levels), rounds=args.rounds,
                              episodes=args.episodes, explore=args.explore, validation_seeds=args.validation_seeds,
                              thresholds=tuple(args.thresholds), epochs=args.epochs, seed=args.seed,
-                             decision_set=options.decision_set, shield=options.shield)
+                             decision_set=options.decision_set, shield=options.shield, label=args.label,
+                             samples=args.samples)
         interrupt_on_termination()
         best = JudgeRun(config, args.out, args.workers, args.backend, not args.no_progress,
                         command_line("train_judge.py", argv)).run()

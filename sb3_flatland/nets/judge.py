@@ -7,6 +7,7 @@ standardisation, the feature names it was trained on and its release threshold.
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -77,7 +78,7 @@ def load_judge(path: Path | str) -> tuple[JudgeNet, dict[str, Any]]:
     try:
         saved = torch.load(path, map_location="cpu", weights_only=True)
         features, hidden = saved["features"], saved["hidden"]
-    except (OSError, RuntimeError, KeyError, TypeError) as e:
+    except (OSError, RuntimeError, KeyError, TypeError, pickle.UnpicklingError, EOFError) as e:
         raise PartnerModelError(f"{path}: not a saved judge ({e})") from None
     if list(features) != list(JUDGE_FEATURES):
         raise PartnerModelError(f"{path}: a judge of other features ({len(features)}); retrain it")

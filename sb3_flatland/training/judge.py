@@ -30,23 +30,28 @@ import numpy as np
 import torch
 import yaml
 
-from sb3_flatland.controllers.base import HierarchicalController
+from sb3_flatland.controllers.base import Controller, HierarchicalController
+from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.judge import JudgeDispatcher
 from sb3_flatland.errors import ResultsFileError
 from sb3_flatland.evaluation import make_simulator, run_episode
 from sb3_flatland.levels import get_level, validation_seeds
 from sb3_flatland.nets.judge import JudgeNet, load_judge, save_judge
-from sb3_flatland.observations.judge import N_JUDGE_FEATURES
+from sb3_flatland.observations.judge import N_JUDGE_FEATURES, ReleaseFeatures
 from sb3_flatland.parallel import run_tasks
 from sb3_flatland.registry import resolve_partner
 from sb3_flatland.reporting import git_revision
-from sb3_flatland.sim.decisions import DecisionKind
+from sb3_flatland.sim.conflicts import Reservations
+from sb3_flatland.sim.decisions import DecisionKind, DispatchAction
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
 
 #: First level seed of round 0's roll-outs; round ``r`` uses ``TRAIN_SEED_START + r * 100_000 + ...``, beyond the
 #: validation (900-999) and test (0-49) seeds.
 TRAIN_SEED_START = 10_000
+_DISPATCH = int(DispatchAction.DISPATCH)
+#: What a judge can learn to predict (:class:`JudgeConfig`'s ``label``).
+LABELS = ("arrival", "advantage")
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,10 @@ class JudgeConfig:
     :param seed: seed of the fits and of the exploration.
     :param decision_set: the simulator's decision set.
     :param shield: run the simulator under the shield.
+    :param label: what a release is labelled with: ``arrival`` (the released train arrived: 1, else 0) or
+        ``advantage`` (the episode played on twice from the decision, the train released and held, the rest by the
+        current dispatcher: 1 if releasing delivers more trains, 0 if fewer, 0.5 if as many).
+    :param samples: with ``advantage``, the decisions per roll-out episode played on both ways.
     """
 
     router: str = "greedy"
@@ -81,8 +90,12 @@ class JudgeConfig:
     seed: int = 0
     decision_set: str = "signals"
     shield: bool = True
+    label: str = "arrival"
+    samples: int = 20
 
     def __post_init__(self) -> None:
+        if self.label not in LABELS:
+            raise ValueError(f"label={self.label!r}: use one of {', '.join(LABELS)}")
         for name in ("rounds", "episodes", "validation_seeds", "epochs"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -94,6 +107,7 @@ class JudgeConfig:
             get_level(level)
         validation_seeds(self.validation_seeds)
         self.options  # checks the decision set
+        resolve_partner(self.router, DecisionKind.ROUTING)  # an unknown router fails before any roll-out
 
     @property
     def options(self) -> SimOptions:
@@ -128,12 +142,13 @@ class JudgeEpisode:
     threshold: Optional[float] = None
     explore: float = 0.0
     explore_seed: int = 0
+    samples: int = 0
 
 
 @dataclass
 class JudgeEpisodeResult:
     """What :func:`play_judge_episode` returns: the episode's metrics and its labelled releases
-    (``features`` float32 ``[m, N_JUDGE_FEATURES]``, ``labels`` int8 ``[m]``)."""
+    (``features`` float32 ``[m, N_JUDGE_FEATURES]``, ``labels`` ``[m]`` in [0, 1])."""
 
     task: JudgeEpisode
     metrics: dict
@@ -147,8 +162,7 @@ def play_judge_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     """Play one episode of ``task`` (a worker function of :func:`~sb3_flatland.parallel.run_tasks`)."""
     start = time.perf_counter()
     torch.set_num_threads(1)
-    net = load_judge(task.judge)[0] if task.judge is not None else None
-    judge = JudgeDispatcher(net, task.threshold, explore=task.explore, seed=task.explore_seed, record=True)
+    judge = _dispatcher(task, record=True)
     controller = HierarchicalController(judge, resolve_partner(task.router, DecisionKind.ROUTING))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -158,6 +172,71 @@ def play_judge_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     features = np.stack([r[2] for r in releases]) if releases else np.zeros((0, N_JUDGE_FEATURES), np.float32)
     return JudgeEpisodeResult(task, metrics.as_dict(), features.astype(np.float32), release_labels(sim, releases),
                               time.perf_counter() - start)
+
+
+def _dispatcher(task: JudgeEpisode, record: bool = False) -> Controller:
+    if task.judge is None and not record and task.explore == 0.0:
+        return ConflictAwareDispatcher()  # the rule's answers (tested), without building the judge's features
+    net = load_judge(task.judge)[0] if task.judge is not None else None
+    return JudgeDispatcher(net, task.threshold, explore=task.explore, seed=task.explore_seed, record=record)
+
+
+def play_on(sim: Simulator, controller: Controller, first: dict[int, int]) -> int:
+    """Step ``sim`` with the answers ``first``, then play it to the end with ``controller``; the trains arrived."""
+    sim.step(first)
+    while not sim.done:
+        pending = sim.pending
+        sim.step(controller.act(sim, pending) if pending else {})
+    return int(sim.metrics().n_arrived)
+
+
+def release_advantage(sim: Simulator, controller: Controller, answers: dict[int, int], handle: int) -> int:
+    """Trains delivered by the end when ``handle`` is released now minus when it is held now, every other answer of
+    this timestep ``answers`` and every later one ``controller``'s; ``sim`` is left as it was."""
+    snap = sim.snapshot()
+    delivered = []
+    for action in (int(DispatchAction.DISPATCH), int(DispatchAction.WAIT)):
+        delivered.append(play_on(sim, controller, {**answers, handle: action}))
+        sim.restore(snap)
+    return delivered[0] - delivered[1]
+
+
+def play_advantage_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
+    """Play one episode with ``task``'s dispatcher; at ``task.samples`` dispatch decisions drawn at random, play the
+    episode on both ways (:func:`release_advantage`) and label the decision 1 (releasing delivers more), 0 (fewer) or
+    0.5 (as many). The features are the judge's, with the trains of lower handle this dispatcher releases in the
+    same timestep counted as released before it."""
+    start = time.perf_counter()
+    torch.set_num_threads(1)
+    dispatcher = _dispatcher(task)
+    controller = HierarchicalController(dispatcher, resolve_partner(task.router, DecisionKind.ROUTING))
+    features = ReleaseFeatures()
+    gen = np.random.default_rng(task.explore_seed)
+    rows, labels, advantages = [], [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = make_simulator(controller, task.level, task.seed, options=task.options)
+        controller.reset(sim)
+        # Draw the sampled timesteps' share so that about ``samples`` decisions are labelled per episode.
+        rate = min(1.0, task.samples / max(1, sim.n_trains * 3))
+        while not sim.done:
+            pending = sim.pending
+            answers = controller.act(sim, pending) if pending else {}
+            free = [d.handle for d in pending if d.kind == DecisionKind.DISPATCH and d.mask[_DISPATCH]]
+            if free and len(labels) < task.samples and gen.random() < rate:
+                h = free[int(gen.integers(len(free)))]
+                before = [g for g in free if g < h and answers[g] == _DISPATCH]
+                released = Reservations(sim, handles=[])
+                for g in before:
+                    released.add(g, sim.planned_path(g), offset=1)
+                rows.append(features.with_released(sim, features.build(sim, [h])[0], h, released, len(before)))
+                adv = release_advantage(sim, controller, answers, h)
+                advantages.append(adv)
+                labels.append(0.5 if adv == 0 else float(adv > 0))
+            sim.step(answers)
+    x = np.stack(rows).astype(np.float32) if rows else np.zeros((0, N_JUDGE_FEATURES), np.float32)
+    return JudgeEpisodeResult(task, sim.metrics().as_dict(), x, np.asarray(labels, np.float32),
+                              time.perf_counter() - start, {"advantage": advantages})
 
 
 def fit_judge(x: np.ndarray, y: np.ndarray, hidden: Sequence[int] = (64, 64), epochs: int = 30, lr: float = 1e-3,
@@ -191,7 +270,8 @@ def fit_judge(x: np.ndarray, y: np.ndarray, hidden: Sequence[int] = (64, 64), ep
     net.eval()
     p = np.clip(net.predict(x[hold]), 1e-6, 1 - 1e-6)
     logloss = float(-np.mean(y[hold] * np.log(p) + (1 - y[hold]) * np.log(1 - p)))
-    return net, {"logloss": logloss, "auc": auc(y[hold], p), "positive_rate": float(y.mean()), "samples": int(len(x))}
+    decided = y[hold] != 0.5  # advantage labels: ties are neither
+    return net, {"logloss": logloss, "auc": auc(y[hold][decided], p[decided]), "positive_rate": float(y.mean()), "samples": int(len(x))}
 
 
 def auc(y: np.ndarray, p: np.ndarray) -> float:
@@ -252,8 +332,8 @@ class JudgeRun:
             return list(csv.DictReader(f))
 
     # ------------------------------------------------------------ the stages
-    def _play(self, tasks: list[JudgeEpisode], what: str) -> Iterator[JudgeEpisodeResult]:
-        results = run_tasks(play_judge_episode, tasks, self.workers, self.backend,
+    def _play(self, tasks: list[JudgeEpisode], what: str, worker=play_judge_episode) -> Iterator[JudgeEpisodeResult]:
+        results = run_tasks(worker, tasks, self.workers, self.backend,
                             order=lambda t: -get_level(t.level).n_trains)
         if self.progress:
             from tqdm import tqdm
@@ -264,11 +344,14 @@ class JudgeRun:
     def rollouts(self, r: int, judge: Optional[str]) -> None:
         """Round ``r``'s roll-outs with ``judge`` (None: the rule), saved to ``data/round_r.npz``."""
         c = self.config
+        advantage = c.label == "advantage"
         tasks = [JudgeEpisode(c.router, str(level), TRAIN_SEED_START + r * 100_000 + li * 10_000 + i, c.options, judge,
-                              explore=c.explore, explore_seed=c.seed * 1_000_003 + r * 10_007 + i)
+                              explore=0.0 if advantage else c.explore, explore_seed=c.seed * 1_000_003 + r * 10_007 + i,
+                              samples=c.samples if advantage else 0)
                  for li, level in enumerate(c.levels) for i in range(c.episodes)]
         xs, ys, success = [], [], []
-        for res in self._play(tasks, f"round {r}: roll-outs"):
+        worker = play_advantage_episode if advantage else play_judge_episode
+        for res in self._play(tasks, f"round {r}: roll-outs", worker):
             xs.append(res.features)
             ys.append(res.labels)
             success.append(res.metrics["success_rate"])
