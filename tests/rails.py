@@ -259,6 +259,16 @@ def single_track(length: int = 10) -> Rail:
     return Rail(grid, single_track.__doc__, {})
 
 
+def two_tracks(length: int = 10) -> Rail:
+    """Two separate straight lines of ``length`` cells, rows 0 and 1, each with dead ends at both ends::
+
+        |---+---+---+---+---+---+---+---+---|
+        |---+---+---+---+---+---+---+---+---|
+    """
+    row = [DEAD_END_WEST] + [HORIZONTAL] * (length - 2) + [DEAD_END_EAST]
+    return Rail(_grid([row, row]), two_tracks.__doc__, {})
+
+
 # ---------------------------------------------------------------------------------------------------
 # (c) A closed ring (square of tracks).
 def ring() -> Rail:

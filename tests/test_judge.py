@@ -29,13 +29,7 @@ from sb3_flatland.training.judge import JudgeConfig, JudgeRun, auc, fit_judge, r
 
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
-from rails import DEAD_END_EAST, DEAD_END_WEST, HORIZONTAL, E, W, Rail, Train, build_env  # noqa: E402
-
-
-def two_tracks(length: int = 10) -> Rail:
-    """Two separate straight tracks of ``length`` cells, rows 0 and 1, each with dead ends at both ends."""
-    row = [DEAD_END_WEST] + [HORIZONTAL] * (length - 2) + [DEAD_END_EAST]
-    return Rail(np.array([row, row], dtype=np.uint16), "two single tracks", {})
+from rails import E, W, Train, build_env  # noqa: E402
 
 
 def play(judge: JudgeDispatcher, sim: Simulator) -> list[tuple[int, int]]:
@@ -49,7 +43,7 @@ def test_labels_are_what_happened_to_each_released_train():
     # Threshold 0: every train is released at step 1. On row 0 the trains 0 (east) and 1 (west) run into each other
     # head-on and deadlock; train 2 has row 1 to itself and arrives on (1, 8) at 1 + 1 + 7 = 9.
     trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1)), Train((1, 1), E, (1, 8))]
-    sim = Simulator(build_env(two_tracks(), trains, 60))
+    sim = Simulator(build_env(rails.two_tracks(), trains, 60))
     judge = JudgeDispatcher(threshold=0.0, record=True)
     assert play(judge, sim) == [(0, 1), (1, 1), (2, 1)]
     assert [a.arrival_time for a in sim.env.agents] == [None, None, 9]
@@ -106,6 +100,36 @@ def test_features_of_two_trains_at_both_ends_of_a_single_track():
     assert f["map_occupancy"] == 0.5 and f["head_on"] == 1 and f["head_on_paths"] == 1
     assert f["n_head_on"] == pytest.approx(0.1) and f["n_sharing"] == pytest.approx(0.1)
     assert f["waiting"] == 0.5
+
+
+class _Constant(JudgeNet):
+    """A network that gives every train the same probability."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = p
+
+    def predict(self, x):
+        return np.full(len(x), self.p)
+
+
+def test_the_margin_is_how_sure_the_judge_must_be_to_overrule_the_rule():
+    # The standoff of the test above: the rule releases train 0 and holds train 1 at step 1. A judge giving every
+    # train 0.6 with threshold 0.5 releases both alone (margin 0); with margin 0.2 it needs 0.7 to release train 1
+    # against the rule (it holds it) and 0.3 to keep train 0 released with it (it releases it).
+    trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
+
+    def first_releases(margin, p=0.6):
+        sim = Simulator(build_env(rails.single_track(), trains, 60))
+        judge = JudgeDispatcher(_Constant(p), threshold=0.5, margin=margin)
+        return judge.act(sim, sim.pending)
+
+    assert first_releases(0.0) == {0: 0, 1: 0}
+    assert first_releases(0.2) == {0: 0, 1: 1}
+    assert first_releases(0.2, p=0.25) == {0: 1, 1: 1}  # below 0.5 - 0.2: it overrules the rule's release
+    assert first_releases(1.0, p=0.0) == {0: 0, 1: 1}  # margin 1: the rule whatever the network says
+    with pytest.raises(ValueError, match="margin"):
+        JudgeDispatcher(margin=2.0)
 
 
 def test_exploration_releases_held_trains_and_replays_with_its_seed():
@@ -174,9 +198,9 @@ def test_a_short_run_writes_its_rounds_and_resumes(tmp_path):
     best = JudgeRun(config, out, progress=False, command="test").run()
     assert best == out / "best.judge" and (out / "round_0.judge").is_file() and (out / "data" / "round_0.npz").is_file()
     rows = (out / "curve.csv").read_text().splitlines()
-    assert rows[0].split(",")[:3] == ["round", "threshold", "samples"] and [r.split(",")[0] for r in rows[1:]] == ["-1", "0"]
+    assert rows[0].split(",")[:5] == ["round", "threshold", "margin", "samples", "sim_steps"] and [r.split(",")[0] for r in rows[1:]] == ["-1", "0"]
     net, meta = load_judge(best)
-    assert net.threshold in (0.3, 0.6) and set(meta["threshold_scores"]) == {"0.3", "0.6"}
+    assert net.threshold in (0.3, 0.6) and set(meta["threshold_scores"]) == {"0.3/0", "0.6/0"}
     with np.load(out / "data" / "round_0.npz") as data:
         assert data["features"].shape == (len(data["labels"]), N_JUDGE_FEATURES) and len(data["labels"]) >= 20
     stamp = (out / "round_0.judge").stat().st_mtime_ns
@@ -197,3 +221,23 @@ def test_config_refuses_bad_values():
         JudgeConfig(levels=("9",))
     with pytest.raises(UnknownNameError, match="routing partner"):
         JudgeConfig(router="nope")
+
+
+def test_advantage_labels_play_the_episode_on_both_ways():
+    # Single track, both ends, no shield, the rule dispatching: at step 1 it releases train 0 and holds train 1.
+    # Releasing train 1 as well sends both into the track head-on: 0 trains delivered (the episode runs to T_max = 60:
+    # 59 steps) against 2 when it is held (train 0 arrives at 9, train 1 leaves then and arrives at 17: 16 steps).
+    # Holding train 0 instead costs nothing: the rule releases it a step later and both still arrive.
+    from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
+    from sb3_flatland.training.judge import release_advantage
+
+    trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
+    sim = Simulator(build_env(rails.single_track(), trains, 60))
+    controller = HierarchicalController(ConflictAwareDispatcher(), GreedyRouter())
+    answers = controller.act(sim, sim.pending)
+    assert answers == {0: 0, 1: 1}
+    assert release_advantage(sim, controller, answers, 1) == (-2, 59 + 16)
+    assert release_advantage(sim, controller, answers, 0)[0] == 0
+    assert sim.elapsed_steps == 1 and [d.handle for d in sim.pending] == [0, 1]  # left as it was
+    sim.step(answers)
+    assert sim.positions[0] >= 0 and sim.positions[1] < 0

@@ -146,3 +146,99 @@ def test_render_returns_a_frame():
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] in (3, 4) and frame.dtype == np.uint8
     assert TrainsParallelEnv(0).render() is None
+
+
+# ------------------------------------------------------------------------------------------- per-train credit
+MIXED = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1)), Train((1, 1), E, (1, 8), latest_arrival=7)]
+
+
+def _play_all_go(env):
+    """Release every train at once and run to the end; per agent, its (env step, reward) and the env step it ended at
+    (``(step, terminated)``)."""
+    obs, _ = env.reset(seed=0)
+    rewards, ended = {a: [] for a in env.possible_agents}, {}
+    k = 0
+    while env.agents:
+        obs, r, term, trunc, _ = env.step({a: 0 for a in env.agents})
+        for a, v in r.items():
+            rewards[a].append((k, v))
+            if term[a] or trunc[a]:
+                ended[a] = (k, term[a])
+        k += 1
+    return rewards, ended
+
+
+def test_per_train_credit_pays_each_train_its_own_arrival_and_deadlock(monkeypatch):
+    # Row 0: trains 0 (east) and 1 (west) meet head-on and deadlock; row 1: train 2 arrives on (1, 8) at
+    # 1 + 1 + 7 = 9, two steps after its latest arrival 7. Own terms only (global_share 0): train 2 is paid
+    # arrival - delay * 2 / T_max = 1 - 0.5 * 2 / 60, trains 0 and 1 -1 each for their deadlock, and nothing else,
+    # each in the env step that terminates it. (After the release no train has a decision again, so the env runs on
+    # to the end within its first step.)
+    monkeypatch.setattr(multi_agent, "make_env", lambda level, seed: build_env(rails.two_tracks(), MIXED, 60))
+    env = TrainsParallelEnv(0, reward={"credit": "train", "global_share": 0, "delay": 0.5})
+    rewards, ended = _play_all_go(env)
+    assert [a.arrival_time for a in env.sim.env.agents] == [None, None, 9] and (env.sim.deadlock_step[:2] >= 0).all()
+    assert ended == {"train_0": (0, True), "train_1": (0, True), "train_2": (0, True)}
+    paid = {a: [(k, v) for k, v in rs if v != 0] for a, rs in rewards.items()}
+    assert paid == {"train_0": [(0, -1.0)], "train_1": [(0, -1.0)], "train_2": [(0, pytest.approx(1 - 0.5 * 2 / 60))]}
+    # The same trains, the global reward: every train is paid the same share of everything.
+    glob = TrainsParallelEnv(0, reward={"delay": 0.5, "flatland": 0})
+    rewards, _ = _play_all_go(glob)
+    assert {a: [v for _, v in rs] for a, rs in rewards.items()} == {
+        a: [pytest.approx((1 - 0.5 * 2 / 60 - 2) / 3)] for a in rewards}
+
+
+def _rewards_per_step(env: TrainsParallelEnv, spec: str, seed: int) -> list[dict]:
+    """One episode driven by ``spec``; every step's rewards."""
+    obs, _ = env.reset(seed=seed)
+    controller = make_controller(spec)
+    controller.reset(env.sim)
+    out = []
+    while env.agents:
+        actions = {f"train_{h}": a for h, a in controller.act(env.sim, env.sim.pending).items()}
+        obs, rewards, *_ = env.step({a: actions.get(a, 0) for a in env.agents})
+        out.append(rewards)
+    return out
+
+
+def test_per_train_terms_add_up_to_the_global_terms_and_the_share_is_the_global_reward():
+    config = {"flatland": 0, "delay": 0.3, "cancellation": 0.2}
+    glob = _rewards_per_step(TrainsParallelEnv(1, reward=config), "greedy", 2)
+    own_env = TrainsParallelEnv(1, reward={**config, "credit": "train", "global_share": 0})
+    own = _rewards_per_step(own_env, "greedy", 2)
+    shared = _rewards_per_step(TrainsParallelEnv(1, reward={**config, "credit": "train", "global_share": 0.5}), "greedy", 2)
+    m = own_env.sim.metrics()
+    assert m.n_deadlocked > 0 and m.n_arrived > 0  # every term is exercised
+    assert len(glob) == len(own) == len(shared)
+    for g, o, s in zip(glob, own, shared):
+        (g_step,) = set(g.values())
+        assert set(o) == set(s) == set(g)
+        for a in o:
+            assert s[a] == pytest.approx(o[a] + 0.5 * g_step, abs=1e-12)
+    # Summed over the trains and the episode, the own terms are n times the global reward (flatland weight 0).
+    n = own_env.sim.n_trains
+    total_global = sum(next(iter(g.values())) for g in glob)
+    assert sum(sum(o.values()) for o in own) == pytest.approx(n * total_global, abs=1e-9)
+    assert total_global != 0
+
+
+def test_per_train_progress_pays_the_whole_start_distance_to_an_arriving_train(monkeypatch):
+    # Train 2 runs 7 cells from (1, 1) to (1, 8): its progress rewards sum to 1; the deadlocked trains 0 and 1 came
+    # part of the way (they met in the middle of the line).
+    monkeypatch.setattr(multi_agent, "make_env", lambda level, seed: build_env(rails.two_tracks(), MIXED, 60))
+    env = TrainsParallelEnv(0, reward={"credit": "train", "global_share": 0, "arrival": 0, "deadlock": 0, "progress": 1})
+    rewards, _ = _play_all_go(env)
+    totals = {a: sum(v for _, v in rs) for a, rs in rewards.items()}
+    assert totals["train_2"] == pytest.approx(1.0)
+    assert 0 < totals["train_0"] < 1 and 0 < totals["train_1"] < 1
+
+
+def test_per_train_credit_is_refused_where_one_stream_holds_every_train():
+    from sb3_flatland.envs.routing import RoutingView
+
+    with pytest.raises(ValueError, match="one trajectory per train"):
+        RoutingView(0, reward={"credit": "train"})
+    with pytest.raises(ValueError, match="credit"):
+        TrainsParallelEnv(0, reward={"credit": "mine"})
+    with pytest.raises(ValueError, match="unknown reward"):
+        TrainsParallelEnv(0, reward={"credits": "train"})

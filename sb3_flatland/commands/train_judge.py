@@ -44,7 +44,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --label advantage: decisions per roll-out episode played on both ways (default 20)")
     parser.add_argument("--validation-seeds", type=positive_int, default=10,
                         help="validation seeds per level (900, 901, ...) for the threshold (default 10)")
-    parser.add_argument("--thresholds", type=_probability, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8])
+    parser.add_argument("--thresholds", type=_probability, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8],
+                        help="the release thresholds tried on the validation seeds")
+    parser.add_argument("--margins", type=_probability, nargs="+", default=[0.0],
+                        help="how sure the judge must be to overrule the conflict-aware rule, the values tried on the "
+                        "validation seeds (default 0: the judge alone)")
     parser.add_argument("--epochs", type=positive_int, default=30)
     parser.add_argument("--seed", type=non_negative_int, default=0)
     add_backend_options(parser, 1, "roll-out worker processes", "the roll-outs")
@@ -59,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = JudgeConfig(router=args.router, levels=tuple(str(lv) for lv in levels), rounds=args.rounds,
                              episodes=args.episodes, explore=args.explore, validation_seeds=args.validation_seeds,
-                             thresholds=tuple(args.thresholds), epochs=args.epochs, seed=args.seed,
+                             thresholds=tuple(args.thresholds), margins=tuple(args.margins), epochs=args.epochs, seed=args.seed,
                              decision_set=options.decision_set, shield=options.shield, label=args.label,
                              samples=args.samples)
         interrupt_on_termination()

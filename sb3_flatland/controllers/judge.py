@@ -19,13 +19,19 @@ import numpy as np
 
 from sb3_flatland.controllers.base import Controller
 from sb3_flatland.nets.judge import JudgeNet, load_judge
-from sb3_flatland.observations.judge import RELEASED_HEAD_ON, ReleaseFeatures
+from sb3_flatland.observations.judge import JUDGE_FEATURES, RELEASED_HEAD_ON, ReleaseFeatures
 from sb3_flatland.sim.conflicts import Reservations
 from sb3_flatland.sim.decisions import Decision, DecisionKind, DispatchAction
 from sb3_flatland.sim.simulator import Simulator
 
 _DISPATCH, _WAIT = int(DispatchAction.DISPATCH), int(DispatchAction.WAIT)
-_HEAD_ON_PATHS = 6  # JUDGE_FEATURES.index("head_on_paths")
+_HEAD_ON_PATHS = JUDGE_FEATURES.index("head_on_paths")
+
+
+def _rule_releases(rows: np.ndarray) -> np.ndarray:
+    """bool ``[m]``: whether the conflict-aware rule releases each row's train (no candidate path meets an active or
+    an already-released train head-on)."""
+    return ~((rows[:, _HEAD_ON_PATHS] > 0) | (rows[:, RELEASED_HEAD_ON] > 0))
 
 
 class JudgeDispatcher(Controller):
@@ -33,6 +39,9 @@ class JudgeDispatcher(Controller):
 
     :param net: the judge's network (None: the conflict-aware rule).
     :param threshold: release threshold in [0, 1] (None: the network's own, 0.5 for the rule).
+    :param margin: how sure the judge must be to overrule the conflict-aware rule (None: the network's own, 0): it
+        releases a train the rule would hold when its probability is at least ``threshold + margin``, and holds one
+        the rule would release when it is below ``threshold - margin`` (0: the judge alone; 1: the rule).
     :param explore: probability of releasing a train the judge would hold (for the roll-outs it learns from).
     :param seed: seed of the exploration's generator (reset with every episode, so episodes replay exactly).
     :param record: keep :attr:`releases`: one ``(handle, timestep, features, probability, explored)`` per release.
@@ -42,10 +51,14 @@ class JudgeDispatcher(Controller):
     kinds = frozenset({DecisionKind.DISPATCH})
 
     def __init__(self, net: Optional[JudgeNet] = None, threshold: Optional[float] = None, explore: float = 0.0,
-                 seed: int = 0, record: bool = False, name: str = "judge") -> None:
+                 seed: int = 0, record: bool = False, name: str = "judge", margin: Optional[float] = None) -> None:
         threshold = (net.threshold if net is not None else 0.5) if threshold is None else float(threshold)
+        margin = (net.margin if net is not None else 0.0) if margin is None else float(margin)
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold={threshold!r} must be in [0, 1]")
+        if not 0.0 <= margin <= 1.0:
+            raise ValueError(f"margin={margin!r} must be in [0, 1]")
+        self.margin = margin
         if not 0.0 <= explore <= 1.0:
             raise ValueError(f"explore={explore!r} must be in [0, 1]")
         self.net = net
@@ -74,17 +87,24 @@ class JudgeDispatcher(Controller):
 
     def __repr__(self) -> str:
         what = "rule" if self.net is None else "net"
-        return f"JudgeDispatcher({what}, threshold={self.threshold:g}, explore={self.explore:g})"
+        return f"JudgeDispatcher({what}, threshold={self.threshold:g}, margin={self.margin:g}, explore={self.explore:g})"
 
     def reset(self, sim: Simulator) -> None:
         self.releases = []
         self._rng = np.random.default_rng(self.seed)
 
     def probabilities(self, rows: np.ndarray) -> np.ndarray:
-        """float64 ``[m]``: ``P(arrive | released now)`` of feature rows ``[m, n_features]``."""
+        """float64 ``[m]``: the judge's probability of feature rows ``[m, n_features]`` (the rule's: 0 or 1)."""
         if self.net is None:
-            return 1.0 - ((rows[:, _HEAD_ON_PATHS] > 0) | (rows[:, RELEASED_HEAD_ON] > 0)).astype(np.float64)
+            return _rule_releases(rows).astype(np.float64)
         return self.net.predict(rows)
+
+    def _bar(self, row: np.ndarray) -> float:
+        """The probability ``row``'s train needs to be released: ``threshold`` moved by ``margin`` away from the
+        rule's answer."""
+        if not self.margin:
+            return self.threshold
+        return self.threshold - self.margin if _rule_releases(row[None])[0] else self.threshold + self.margin
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
         actions = {d.handle: _WAIT for d in decisions}
@@ -98,8 +118,9 @@ class JudgeDispatcher(Controller):
             h = free[i]
             row = self.features.with_released(sim, rows[i], h, released, n_released)
             p = float(self.probabilities(row[None])[0]) if n_released else float(first[i])
-            explored = p < self.threshold and self.explore > 0 and bool(self._rng.random() < self.explore)
-            if p >= self.threshold or explored:
+            bar = self._bar(row)
+            explored = p < bar and self.explore > 0 and bool(self._rng.random() < self.explore)
+            if p >= bar or explored:
                 actions[h] = _DISPATCH
                 released.add(h, sim.planned_path(h), offset=1)
                 n_released += 1

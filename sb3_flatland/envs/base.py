@@ -116,6 +116,11 @@ class DecisionView(gym.Env):
         self.seed_range = (int(lo), int(hi))
         self.masked_action = check_masked_action(masked_action)
         self.reward_config = RewardConfig.from_dict(reward)
+        if self.reward_config.credit != "global":
+            # One stream interleaves every train's decisions, so a train's own terms (its arrival comes after its
+            # last decision) cannot be paid to its own decisions as they happen.
+            raise ValueError(f"{type(self).__name__}: credit={self.reward_config.credit!r} needs one trajectory per "
+                             "train; use TrainsParallelEnv (envs/multi_agent.py), or credit='global'")
         self.partner: Optional[Controller] = None
         if self.partner_kind is not None:
             self.partner = resolve_partner(partner if partner is not None else self.view_spec.default_partner, self.partner_kind)

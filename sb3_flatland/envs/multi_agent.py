@@ -9,7 +9,9 @@ it: an agent that leaves ``agents`` is done and never returns, so a train cannot
 Actions (one ``Discrete(3)`` for every agent, read by layer): dispatch 0 Dispatch / 1 Wait; routing 0 Planned /
 1 Deviate / 2 Stop. A train is *terminated* when it arrives or is deadlocked (it never moves again); the trains left
 when the episode ends are *truncated*. Rewards: the global reward (:mod:`sb3_flatland.sim.rewards`) accrued since the
-previous step, the same for every agent present.
+previous step, the same for every agent present; with per-train credit (``reward={"credit": "train"}``) each train
+its own terms accrued in the step (its arrival, its deadlock...) plus ``global_share`` of the global reward, so that
+a train's arrival or deadlock is paid to that train at the step it happens, the step it is terminated at.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from flatland.envs.step_utils.states import TrainState
 from pettingzoo import ParallelEnv
 
 from sb3_flatland.envs.base import TRAIN_SEED_RANGE, allowed_action, check_masked_action
-from sb3_flatland.sim.rewards import GlobalReward, RewardConfig
+from sb3_flatland.sim.rewards import GlobalReward, RewardConfig, TrainReward
 from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, UnknownNameError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
@@ -119,6 +121,7 @@ class TrainsParallelEnv(ParallelEnv):
         self._dispatch_obs = DispatchObservation(self.sim, n_slots=self.n_slots, k=self.k)
         self._routing_obs = RoutingObservation(self.sim, layout=self.mapf_layout)
         self._reward = GlobalReward(self.sim, self.reward_config)
+        self._train_reward = TrainReward(self.sim, self.reward_config) if self.reward_config.credit == "train" else None
         self._renderer = None
         self.agents = list(self.possible_agents)
         self._advance()
@@ -151,7 +154,11 @@ class TrainsParallelEnv(ParallelEnv):
             elif self.sim.done:
                 truncated[agent] = True
         obs, infos = self._observations(present), self._infos(present)
-        rewards = {a: reward for a in present}
+        if self._train_reward is None:
+            rewards = {a: reward for a in present}
+        else:
+            own, share = self._train_reward.collect(), self.reward_config.global_share
+            rewards = {a: float(own[self._handle[a]] + share * reward) for a in present}
         self.agents = [a for a in present if not (terminated[a] or truncated[a])]
         if not self.agents:
             for a in present:

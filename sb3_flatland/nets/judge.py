@@ -2,7 +2,7 @@
 
 A small MLP over the standardised features of :mod:`sb3_flatland.observations.judge`, one logit per train. A
 saved judge (``*.judge``, a ``torch.save`` of plain tensors and numbers) holds the weights, the feature
-standardisation, the feature names it was trained on and its release threshold.
+standardisation, the feature names it was trained on, its release threshold and its margin.
 """
 
 from __future__ import annotations
@@ -29,16 +29,19 @@ class JudgeNet(nn.Module):
     :param n_features: features per row.
     :param hidden: widths of the hidden layers.
     :param threshold: release threshold carried with the weights (set by the training loop on validation seeds).
+    :param margin: how sure the judge must be to overrule the conflict-aware rule (also set on validation seeds;
+        :class:`~sb3_flatland.controllers.judge.JudgeDispatcher`).
     """
 
     def __init__(self, n_features: int = len(JUDGE_FEATURES), hidden: Sequence[int] = (64, 64),
-                 threshold: float = 0.5) -> None:
+                 threshold: float = 0.5, margin: float = 0.0) -> None:
         super().__init__()
         self.hidden = [int(h) for h in hidden]
         self.body = nn.Sequential(mlp(n_features, self.hidden, "relu"), nn.Linear(self.hidden[-1] if self.hidden else n_features, 1))
         self.register_buffer("mean", torch.zeros(n_features))
         self.register_buffer("std", torch.ones(n_features))
         self.threshold = float(threshold)
+        self.margin = float(margin)
 
     def set_standardisation(self, x: np.ndarray) -> None:
         """Standardise inputs with the mean and std of ``x`` (float32 ``[m, n_features]``)."""
@@ -64,7 +67,7 @@ def save_judge(net: JudgeNet, path: Path | str, meta: dict[str, Any] | None = No
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     torch.save({"state_dict": net.state_dict(), "hidden": net.hidden, "features": list(JUDGE_FEATURES),
-                "threshold": net.threshold, "meta": dict(meta or {})}, tmp)
+                "threshold": net.threshold, "margin": net.margin, "meta": dict(meta or {})}, tmp)
     tmp.replace(path)  # a run interrupted mid-write keeps the previous judge
     return path
 
@@ -82,7 +85,7 @@ def load_judge(path: Path | str) -> tuple[JudgeNet, dict[str, Any]]:
         raise PartnerModelError(f"{path}: not a saved judge ({e})") from None
     if list(features) != list(JUDGE_FEATURES):
         raise PartnerModelError(f"{path}: a judge of other features ({len(features)}); retrain it")
-    net = JudgeNet(len(features), hidden, saved["threshold"])
+    net = JudgeNet(len(features), hidden, saved["threshold"], saved.get("margin", 0.0))
     net.load_state_dict(saved["state_dict"])
     net.eval()
     return net, saved["meta"]

@@ -9,8 +9,9 @@ One round of :func:`train_judge`:
    arrived, else 0 (:func:`release_labels`).
 3. **Fit.** A fresh :class:`~sb3_flatland.nets.judge.JudgeNet` is fitted on the releases of every round so far
    (the data are aggregated, as in DAgger), with a held-out tenth for its log-loss and AUC.
-4. **Threshold.** Each threshold of a grid is played on the validation seeds; the one with the highest mean success
-   becomes the judge's threshold, and the round's judge is saved.
+4. **Threshold.** Each (threshold, margin) of a grid is played on the validation seeds; the one with the highest
+   mean success becomes the judge's, and the round's judge is saved. The margin is how sure the judge must be to
+   overrule the conflict-aware rule (:class:`~sb3_flatland.controllers.judge.JudgeDispatcher`).
 
 The run folder holds ``config.yml`` (with the command), ``data/round_R.npz``, ``round_R.judge``, ``best.judge``
 (the round of highest validation success) and ``curve.csv`` / ``curve.md`` / ``curve.png``; an interrupted run
@@ -65,6 +66,8 @@ class JudgeConfig:
     :param explore: probability of releasing a train the judge would hold, in the roll-outs.
     :param validation_seeds: validation seeds per level for the threshold.
     :param thresholds: the threshold grid.
+    :param margins: the margin grid (how sure the judge must be to overrule the conflict-aware rule); every
+        (threshold, margin) pair is played on the validation seeds.
     :param hidden: widths of the network's hidden layers.
     :param epochs: passes over the data per fit.
     :param lr: Adam's learning rate.
@@ -84,6 +87,7 @@ class JudgeConfig:
     explore: float = 0.1
     validation_seeds: int = 10
     thresholds: tuple = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+    margins: tuple = (0.0,)
     hidden: tuple = (64, 64)
     epochs: int = 30
     lr: float = 1e-3
@@ -101,8 +105,10 @@ class JudgeConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
         if not 0.0 <= self.explore <= 1.0:
             raise ValueError(f"explore={self.explore!r} must be in [0, 1]")
-        if not self.thresholds or not all(0.0 <= t <= 1.0 for t in self.thresholds):
-            raise ValueError(f"thresholds {self.thresholds!r} must be a non-empty list of values in [0, 1]")
+        for name in ("thresholds", "margins"):
+            grid = getattr(self, name)
+            if not grid or not all(0.0 <= t <= 1.0 for t in grid):
+                raise ValueError(f"{name} {grid!r} must be a non-empty list of values in [0, 1]")
         for level in self.levels:
             get_level(level)
         validation_seeds(self.validation_seeds)
@@ -132,6 +138,7 @@ class JudgeEpisode:
 
     :param judge: a saved judge's path (None: the conflict-aware rule).
     :param threshold: its release threshold (None: the judge's own).
+    :param margin: its margin (None: the judge's own).
     """
 
     router: str
@@ -143,6 +150,7 @@ class JudgeEpisode:
     explore: float = 0.0
     explore_seed: int = 0
     samples: int = 0
+    margin: Optional[float] = None
 
 
 @dataclass
@@ -155,6 +163,8 @@ class JudgeEpisodeResult:
     features: np.ndarray
     labels: np.ndarray
     wall_time_s: float = 0.0
+    #: Simulator steps the episode took, the played-on branches of advantage labels included (the data's budget).
+    sim_steps: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -171,14 +181,15 @@ def play_judge_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     releases = judge.releases
     features = np.stack([r[2] for r in releases]) if releases else np.zeros((0, N_JUDGE_FEATURES), np.float32)
     return JudgeEpisodeResult(task, metrics.as_dict(), features.astype(np.float32), release_labels(sim, releases),
-                              time.perf_counter() - start)
+                              time.perf_counter() - start, sim.elapsed_steps)
 
 
 def _dispatcher(task: JudgeEpisode, record: bool = False) -> Controller:
     if task.judge is None and not record and task.explore == 0.0:
         return ConflictAwareDispatcher()  # the rule's answers (tested), without building the judge's features
     net = load_judge(task.judge)[0] if task.judge is not None else None
-    return JudgeDispatcher(net, task.threshold, explore=task.explore, seed=task.explore_seed, record=record)
+    return JudgeDispatcher(net, task.threshold, explore=task.explore, seed=task.explore_seed, record=record,
+                           margin=task.margin)
 
 
 def play_on(sim: Simulator, controller: Controller, first: dict[int, int]) -> int:
@@ -190,15 +201,17 @@ def play_on(sim: Simulator, controller: Controller, first: dict[int, int]) -> in
     return int(sim.metrics().n_arrived)
 
 
-def release_advantage(sim: Simulator, controller: Controller, answers: dict[int, int], handle: int) -> int:
-    """Trains delivered by the end when ``handle`` is released now minus when it is held now, every other answer of
-    this timestep ``answers`` and every later one ``controller``'s; ``sim`` is left as it was."""
-    snap = sim.snapshot()
-    delivered = []
+def release_advantage(sim: Simulator, controller: Controller, answers: dict[int, int], handle: int) -> tuple[int, int]:
+    """(trains delivered by the end when ``handle`` is released now minus when it is held now, the simulator steps
+    the two played-on episodes took), every other answer of this timestep ``answers`` and every later one
+    ``controller``'s; ``sim`` is left as it was."""
+    snap, now = sim.snapshot(), sim.elapsed_steps
+    delivered, steps = [], 0
     for action in (int(DispatchAction.DISPATCH), int(DispatchAction.WAIT)):
         delivered.append(play_on(sim, controller, {**answers, handle: action}))
+        steps += sim.elapsed_steps - now
         sim.restore(snap)
-    return delivered[0] - delivered[1]
+    return delivered[0] - delivered[1], steps
 
 
 def play_advantage_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
@@ -212,7 +225,7 @@ def play_advantage_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     controller = HierarchicalController(dispatcher, resolve_partner(task.router, DecisionKind.ROUTING))
     features = ReleaseFeatures()
     gen = np.random.default_rng(task.explore_seed)
-    rows, labels, advantages = [], [], []
+    rows, labels, advantages, extra_steps = [], [], [], 0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = make_simulator(controller, task.level, task.seed, options=task.options)
@@ -230,13 +243,14 @@ def play_advantage_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
                 for g in before:
                     released.add(g, sim.planned_path(g), offset=1)
                 rows.append(features.with_released(sim, features.build(sim, [h])[0], h, released, len(before)))
-                adv = release_advantage(sim, controller, answers, h)
+                adv, steps = release_advantage(sim, controller, answers, h)
+                extra_steps += steps
                 advantages.append(adv)
                 labels.append(0.5 if adv == 0 else float(adv > 0))
             sim.step(answers)
     x = np.stack(rows).astype(np.float32) if rows else np.zeros((0, N_JUDGE_FEATURES), np.float32)
     return JudgeEpisodeResult(task, sim.metrics().as_dict(), x, np.asarray(labels, np.float32),
-                              time.perf_counter() - start, {"advantage": advantages})
+                              time.perf_counter() - start, sim.elapsed_steps + extra_steps, {"advantage": advantages})
 
 
 def fit_judge(x: np.ndarray, y: np.ndarray, hidden: Sequence[int] = (64, 64), epochs: int = 30, lr: float = 1e-3,
@@ -349,27 +363,29 @@ class JudgeRun:
                               explore=0.0 if advantage else c.explore, explore_seed=c.seed * 1_000_003 + r * 10_007 + i,
                               samples=c.samples if advantage else 0)
                  for li, level in enumerate(c.levels) for i in range(c.episodes)]
-        xs, ys, success = [], [], []
+        xs, ys, success, steps = [], [], [], 0
         worker = play_advantage_episode if advantage else play_judge_episode
         for res in self._play(tasks, f"round {r}: roll-outs", worker):
             xs.append(res.features)
             ys.append(res.labels)
             success.append(res.metrics["success_rate"])
+            steps += res.sim_steps
         path = self._data_path(r)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path.with_suffix(".tmp.npz"), features=np.concatenate(xs), labels=np.concatenate(ys),
-                            rollout_success=np.asarray(success))
+                            rollout_success=np.asarray(success), sim_steps=np.int64(steps))
         path.with_suffix(".tmp.npz").replace(path)
 
-    def validate(self, judge: Optional[str], thresholds: Sequence[Optional[float]]) -> dict:
-        """``{threshold: {level: mean success}}`` of ``judge`` on the validation seeds."""
+    def validate(self, judge: Optional[str], settings: Sequence[tuple]) -> dict:
+        """``{(threshold, margin): {level: mean success}}`` of ``judge`` on the validation seeds, for each setting
+        (None: the judge's own)."""
         c = self.config
-        tasks = [JudgeEpisode(c.router, str(level), s, c.options, judge, t)
-                 for t in thresholds for level in c.levels for s in validation_seeds(c.validation_seeds)]
-        got: dict = {t: {str(level): [] for level in c.levels} for t in thresholds}
+        tasks = [JudgeEpisode(c.router, str(level), s, c.options, judge, t, margin=m)
+                 for t, m in settings for level in c.levels for s in validation_seeds(c.validation_seeds)]
+        got: dict = {tm: {str(level): [] for level in c.levels} for tm in settings}
         for res in self._play(tasks, "validation"):
-            got[res.task.threshold][res.task.level].append(res.metrics["success_rate"])
-        return {t: {lv: float(np.mean(v)) for lv, v in per.items()} for t, per in got.items()}
+            got[(res.task.threshold, res.task.margin)][res.task.level].append(res.metrics["success_rate"])
+        return {tm: {lv: float(np.mean(v)) for lv, v in per.items()} for tm, per in got.items()}
 
     def run(self) -> Path:
         """Play every round not done yet; return the path of the best judge."""
@@ -377,7 +393,7 @@ class JudgeRun:
         self._check_config()
         rows = self._curve_rows()
         if not rows:
-            rule = self.validate(None, [None])[None]
+            rule = self.validate(None, [(None, None)])[(None, None)]
             rows.append(self._row(-1, None, rule, {}))
             self._write_curve(rows)
         for r in range(c.rounds):
@@ -390,12 +406,15 @@ class JudgeRun:
             x = np.concatenate([d["features"] for d in data])
             y = np.concatenate([d["labels"] for d in data])
             net, stats = fit_judge(x, y, c.hidden, c.epochs, c.lr, c.seed + r)
+            stats["sim_steps"] = int(sum(int(d["sim_steps"]) for d in data if "sim_steps" in d.files))
             save_judge(net, self.judge_path(r), {"round": r, **stats})
-            scores = self.validate(str(self.judge_path(r)), list(c.thresholds))
-            best = max(c.thresholds, key=lambda t: (round(np.mean(list(scores[t].values())), 6), -t))
-            net.threshold = float(best)
+            grid = [(float(t), float(m)) for t in c.thresholds for m in c.margins]
+            scores = self.validate(str(self.judge_path(r)), grid)
+            # Ties go to the larger margin (closer to the rule), then to the lower threshold.
+            best = max(grid, key=lambda tm: (round(np.mean(list(scores[tm].values())), 6), tm[1], -tm[0]))
+            net.threshold, net.margin = best
             save_judge(net, self.judge_path(r), {"round": r, **stats, "threshold_scores": {
-                str(t): v for t, v in scores.items()}, "config": c.as_dict()})
+                f"{t:g}/{m:g}": v for (t, m), v in scores.items()}, "config": c.as_dict()})
             rows.append(self._row(r, best, scores[best], stats))
             self._write_curve(rows)
         best_row = max((row for row in rows if int(row["round"]) >= 0), key=lambda row: float(row["mean_success"]))
@@ -404,9 +423,11 @@ class JudgeRun:
         save_judge(net, best, meta)
         return best
 
-    def _row(self, r: int, threshold: Optional[float], success: dict, stats: dict) -> dict:
-        row = {"round": r, "threshold": "" if threshold is None else threshold,
-               "samples": stats.get("samples", ""), "positive_rate": _fmt(stats.get("positive_rate")),
+    def _row(self, r: int, setting: Optional[tuple], success: dict, stats: dict) -> dict:
+        row = {"round": r, "threshold": "" if setting is None else setting[0],
+               "margin": "" if setting is None else setting[1],
+               "samples": stats.get("samples", ""), "sim_steps": stats.get("sim_steps", ""),
+               "positive_rate": _fmt(stats.get("positive_rate")),
                "logloss": _fmt(stats.get("logloss")), "auc": _fmt(stats.get("auc")),
                "mean_success": _fmt(float(np.mean(list(success.values()))))}
         row.update({f"success_L{lv}": _fmt(v) for lv, v in success.items()})
