@@ -32,9 +32,8 @@ from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
-from sb3_flatland.nets.judge import JUDGE_SUFFIX
 from sb3_flatland.sim.decisions import DecisionKind
-from sb3_flatland.specs import GUARD_PREFIX, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
+from sb3_flatland.specs import GUARD_PREFIX, JUDGE_SUFFIX, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
 
 @dataclass(frozen=True)
 class ControllerEntry:
@@ -160,7 +159,7 @@ def _build_part(part: Any, kind: DecisionKind, text: str) -> Controller:
     entry = REGISTRY.get(part.text)
     if entry is not None and entry.part(kind) is not None:
         return entry.part(kind)()
-    if part.text.endswith(JUDGE_SUFFIX):
+    if part.is_judge_file:
         if kind != DecisionKind.DISPATCH:
             raise UnknownNameError(f"{text!r}: a judge ({JUDGE_SUFFIX}) answers dispatch decisions only")
         return JudgeDispatcher.load(part.text)
@@ -216,6 +215,8 @@ def _build(spec: Spec, text: str) -> Controller:
     entry = REGISTRY.get(spec.text)
     if entry is not None:
         return entry.build()
+    if spec.is_judge_file:
+        raise UnknownNameError(f"{text!r} is a judge, a dispatcher: name its router too, {text}+ROUTER")
     if spec.is_model_file:
         return PolicyController.load(spec.text, view=("monolithic", "timestep"), name=spec.text)
     raise UnknownNameError(

@@ -301,10 +301,10 @@ FAMILIES = {
 def method_family(spec: str) -> str:
     """The family of a controller spec in the headline figure: ``planner`` (``pp*``), ``imitation`` (``maze``,
     ``mcts(...)`` and cloned models under ``results/maze*``, ``results/paper_recipe`` or shipped as
-    ``sb3_flatland/models/maze_*``), ``RL`` (any other trained model) or ``heuristic``."""
+    ``sb3_flatland/models/maze_*``), ``RL`` (any other trained model, a judge included) or ``heuristic``."""
     tree = parse_spec(spec)
     parts = leaves(tree)
-    models = any(p.is_model_file for p in parts)
+    models = any(p.is_model_file or p.is_judge_file for p in parts)
     if any(p.text.startswith("pp") for p in parts) and not models:
         return "planner"
     if isinstance(tree, Search) or "maze" in spec or "paper_recipe" in spec:

@@ -28,6 +28,8 @@ from sb3_flatland.sim.decisions import DecisionKind
 
 #: Prefix of a guarded dispatcher part: ``guarded:PART`` (e.g. ``guarded:sb3_flatland/models/maze_dispatch.zip+ROUTER``).
 GUARD_PREFIX = "guarded:"
+#: How a saved judge's file name ends (``PATH.judge``: a judge dispatcher part, sb3_flatland.controllers.judge).
+JUDGE_SUFFIX = ".judge"
 
 _MCTS = re.compile(r"^mcts(?:\((-?\d+),(-?\d+)(?:,(-?[0-9.]+))?\))?:(.+)$")
 _PERTURBED = re.compile(r"^perturbed\(([^,()]+)(?:,([a-z]+))?(?:,([a-z]+))?(?:,([a-z+]+))?\):(.+)$")
@@ -43,6 +45,11 @@ class Named:
     def is_model_file(self) -> bool:
         """Written as a saved model (a ``.zip`` path)."""
         return self.text.endswith(".zip")
+
+    @property
+    def is_judge_file(self) -> bool:
+        """Written as a saved judge (a ``.judge`` path)."""
+        return self.text.endswith(JUDGE_SUFFIX)
 
 
 @dataclass(frozen=True)

@@ -159,6 +159,9 @@ def test_fit_separates_a_separable_outcome_and_saves_and_loads(tmp_path):
     judge = resolve_partner(str(path), DecisionKind.DISPATCH)
     assert isinstance(judge, JudgeDispatcher) and judge.threshold == 0.7
     assert make_controller(f"{path}+greedy").dispatcher.net is not None
+    from sb3_flatland.reporting import method_family
+
+    assert method_family(f"{path}+greedy") == "RL" and method_family("guarded:greedy+greedy") == "heuristic"
 
 
 def test_fit_and_load_refuse_what_they_cannot_use(tmp_path):
@@ -176,6 +179,8 @@ def test_fit_and_load_refuse_what_they_cannot_use(tmp_path):
     path = save_judge(JudgeNet(), tmp_path / "ok.judge")
     with pytest.raises(UnknownNameError, match="dispatch decisions only"):
         make_controller(f"greedy+{path}")
+    with pytest.raises(UnknownNameError, match="name its router too"):
+        make_controller(str(path))
     with pytest.raises(ValueError, match="threshold"):
         JudgeDispatcher(threshold=1.5)
     with pytest.raises(ValueError, match="explore"):

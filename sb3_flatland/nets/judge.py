@@ -18,9 +18,7 @@ from torch import nn
 from sb3_flatland.errors import PartnerModelError
 from sb3_flatland.nets.common import mlp
 from sb3_flatland.observations.judge import JUDGE_FEATURES
-
-#: How a saved judge's file name ends.
-JUDGE_SUFFIX = ".judge"
+from sb3_flatland.specs import JUDGE_SUFFIX
 
 
 class JudgeNet(nn.Module):
