@@ -202,12 +202,14 @@ def test_a_short_run_writes_its_rounds_and_resumes(tmp_path):
     out = tmp_path / "run"
     best = JudgeRun(config, out, progress=False, command="test").run()
     assert best == out / "best.judge" and (out / "round_0.judge").is_file() and (out / "data" / "round_0.npz").is_file()
+    assert (out / "curve.png").stat().st_size > 0
     rows = (out / "curve.csv").read_text().splitlines()
     assert rows[0].split(",")[:5] == ["round", "threshold", "margin", "samples", "sim_steps"] and [r.split(",")[0] for r in rows[1:]] == ["-1", "0"]
     net, meta = load_judge(best)
     assert net.threshold in (0.3, 0.6) and set(meta["threshold_scores"]) == {"0.3/0", "0.6/0"}
     with np.load(out / "data" / "round_0.npz") as data:
         assert data["features"].shape == (len(data["labels"]), N_JUDGE_FEATURES) and len(data["labels"]) >= 20
+        assert int(data["sim_steps"]) >= 3 * 10 and data["advantage"].size == 0  # arrival labels: no played-on branches
     stamp = (out / "round_0.judge").stat().st_mtime_ns
     JudgeRun(config, out, progress=False).run()  # resumed: nothing is redone
     assert (out / "round_0.judge").stat().st_mtime_ns == stamp

@@ -13,8 +13,9 @@ One round of :func:`train_judge`:
    mean success becomes the judge's, and the round's judge is saved. The margin is how sure the judge must be to
    overrule the conflict-aware rule (:class:`~sb3_flatland.controllers.judge.JudgeDispatcher`).
 
-The run folder holds ``config.yml`` (with the command), ``data/round_R.npz``, ``round_R.judge``, ``best.judge``
-(the round of highest validation success) and ``curve.csv`` / ``curve.md`` / ``curve.png``; an interrupted run
+The run folder holds ``config.yml`` (with the command), ``data/round_R.npz`` (features, labels, the round's simulator
+steps and, for advantage labels, the trains each release gained), ``round_R.judge``, ``best.judge``
+(the round of highest validation success) and ``curve.csv`` / ``curve.png``; an interrupted run
 resumes from its last complete round.
 """
 
@@ -41,7 +42,7 @@ from sb3_flatland.nets.judge import JudgeNet, load_judge, save_judge
 from sb3_flatland.observations.judge import N_JUDGE_FEATURES, ReleaseFeatures
 from sb3_flatland.parallel import run_tasks
 from sb3_flatland.registry import resolve_partner
-from sb3_flatland.reporting import git_revision
+from sb3_flatland.reporting import git_revision, save_figure
 from sb3_flatland.sim.conflicts import Reservations
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction
 from sb3_flatland.sim.options import SimOptions
@@ -363,17 +364,19 @@ class JudgeRun:
                               explore=0.0 if advantage else c.explore, explore_seed=c.seed * 1_000_003 + r * 10_007 + i,
                               samples=c.samples if advantage else 0)
                  for li, level in enumerate(c.levels) for i in range(c.episodes)]
-        xs, ys, success, steps = [], [], [], 0
+        xs, ys, success, steps, deltas = [], [], [], 0, []
         worker = play_advantage_episode if advantage else play_judge_episode
         for res in self._play(tasks, f"round {r}: roll-outs", worker):
             xs.append(res.features)
             ys.append(res.labels)
             success.append(res.metrics["success_rate"])
             steps += res.sim_steps
+            deltas += res.extra.get("advantage", [])
         path = self._data_path(r)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path.with_suffix(".tmp.npz"), features=np.concatenate(xs), labels=np.concatenate(ys),
-                            rollout_success=np.asarray(success), sim_steps=np.int64(steps))
+                            rollout_success=np.asarray(success), sim_steps=np.int64(steps),
+                            advantage=np.asarray(deltas, dtype=np.int64))
         path.with_suffix(".tmp.npz").replace(path)
 
     def validate(self, judge: Optional[str], settings: Sequence[tuple]) -> dict:
@@ -440,6 +443,27 @@ class JudgeRun:
             w.writeheader()
             w.writerows(rows)
         path.with_suffix(".tmp").replace(path)
+        plot_curve(rows, self.out / "curve.png", f"judge behind {self.config.router} ({self.config.label} labels)")
+
+
+def plot_curve(rows: Sequence[dict], path: Path, title: str) -> Path:
+    """Validation success per level against the round (round -1: the conflict-aware rule) as ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rounds = [int(r["round"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for key in [k for k in rows[0] if k.startswith("success_L")]:
+        ax.plot(rounds, [float(r[key]) for r in rows], marker="o", label=f"level {key[len('success_L'):]}")
+    ax.plot(rounds, [float(r["mean_success"]) for r in rows], color="black", linestyle="--", label="mean")
+    ax.set_xticks(rounds, ["rule" if q < 0 else str(q) for q in rounds])
+    ax.set_xlabel("round")
+    ax.set_ylabel("validation success rate")
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=2)
+    return save_figure(fig, path)
 
 
 def _fmt(v) -> str:
