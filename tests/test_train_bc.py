@@ -26,6 +26,17 @@ def run(*args: str) -> subprocess.CompletedProcess:
                           text=True, cwd=ROOT, timeout=600)
 
 
+def run_here(capsys, *args: str) -> tuple[int, str]:
+    """The command in this process: (exit code, stderr); for the refusals, which exit before any work."""
+    from sb3_flatland.commands.train_bc import main
+
+    try:
+        code = main([*args, "--workers", "1", "--no-progress"])
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
 @pytest.fixture()
 def toy_conf(tmp_path) -> Path:
     dispatch = {**TOY, "learn": ["dispatch"], "drivers": {"routing": "greedy"}, "iterations": 1,
@@ -87,7 +98,7 @@ def test_a_dispatch_stage_with_a_partner_router(tmp_path, toy_conf):
     assert "+greedy" in (tmp_path / "bc" / "dispatch_1" / "iter_0" / "validation.csv").read_text()
 
 
-def test_bad_input_is_one_line_and_exit_2(tmp_path, toy_conf):
+def test_bad_input_is_one_line_and_exit_2(tmp_path, toy_conf, capsys):
     bad = yaml.safe_load(toy_conf.read_text())
     bad["routing"]["beta"] = [2.0]
     bad["routing"]["typo_key"] = 1
@@ -106,9 +117,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, toy_conf):
         (("--resume", str(tmp_path)), "not a run folder"),
     ]
     for args, needle in cases:
-        res = run(*args, "--log-root", str(tmp_path / "logs"))
-        assert res.returncode == 2, (args, res.stderr[-1000:])
-        assert len(res.stderr.strip().splitlines()) == 1 and needle in res.stderr, (args, res.stderr)
+        code, err = run_here(capsys, *args, "--log-root", str(tmp_path / "logs"))
+        assert code == 2, (args, err[-1000:])
+        assert len(err.strip().splitlines()) == 1 and needle in err, (args, err)
     assert not (tmp_path / "logs").exists()  # nothing half-made
 
 

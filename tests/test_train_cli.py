@@ -85,11 +85,18 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     (["--timesteps", "0"], "must be >= 1"),
     (["--decision-set", "junctions"], "unknown decision set 'junctions'"),
 ])
-def test_bad_input_is_one_line_exit_2(args, needle, tmp_path):
-    res = run(*args, "--log-root", str(tmp_path))
-    assert res.returncode == 2, res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], res.stderr
+def test_bad_input_is_one_line_exit_2(args, needle, tmp_path, capsys):
+    # In this process: the refusals exit before any work, and an interpreter start per case was most of the time.
+    from sb3_flatland.commands.train_sb3 import main
+
+    try:
+        code = main([*args, "--log-root", str(tmp_path)])
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], err
     assert not (tmp_path / "maskable_ppo").exists() or not any((tmp_path / "maskable_ppo").iterdir())
 
 

@@ -25,6 +25,18 @@ def run(root: Path, *args: str) -> subprocess.CompletedProcess:
                           text=True, cwd=ROOT, timeout=900)
 
 
+def run_here(capsys, root: Path, *args: str) -> tuple[int, str]:
+    """The command in this process: (exit code, stderr). For the refusals, which exit before any work, an interpreter
+    start per case (torch, Flatland, Optuna imported anew) cost most of the test's time."""
+    from sb3_flatland.commands.tune import main
+
+    try:
+        code = main([*args, "--root", str(root), "--no-progress"])
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
 def trials(root: Path, name: str) -> list[dict]:
     with (root / f"{name}_trials.csv").open() as f:
         return list(csv.DictReader(f))
@@ -150,7 +162,7 @@ def test_a_diverging_trial_is_pruned_not_crashed(bc_data):
     assert trial.state == optuna.trial.TrialState.PRUNED and trial.user_attrs["pruned"].startswith("diverged")
 
 
-def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path):
+def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path, capsys):
     for args, match in (
         (("--target", "nope"), "unknown target 'nope'"),
         (("--target", "mapf", "--sampler", "cmaes"), "unknown sampler 'cmaes'"),
@@ -160,20 +172,20 @@ def test_bad_input_is_one_line_and_exit_2(bc_data, tmp_path):
         (("--target", "routing-ppo", "--repeats", "2"), "--repeats repeats the cells of a BC target"),
         (("--target", "mapf", "--n-trials", "0", "--study-name", "none"), "--n-trials 0 has no outputs to rewrite"),
     ):
-        res = run(tmp_path, *args)
-        assert res.returncode == 2 and match in res.stderr and len(res.stderr.strip().splitlines()) == 1, (args, res.stderr)
+        code, err = run_here(capsys, tmp_path, *args)
+        assert code == 2 and match in err and len(err.strip().splitlines()) == 1, (args, err)
     assert not list(tmp_path.glob("*_trials.csv")) and not list(tmp_path.glob("*.journal"))  # nothing half-written
     # A study name taken by another target: refused, the study untouched.
     before = (bc_data / "grid.journal").read_bytes()
-    res = run(bc_data, "--target", "mads", "--sampler", "grid", "--study-name", "grid", *BC_TOY)
-    assert res.returncode == 2 and "exists with another target" in res.stderr, res.stderr
+    code, err = run_here(capsys, bc_data, "--target", "mads", "--sampler", "grid", "--study-name", "grid", *BC_TOY)
+    assert code == 2 and "exists with another target" in err, err
     assert (bc_data / "grid.journal").read_bytes() == before
     # The same target and sampler with other trial settings (here the validation seeds): the trials would not be
     # comparable, so the study refuses them too.
     toy = list(BC_TOY)
     toy[toy.index("--val-seeds") + 1] = "2"
-    res = run(bc_data, "--target", "mapf", "--sampler", "grid", "--study-name", "grid", *toy)
-    assert res.returncode == 2 and 'settings' in res.stderr and '"val_seeds": 1' in res.stderr, res.stderr  # names the study's own
+    code, err = run_here(capsys, bc_data, "--target", "mapf", "--sampler", "grid", "--study-name", "grid", *toy)
+    assert code == 2 and 'settings' in err and '"val_seeds": 1' in err, err  # names the study's own
     assert (bc_data / "grid.journal").read_bytes() == before
     with pytest.raises(TuneError, match="another target"):
         open_study("grid", "mapf", "tpe", storage_for(None, "grid", bc_data))
