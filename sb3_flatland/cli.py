@@ -210,6 +210,17 @@ def _int_at_least(text: str, minimum: int) -> int:
     return value
 
 
+def probability(text: str) -> float:
+    """An argparse type: a float in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability in [0, 1]")
+    return value
+
+
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     return _int_at_least(text, 1)
@@ -244,6 +255,6 @@ def command_line(script: str, argv: Sequence[str] | None) -> str:
 
 __all__ = [
     "ArgumentParser", "Sb3FlatlandError", "add_backend_options", "add_sim_options", "check_backend_options", "command_line", "fail",
-    "interrupt_on_termination", "key_value_pairs", "level_option", "non_negative_int", "parse_levels", "positive_int", "sim_options",
+    "interrupt_on_termination", "key_value_pairs", "level_option", "non_negative_int", "parse_levels", "positive_int", "probability", "sim_options",
     "write_outputs",
 ]

@@ -86,12 +86,18 @@ def run_episode(controller: Controller, sim: Simulator, on_step: Callable[[Simul
             if on_step is not None:
                 on_step(sim)
     else:
-        while not sim.done:
-            pending = sim.pending
-            sim.step(controller.act(sim, pending) if pending else {})
-            if on_step is not None:
-                on_step(sim)
+        play_out(controller, sim, on_step)
     return sim.metrics()
+
+
+def play_out(controller: Controller, sim: Simulator, on_step: Callable[[Simulator], None] | None = None) -> None:
+    """Answer ``sim``'s decisions with the decision-level ``controller`` from where it stands to the episode's end
+    (no reset: also for playing on from the middle of an episode)."""
+    while not sim.done:
+        pending = sim.pending
+        sim.step(controller.act(sim, pending) if pending else {})
+        if on_step is not None:
+            on_step(sim)
 
 
 def make_simulator(

@@ -15,15 +15,8 @@ import sys
 from sb3_flatland.cli import (
     ArgumentParser, Sb3FlatlandError, add_backend_options, add_sim_options, add_speed_profile_option,
     check_backend_options, command_line, fail, interrupt_on_termination, level_option, non_negative_int, positive_int,
-    sim_options, with_speed_profile,
+    probability, sim_options, with_speed_profile,
 )
-
-
-def _probability(text: str) -> float:
-    value = float(text)
-    if not 0.0 <= value <= 1.0:
-        raise ValueError(text)
-    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     add_sim_options(parser)
     parser.add_argument("--rounds", type=positive_int, default=4, help="roll-out / fit / threshold rounds (default 4)")
     parser.add_argument("--episodes", type=positive_int, default=30, help="roll-out episodes per level and round (default 30)")
-    parser.add_argument("--explore", type=_probability, default=0.1,
+    parser.add_argument("--explore", type=probability, default=0.1,
                         help="probability of releasing a train the judge would hold, in the roll-outs (default 0.1)")
     parser.add_argument("--label", choices=["arrival", "advantage"], default="arrival",
                         help="arrival: whether the released train arrived (default); advantage: whether releasing it "
@@ -44,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --label advantage: decisions per roll-out episode played on both ways (default 20)")
     parser.add_argument("--validation-seeds", type=positive_int, default=10,
                         help="validation seeds per level (900, 901, ...) for the threshold (default 10)")
-    parser.add_argument("--thresholds", type=_probability, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8],
+    parser.add_argument("--thresholds", type=probability, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8],
                         help="the release thresholds tried on the validation seeds")
-    parser.add_argument("--margins", type=_probability, nargs="+", default=[0.0],
+    parser.add_argument("--margins", type=probability, nargs="+", default=[0.0],
                         help="how sure the judge must be to overrule the conflict-aware rule, the values tried on the "
                         "validation seeds (default 0: the judge alone)")
     parser.add_argument("--epochs", type=positive_int, default=30)

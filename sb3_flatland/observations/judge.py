@@ -54,6 +54,7 @@ class ReleaseFeatures:
         if k < 1:
             raise ValueError(f"k={k!r} must be >= 1")
         self.k = k
+        self._mads: MadsObservation | None = None
 
     def build(self, sim: Simulator, handles: Sequence[int]) -> np.ndarray:
         """float32 ``[len(handles), N_JUDGE_FEATURES]`` at the current timestep, before any release of this timestep
@@ -63,7 +64,9 @@ class ReleaseFeatures:
         if not handles:
             return out
         n = sim.n_trains
-        obs = MadsObservation(n_slots=max(n, 1), k=self.k).build_many(sim, handles)
+        if self._mads is None or self._mads.n_slots != max(n, 1):  # a slot per train: every active train is seen
+            self._mads = MadsObservation(n_slots=max(n, 1), k=self.k)
+        obs = self._mads.build_many(sim, handles)
         conf, active = obs["conflicts"], obs["active_mask"] > 0  # [b, slots, k, 3], [b, slots]
         head_on = (conf[..., 2] > 0) & active[:, :, None]  # [b, slots, k]
         shortest = conf[:, :, 0, :]

@@ -85,6 +85,13 @@ class RewardConfig:
             raise ValueError(f"bad reward weights {d}: {e}") from None
 
 
+def arrivals(sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
+    """(bool ``[n]``: arrived so far, float64 ``[n]``: its arrival delay in steps, 0 for a train not arrived)."""
+    arrival = np.array([a.arrival_time if a.arrival_time is not None else -1 for a in sim.env.agents], dtype=np.int64)
+    arrived = arrival >= 0
+    return arrived, np.where(arrived, np.maximum(0, arrival - sim.latest_arrival), 0).astype(np.float64)
+
+
 class GlobalReward:
     """Turns a simulator's progress into global reward increments.
 
@@ -102,11 +109,8 @@ class GlobalReward:
         self._cancel_paid = False
 
     def _counts(self) -> tuple[int, float, int]:
-        sim = self.sim
-        arrival = np.array([a.arrival_time if a.arrival_time is not None else -1 for a in sim.env.agents], dtype=np.int64)
-        arrived = arrival >= 0
-        delay = float(np.maximum(0, arrival[arrived] - sim.latest_arrival[arrived]).sum())
-        return int(arrived.sum()), delay, int((sim.deadlock_step >= 0).sum())
+        arrived, delay = arrivals(self.sim)
+        return int(arrived.sum()), float(delay.sum()), int((self.sim.deadlock_step >= 0).sum())
 
     def collect(self) -> float:
         """Global reward accrued since the previous call."""
@@ -161,11 +165,8 @@ class TrainReward:
         return np.where(sim.train_states == _DONE, 0, np.minimum(dist, np.iinfo(np.int32).max))
 
     def _state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sim = self.sim
-        arrival = np.array([a.arrival_time if a.arrival_time is not None else -1 for a in sim.env.agents], dtype=np.int64)
-        arrived = arrival >= 0
-        delay = np.where(arrived, np.maximum(0, arrival - sim.latest_arrival), 0).astype(np.float64)
-        return arrived, delay, sim.deadlock_step >= 0
+        arrived, delay = arrivals(self.sim)
+        return arrived, delay, self.sim.deadlock_step >= 0
 
     def collect(self) -> np.ndarray:
         """float64 ``[n]``: each train's own reward accrued since the previous call."""

@@ -22,7 +22,6 @@ resumes from its last complete round.
 from __future__ import annotations
 
 import csv
-import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ from sb3_flatland.controllers.base import Controller, HierarchicalController
 from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.judge import JudgeDispatcher
 from sb3_flatland.errors import ResultsFileError
-from sb3_flatland.evaluation import make_simulator, run_episode
+from sb3_flatland.evaluation import make_simulator, play_out, run_episode
 from sb3_flatland.levels import get_level, validation_seeds
 from sb3_flatland.nets.judge import JudgeNet, load_judge, save_judge
 from sb3_flatland.observations.judge import N_JUDGE_FEATURES, ReleaseFeatures
@@ -163,7 +162,6 @@ class JudgeEpisodeResult:
     metrics: dict
     features: np.ndarray
     labels: np.ndarray
-    wall_time_s: float = 0.0
     #: Simulator steps the episode took, the played-on branches of advantage labels included (the data's budget).
     sim_steps: int = 0
     extra: dict = field(default_factory=dict)
@@ -171,7 +169,6 @@ class JudgeEpisodeResult:
 
 def play_judge_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     """Play one episode of ``task`` (a worker function of :func:`~sb3_flatland.parallel.run_tasks`)."""
-    start = time.perf_counter()
     torch.set_num_threads(1)
     judge = _dispatcher(task, record=True)
     controller = HierarchicalController(judge, resolve_partner(task.router, DecisionKind.ROUTING))
@@ -182,7 +179,7 @@ def play_judge_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     releases = judge.releases
     features = np.stack([r[2] for r in releases]) if releases else np.zeros((0, N_JUDGE_FEATURES), np.float32)
     return JudgeEpisodeResult(task, metrics.as_dict(), features.astype(np.float32), release_labels(sim, releases),
-                              time.perf_counter() - start, sim.elapsed_steps)
+                              sim.elapsed_steps)
 
 
 def _dispatcher(task: JudgeEpisode, record: bool = False) -> Controller:
@@ -196,9 +193,7 @@ def _dispatcher(task: JudgeEpisode, record: bool = False) -> Controller:
 def play_on(sim: Simulator, controller: Controller, first: dict[int, int]) -> int:
     """Step ``sim`` with the answers ``first``, then play it to the end with ``controller``; the trains arrived."""
     sim.step(first)
-    while not sim.done:
-        pending = sim.pending
-        sim.step(controller.act(sim, pending) if pending else {})
+    play_out(controller, sim)
     return int(sim.metrics().n_arrived)
 
 
@@ -220,7 +215,6 @@ def play_advantage_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
     episode on both ways (:func:`release_advantage`) and label the decision 1 (releasing delivers more), 0 (fewer) or
     0.5 (as many). The features are the judge's, with the trains of lower handle this dispatcher releases in the
     same timestep counted as released before it."""
-    start = time.perf_counter()
     torch.set_num_threads(1)
     dispatcher = _dispatcher(task)
     controller = HierarchicalController(dispatcher, resolve_partner(task.router, DecisionKind.ROUTING))
@@ -251,7 +245,7 @@ def play_advantage_episode(task: JudgeEpisode) -> JudgeEpisodeResult:
             sim.step(answers)
     x = np.stack(rows).astype(np.float32) if rows else np.zeros((0, N_JUDGE_FEATURES), np.float32)
     return JudgeEpisodeResult(task, sim.metrics().as_dict(), x, np.asarray(labels, np.float32),
-                              time.perf_counter() - start, sim.elapsed_steps + extra_steps, {"advantage": advantages})
+                              sim.elapsed_steps + extra_steps, {"advantage": advantages})
 
 
 def fit_judge(x: np.ndarray, y: np.ndarray, hidden: Sequence[int] = (64, 64), epochs: int = 30, lr: float = 1e-3,
@@ -405,11 +399,15 @@ class JudgeRun:
             previous = str(self.judge_path(r - 1)) if r > 0 else None
             if not self._data_path(r).is_file():
                 self.rollouts(r, previous)
-            data = [np.load(self._data_path(q)) for q in range(r + 1)]
-            x = np.concatenate([d["features"] for d in data])
-            y = np.concatenate([d["labels"] for d in data])
-            net, stats = fit_judge(x, y, c.hidden, c.epochs, c.lr, c.seed + r)
-            stats["sim_steps"] = int(sum(int(d["sim_steps"]) for d in data if "sim_steps" in d.files))
+            xs, ys, steps = [], [], 0
+            for q in range(r + 1):
+                with np.load(self._data_path(q)) as d:
+                    xs.append(d["features"])
+                    ys.append(d["labels"])
+                    steps += int(d["sim_steps"]) if "sim_steps" in d.files else 0
+            net, stats = fit_judge(np.concatenate(xs), np.concatenate(ys), c.hidden, c.epochs, c.lr, c.seed + r)
+            stats["sim_steps"] = steps
+            # Saved before the validation, whose workers load it, and again with the threshold and margin it chose.
             save_judge(net, self.judge_path(r), {"round": r, **stats})
             grid = [(float(t), float(m)) for t in c.thresholds for m in c.margins]
             scores = self.validate(str(self.judge_path(r)), grid)
