@@ -233,11 +233,7 @@ def test_per_train_progress_pays_the_whole_start_distance_to_an_arriving_train(m
     assert 0 < totals["train_0"] < 1 and 0 < totals["train_1"] < 1
 
 
-def test_per_train_credit_is_refused_where_one_stream_holds_every_train():
-    from sb3_flatland.envs.routing import RoutingView
-
-    with pytest.raises(ValueError, match="one trajectory per train"):
-        RoutingView(0, reward={"credit": "train"})
+def test_bad_credits_are_refused():
     with pytest.raises(ValueError, match="credit"):
         TrainsParallelEnv(0, reward={"credit": "mine"})
     with pytest.raises(ValueError, match="unknown reward"):

@@ -40,6 +40,10 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--shield", action="store_true",
                    help="train and evaluate under the shield (sim/shield.py: moves onto track an oncoming train will use "
                    "are masked); a resumed run keeps its own setting")
+    p.add_argument("--credit", choices=("global", "train"),
+                   help="the reward's credit: global (every decision is paid the global reward) or train (each train's "
+                   "decisions its own terms plus the config's global_share; MaskablePPO with one chain per train, "
+                   "training/train_credit.py). Default: the config's env_kwargs reward (global)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
     p.add_argument("--n-envs", type=positive_int, help="parallel envs (default: the config's n_envs)")
     p.add_argument("--vec-env", default="dummy", help="dummy (default) or subproc")

@@ -16,7 +16,7 @@ from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.registry import resolve_partner
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import Decision, DecisionKind
-from sb3_flatland.sim.rewards import GlobalReward, RewardConfig
+from sb3_flatland.sim.rewards import GlobalReward, RewardConfig, TrainReward
 from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.views import ViewSpec
 from sb3_flatland.sim.options import SimOptions
@@ -75,9 +75,18 @@ class DecisionView(gym.Env):
         holding decisions in the last two cells before every junction; ``"decision_points"`` is the paper's).
     :param shield: run the simulator under the shield (:mod:`sb3_flatland.sim.shield`): moves onto track an
         oncoming train is committed to are masked out of the decisions the view (and its partner) sees.
+
+    **Per-train credit** (``reward={"credit": "train"}``): the step's reward stays the global one (so episode
+    returns compare across credits), and every step's ``info`` adds ``decided`` (the handle of the train whose
+    decision the step answered) and ``train_rewards`` (float64 ``[n_trains]``: each train's own terms accrued in
+    the step plus ``global_share`` of the step's global reward). A rollout buffer that keeps one trajectory per
+    train (:class:`~sb3_flatland.training.train_credit.TrainCreditPPO`) pays each train's decision what accrued to
+    that train until its next decision.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
+    #: Whether one step answers one train's decision, so that per-train credit can follow each train's decisions.
+    per_train_steps: bool = True
     #: The view this env serves (:data:`~sb3_flatland.views.VIEWS`): its decisions, its partner's layer.
     view_spec: ViewSpec
 
@@ -116,11 +125,11 @@ class DecisionView(gym.Env):
         self.seed_range = (int(lo), int(hi))
         self.masked_action = check_masked_action(masked_action)
         self.reward_config = RewardConfig.from_dict(reward)
-        if self.reward_config.credit != "global":
-            # One stream interleaves every train's decisions, so a train's own terms (its arrival comes after its
-            # last decision) cannot be paid to its own decisions as they happen.
-            raise ValueError(f"{type(self).__name__}: credit={self.reward_config.credit!r} needs one trajectory per "
-                             "train; use TrainsParallelEnv (envs/multi_agent.py), or credit='global'")
+        self.per_train_credit = self.reward_config.credit == "train"
+        if self.per_train_credit and not self.per_train_steps:
+            # One step answers several trains with one value estimate: there is no decision of one train to pay.
+            raise ValueError(f"{type(self).__name__}: credit='train' needs one train's decision per step; use "
+                             "TrainsParallelEnv (envs/multi_agent.py), a single-train view, or credit='global'")
         self.partner: Optional[Controller] = None
         if self.partner_kind is not None:
             self.partner = resolve_partner(partner if partner is not None else self.view_spec.default_partner, self.partner_kind)
@@ -133,6 +142,8 @@ class DecisionView(gym.Env):
         self._obs_queue: Any = None
         self._carry = 0.0
         self._return = 0.0
+        self._train_reward: Optional[TrainReward] = None
+        self._train_carry: Optional[np.ndarray] = None
 
     # --------------------------------------------------------- to implement
     def _start(self, sim: Simulator) -> None:
@@ -174,6 +185,9 @@ class DecisionView(gym.Env):
                 self.partner.reset(sim)
             self._start(sim)
             self._reward = GlobalReward(sim, self.reward_config)
+            if self.per_train_credit:
+                self._train_reward = TrainReward(sim, self.reward_config)
+                self._train_carry = np.zeros(sim.n_trains, dtype=np.float64)
             self._return = 0.0
             self._queue, self._answers = [], {}
             self._carry = self._advance()
@@ -196,7 +210,7 @@ class DecisionView(gym.Env):
         self._carry = 0.0
         if not self._queue:
             reward += self._finish_timestep()
-        return self._step_result(reward)
+        return self._step_result(reward, decision.handle)
 
     def _finish_timestep(self) -> float:
         """Every pending decision is answered: step the simulator and advance to the next decision of this view."""
@@ -204,12 +218,17 @@ class DecisionView(gym.Env):
         self._answers = {}
         return self._advance()
 
-    def _step_result(self, reward: float):
-        """The ``(obs, reward, terminated, truncated, info)`` of a step that accrued ``reward``."""
+    def _step_result(self, reward: float, decided: int = -1):
+        """The ``(obs, reward, terminated, truncated, info)`` of a step that accrued ``reward`` and answered train
+        ``decided``'s decision."""
         self._return += reward
         terminated = not self._queue
         obs = self._current_obs() if not terminated else self._terminal_obs()
         info = self._info()
+        if self.per_train_credit:
+            info["decided"] = int(decided)
+            info["train_rewards"] = self._train_carry + self.reward_config.global_share * reward
+            self._train_carry = np.zeros_like(self._train_carry)
         if terminated:
             info["metrics"] = self.sim.metrics().as_dict()
             info["episode_return"] = self._return
@@ -238,6 +257,8 @@ class DecisionView(gym.Env):
                 self._obs_queue = list(self._observe(sim, own))
                 break
             sim.step(answers)
+        if self._train_reward is not None:
+            self._train_carry += self._train_reward.collect()
         return self._reward.collect()
 
     def _current_obs(self):

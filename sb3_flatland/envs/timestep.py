@@ -32,6 +32,7 @@ class TimestepView(DecisionView):
     """
 
     view_spec = VIEWS["timestep"]
+    per_train_steps = False
 
     def __init__(self, *args, n_slots: int = DEFAULT_SLOTS, k: int = DEFAULT_K, horizon: int = DEFAULT_HORIZON,
                  mapf_layout: str = "look_through", **kwargs) -> None:

@@ -34,7 +34,7 @@ from sb3_flatland.views import VIEWS as VIEW_TABLE, get_view, view_of_space
 #: The views SB3 trains.
 VIEWS = tuple(VIEW_TABLE)
 #: Settings a resumed run takes from its ``config.yml`` unless they are given again.
-RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "shield", "seed", "conf", "n_envs", "vec_env", "init")
+RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "shield", "credit", "seed", "conf", "n_envs", "vec_env", "init")
 
 
 def _plain(value) -> str:
@@ -126,6 +126,8 @@ class SB3Run:
     partner: Optional[str] = None
     decision_set: Optional[str] = None
     shield: bool = False
+    #: The reward's credit (``global`` or ``train``; None: the config's ``env_kwargs.reward``).
+    credit: Optional[str] = None
     seed: int = 0
     n_envs: Optional[int] = None
     vec_env: str = "dummy"
@@ -216,6 +218,8 @@ class SB3Run:
             env_kwargs["decision_set"] = self.decision_set
         if self.shield:
             env_kwargs["shield"] = True
+        if self.credit is not None:
+            env_kwargs["reward"] = dict(env_kwargs.get("reward") or {}, credit=self.credit)
         env_kwargs.setdefault("decision_set", DEFAULT_DECISION_SET)
         try:  # the run's simulator options, checked once: every env, the warm start and the final evaluation use them
             self.options_ = SimOptions(env_kwargs["decision_set"], env_kwargs.get("shield", False))
@@ -257,7 +261,8 @@ class SB3Run:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         from sb3_flatland.training.sb3 import (
-            algo_class, apply_action_prior, dump_config, next_run_dir, resolve_policy, tag_decision_set, validation_seeds,
+            algo_class, apply_action_prior, dump_config, next_run_dir, resolve_policy, reward_credit, tag_decision_set,
+            validation_seeds,
         )
         from sb3_flatland.training.warm_start import warm_start
 
@@ -267,7 +272,7 @@ class SB3Run:
         self.val_seeds = validation_seeds(hp.eval_episodes)
         self.eval_env = Monitor(self.view_cls(**dict(env_kwargs, seeds=list(self.val_seeds))))
 
-        cls = algo_class(self.algo)
+        cls = algo_class(self.algo, reward_credit(env_kwargs))
         if self.warm_section is not None:
             # The folder first: the warm start writes into it (and resumes there when interrupted).
             if self.run_dir is None:

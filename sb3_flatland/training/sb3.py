@@ -30,16 +30,40 @@ class ConfigError(Sb3FlatlandError, ValueError):
     """A hyper-parameter file or key that cannot be used."""
 
 
-def algo_class(algo: str):
+def algo_class(algo: str, credit: str = "global"):
+    """The SB3 class of ``algo`` for a reward of ``credit`` (:class:`~sb3_flatland.sim.rewards.RewardConfig`): with
+    ``"train"``, :class:`~sb3_flatland.training.train_credit.TrainCreditPPO` (advantages along each train's decisions).
+
+    :raises ConfigError: for an unknown algo, or per-train credit with plain PPO.
+    """
     if algo == "maskable_ppo":
+        if credit == "train":
+            from sb3_flatland.training.train_credit import TrainCreditPPO
+
+            return TrainCreditPPO
         from sb3_contrib import MaskablePPO
 
         return MaskablePPO
     if algo == "ppo":
+        if credit == "train":
+            raise ConfigError("per-train credit (reward credit: train) trains with maskable_ppo, not ppo")
         from stable_baselines3 import PPO
 
         return PPO
     raise ConfigError(f"unknown algo {algo!r}; known: {', '.join(ALGOS)}")
+
+
+def reward_credit(env_kwargs: dict) -> str:
+    """The credit (``global`` or ``train``) of a view's ``env_kwargs``.
+
+    :raises ConfigError: for reward weights the view would refuse.
+    """
+    from sb3_flatland.sim.rewards import RewardConfig
+
+    try:
+        return RewardConfig.from_dict(env_kwargs.get("reward")).credit
+    except ValueError as e:
+        raise ConfigError(f"env_kwargs reward: {e}") from None
 
 
 def extractor_class(name: str):

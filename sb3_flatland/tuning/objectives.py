@@ -154,11 +154,10 @@ class PPOObjective:
     conf: str = PPO_CONF
 
     def model(self, params: dict) -> Any:
-        """A fresh MaskablePPO of the trial's ``params`` over the view's environments (the config's other settings)."""
-        from sb3_contrib import MaskablePPO
+        """A fresh MaskablePPO (with per-train credit when the reward asks for it) of the trial's ``params`` over the view's environments (the config's other settings)."""
         from stable_baselines3.common.env_util import make_vec_env
 
-        from sb3_flatland.training.sb3 import apply_action_prior, load_hyperparams, tag_decision_set
+        from sb3_flatland.training.sb3 import algo_class, apply_action_prior, load_hyperparams, reward_credit, tag_decision_set
 
         hp = load_hyperparams(self.conf, self.view, "maskable_ppo")
         env_kwargs = dict(hp.env_kwargs, level=self.level, **self.options.as_dict())
@@ -168,7 +167,8 @@ class PPOObjective:
         venv = make_vec_env(view.env_class(), n_envs=hp.n_envs, seed=self.seed, env_kwargs=env_kwargs)
         kwargs = dict(hp.algo_kwargs, **ppo_kwargs(params))
         kwargs["policy_kwargs"] = dict(hp.algo_kwargs.get("policy_kwargs") or {}, **kwargs["policy_kwargs"])
-        model = MaskablePPO(hp.policy, venv, seed=self.seed, verbose=0, device="cpu", **kwargs)
+        cls = algo_class("maskable_ppo", reward_credit(env_kwargs))
+        model = cls(hp.policy, venv, seed=self.seed, verbose=0, device="cpu", **kwargs)
         apply_action_prior(model, hp.action_prior)
         tag_decision_set(model, self.options.decision_set)
         return model
