@@ -119,6 +119,10 @@ def test_routing_view_with_greedy_actions_reproduces_the_greedy_controller():
     assert final["metrics"] == evaluate_episode("greedy", 1, 4).metrics.as_dict()
     # SB3's eval callbacks read the episode's success from here (``successes`` in evaluations.npz).
     assert final["is_success"] == final["metrics"]["success_rate"]
+    # The simulator steps behind the decisions: the greedy episode's own length; the next episode starts counting on.
+    assert env.simulated_steps == final["metrics"]["elapsed_steps"] > 0
+    env.reset()
+    assert env.simulated_steps == final["metrics"]["elapsed_steps"] + env.sim.elapsed_steps
 
 
 @pytest.mark.parametrize("view", VIEWS)

@@ -144,6 +144,7 @@ class DecisionView(gym.Env):
         self._return = 0.0
         self._train_reward: Optional[TrainReward] = None
         self._train_carry: Optional[np.ndarray] = None
+        self._steps_before = 0  # simulator steps of the episodes before the current one
 
     # --------------------------------------------------------- to implement
     def _start(self, sim: Simulator) -> None:
@@ -177,6 +178,7 @@ class DecisionView(gym.Env):
         else:
             level_seeds = None
         for _ in range(50):
+            self._steps_before = self.simulated_steps
             level_seed = level_seeds[0] if level_seeds else self._next_level_seed()
             sim = Simulator(make_env(self.level, level_seed), options=self.options)
             self.sim = sim
@@ -241,6 +243,11 @@ class DecisionView(gym.Env):
         if not self._queue:
             return np.ones(self.action_space.n, dtype=bool)
         return self._mask(self.sim, self._queue[0]).copy()
+
+    @property
+    def simulated_steps(self) -> int:
+        """Simulator steps (timesteps) this env has run, over all its episodes: a training run's budget."""
+        return self._steps_before + (self.sim.elapsed_steps if self.sim is not None else 0)
 
     # -------------------------------------------------------------- helpers
     def _advance(self) -> float:

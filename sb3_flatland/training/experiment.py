@@ -370,9 +370,13 @@ class SB3Run:
         # The end of the run is a checkpoint too, so --resume --timesteps N extends it from where it stopped.
         (run_dir / "checkpoints").mkdir(exist_ok=True)
         shutil.copyfile(run_dir / "model.zip", run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
+        # The simulator steps behind the decisions (the budget the learned-agent gate compares), validation apart.
+        sim_steps = sum(self.venv.get_attr("simulated_steps"))
+        val_steps = self.eval_env.get_wrapper_attr("simulated_steps")
         self.venv.close()
         with (run_dir / "training_time.txt").open("a") as f:
-            f.write(f"{model.num_timesteps} timesteps, {wall:.1f} s this session, n_envs={self.n_envs_}, device={model.device}\n")
+            f.write(f"{model.num_timesteps} timesteps, {wall:.1f} s this session, n_envs={self.n_envs_}, device={model.device}, "
+                    f"simulator steps this session: {sim_steps} training + {val_steps} validation\n")
         print(f"trained {model.num_timesteps} decisions in {wall:.0f} s; run folder {run_dir}")
 
     def evaluation_specs(self) -> list[str]:
