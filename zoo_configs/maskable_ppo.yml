@@ -5,8 +5,10 @@
 # has the paper-sized networks (MAPF: 512-wide, 16 heads; MADS: 128-wide) for longer runs.
 
 routing:
-  # make run: clone pp_decisions behind the greedy dispatcher (--init pp_decisions, the warm_start below), then
-  # fine-tune with PPO. A fresh policy here peaked at 10k decisions and collapsed to 0.01 validation success by
+  # make run (level 3, --shield --credit train --timesteps 80000): clone pp_decisions behind the greedy dispatcher
+  # (--init pp_decisions, the warm_start below), then fine-tune with PPO. With the global reward PPO left the clone
+  # where it was; with per-train credit it climbs from the clone to greedy routing's level (results/ppo_credit/).
+  # A fresh policy here peaked at 10k decisions and collapsed to 0.01 validation success by
   # 30k under the signals decision set (results/optuna/routing_ppo_tpe_*); from a clone, PPO starts near the
   # expert and moves slowly (low learning rate, few epochs, a KL stop) after a critic-only warm-up.
   n_timesteps: 40000
