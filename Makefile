@@ -25,7 +25,7 @@ setup: $(STAMP)
 # stuck on the map, and the planner's routing behind the same dispatcher delivers more (docs/results.md).
 run: $(STAMP)
 	$(PY) scripts/train_sb3.py --algo maskable_ppo --view routing --level 3 --partner greedy --init pp_decisions \
-	  --shield --credit train --timesteps 80000
+	  --shield --credit train --timesteps 80000 --eval-freq 20000 --vec-env subproc
 
 # The baseline table of results/baselines.md, quickly: greedy and Deadlock Avoidance on level 0.
 baselines: $(STAMP)

@@ -188,14 +188,18 @@ def test_per_train_credit_refusals():
         TrainCreditPPO("MlpPolicy", RoutingView(0, reward={"credit": "train"}), rollout_buffer_class=MaskableRolloutBuffer)
 
 
-def test_train_sb3_builds_the_per_train_model_from_credit(tmp_path):
+def test_train_sb3_builds_the_per_train_model_from_credit_and_validates_at_eval_freq(tmp_path):
     from sb3_flatland.commands.train_sb3 import build_parser
     from sb3_flatland.training.experiment import SB3Run
 
-    run = SB3Run(view="dispatch", level=0, credit="train", shield=True, log_root=str(tmp_path), no_progress=True)
+    run = SB3Run(view="dispatch", level=0, credit="train", shield=True, log_root=str(tmp_path), no_progress=True,
+                 eval_freq=5000, n_envs=2)
     run.setup()
     run.build()
     assert isinstance(run.model, TrainCreditPPO) and run.env_kwargs["reward"] == {"arrival": 2.0, "credit": "train"}
+    # --eval-freq overrides the config's validation period (in decisions over all envs).
+    run.run_dir, run.start_policy = tmp_path, None
+    assert run.callbacks()[1].eval_freq == 2500
     run.venv.close()
     with pytest.raises(SystemExit) as exc:
         build_parser().parse_args(["--credit", "mine"])

@@ -47,6 +47,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
     p.add_argument("--n-envs", type=positive_int, help="parallel envs (default: the config's n_envs)")
     p.add_argument("--vec-env", default="dummy", help="dummy (default) or subproc")
+    p.add_argument("--eval-freq", type=positive_int,
+                   help="decisions between validations on the validation seeds (default: the config's eval_freq)")
     p.add_argument("--conf", default=str(ROOT / "zoo_configs" / "maskable_ppo.yml"), help="hyper-parameter YAML")
     p.add_argument("--log-root", default=str(ROOT / "logs"), help="root of the run folders (default logs/)")
     p.add_argument("--resume", metavar="RUN_DIR_OR_CHECKPOINT", help="continue a run from its latest checkpoint (or the given .zip)")

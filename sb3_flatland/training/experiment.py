@@ -131,6 +131,8 @@ class SB3Run:
     seed: int = 0
     n_envs: Optional[int] = None
     vec_env: str = "dummy"
+    #: Decisions between validations (None: the config's ``eval_freq``).
+    eval_freq: Optional[int] = None
     conf: str = "zoo_configs/maskable_ppo.yml"
     log_root: str = "logs"
     resume: Optional[str] = None
@@ -336,7 +338,7 @@ class SB3Run:
         hp, run_dir, n_envs = self.hp, self.run_dir, self.n_envs_
         every = max(hp.checkpoint_freq // n_envs, 1)
         callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model")]
-        eval_every = max(hp.eval_freq // n_envs, 1)
+        eval_every = max((self.eval_freq or hp.eval_freq) // n_envs, 1)
         if self.algo == "maskable_ppo":
             from sb3_contrib.common.maskable.callbacks import MaskableEvalCallback as EvalCallback
         else:
