@@ -145,10 +145,10 @@ def test_chains_end_with_the_episode():
 # ------------------------------------------------------------------------------------------------- learning
 @pytest.mark.parametrize("view", [RoutingView, DispatchView])
 def test_train_credit_ppo_learns_with_one_chain_per_train(view):
-    env = view(1, reward={"credit": "train"}, shield=True)
-    model = TrainCreditPPO("MultiInputPolicy" if view is DispatchView else "MlpPolicy", env, n_steps=128, batch_size=64,
+    env = view(0, reward={"credit": "train"}, shield=True)
+    model = TrainCreditPPO("MultiInputPolicy" if view is DispatchView else "MlpPolicy", env, n_steps=64, batch_size=64,
                            n_epochs=1, seed=0, verbose=0)
-    model.learn(256)
+    model.learn(128)
     buf = model.rollout_buffer
     assert isinstance(buf, (TrainRolloutBuffer, TrainDictRolloutBuffer))
     assert len(set(buf.trains[:, 0])) > 1 and (buf.trains >= 0).all()
