@@ -204,3 +204,18 @@ def test_train_sb3_builds_the_per_train_model_from_credit_and_validates_at_eval_
     with pytest.raises(SystemExit) as exc:
         build_parser().parse_args(["--credit", "mine"])
     assert exc.value.code == 2
+
+
+def test_a_resumed_run_keeps_its_credit_and_validation_period(tmp_path):
+    import yaml
+
+    from sb3_flatland.training.experiment import SB3Run
+
+    # An expert warm start that stopped before its first checkpoint resumes from its config.yml alone.
+    (tmp_path / "config.yml").write_text(yaml.safe_dump({"args": {"credit": "train", "eval_freq": 5000, "init": "pp_decisions"}}))
+    run = SB3Run()
+    run.resume_from(str(tmp_path))
+    assert (run.credit, run.eval_freq) == ("train", 5000)
+    again = SB3Run(eval_freq=7000)
+    again.resume_from(str(tmp_path), given={"eval_freq"})
+    assert (again.credit, again.eval_freq) == ("train", 7000)

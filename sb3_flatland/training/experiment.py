@@ -34,7 +34,8 @@ from sb3_flatland.views import VIEWS as VIEW_TABLE, get_view, view_of_space
 #: The views SB3 trains.
 VIEWS = tuple(VIEW_TABLE)
 #: Settings a resumed run takes from its ``config.yml`` unless they are given again.
-RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "shield", "credit", "seed", "conf", "n_envs", "vec_env", "init")
+RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "shield", "credit", "seed", "conf", "n_envs", "vec_env",
+                    "eval_freq", "init")
 
 
 def _plain(value) -> str:
