@@ -248,3 +248,84 @@ def test_advantage_labels_play_the_episode_on_both_ways():
     assert sim.elapsed_steps == 1 and [d.handle for d in sim.pending] == [0, 1]  # left as it was
     sim.step(answers)
     assert sim.positions[0] >= 0 and sim.positions[1] < 0
+
+
+# ----------------------------------------------------------------------------------- a setting per train count
+def test_a_setting_per_train_count_is_taken_up_at_each_episode(tmp_path):
+    # The standoff of the margin test: at p = 0.6 margin 0 releases both trains, margin 0.2 holds train 1.
+    net = _Constant(0.6)
+    net.by_trains = {1: (0.5, 0.0), 2: (0.5, 0.2)}
+    assert net.setting(1) == (0.5, 0.0) and net.setting(2) == net.setting(80) == (0.5, 0.2)
+    trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]
+
+    def first_releases(judge):
+        sim = Simulator(build_env(rails.single_track(), trains, 60))
+        judge.reset(sim)
+        return (judge.threshold, judge.margin), judge.act(sim, sim.pending)
+
+    assert first_releases(JudgeDispatcher(net)) == ((0.5, 0.2), {0: 0, 1: 1})
+    net.by_trains = {1: (0.5, 0.2), 5: (0.5, 0.0)}  # two trains: the entry of 1 train, the largest count <= 2
+    assert first_releases(JudgeDispatcher(net)) == ((0.5, 0.2), {0: 0, 1: 1})
+    net.by_trains = {5: (0.5, 0.0), 9: (0.5, 0.2)}  # below every count: the smallest's
+    assert first_releases(JudgeDispatcher(net)) == ((0.5, 0.0), {0: 0, 1: 0})
+    assert first_releases(JudgeDispatcher(net, margin=0.2)) == ((0.5, 0.2), {0: 0, 1: 1})  # a given value stays
+    assert JudgeNet().setting(80) == (0.5, 0.0)  # no table: the judge's own
+    path = save_judge(JudgeNet(threshold=0.4, by_trains={10: (0.3, 0.1), 7: (0.6, 1.0)}), tmp_path / "a.judge")
+    loaded = load_judge(path)[0]
+    assert loaded.by_trains == {7: (0.6, 1.0), 10: (0.3, 0.1)} and loaded.threshold == 0.4
+    with pytest.raises(ValueError, match="by_trains"):
+        JudgeNet(by_trains={0: (0.5, 0.1)})
+    with pytest.raises(ValueError, match="by_trains"):
+        JudgeNet(by_trains={5: (1.5, 0.0)})
+
+
+def test_tuning_plays_the_grid_keeps_the_best_per_level_and_resumes(tmp_path):
+    from sb3_flatland.training.judge import best_setting
+    from sb3_flatland.training.judge_tuning import JudgeTuning, TuningConfig
+
+    warnings.simplefilter("ignore")
+    judge = save_judge(JudgeNet(), tmp_path / "a.judge")  # untrained: its probabilities are about 0.5
+    config = TuningConfig(str(judge), levels=("0", "1"), validation_seeds=1, thresholds=(0.0, 0.9),
+                          margins=(0.0, 1.0))
+    assert config.settings == [(0.0, 0.0), (0.0, 1.0), (0.9, 0.0)]  # margin 1, the rule, is played once
+    out = tmp_path / "tuning"
+    tuned = JudgeTuning(config, out, progress=False, command="test").run()
+    rows = (out / "episodes.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 2 * 3
+    scores = JudgeTuning(config, out).scores()
+    # Threshold 0.9 holds every train (nothing arrives); threshold 0, margin 0 releases every one, as the greedy
+    # dispatcher does, whose own episode repeats its success.
+    for level in ("0", "1"):
+        assert scores[level][(0.9, 0.0)]["success_rate"] == 0.0 and scores[level][(0.9, 0.0)]["cancelled_rate"] == 1.0
+        greedy = evaluate_episode(make_controller("greedy"), level, 900, options=config.options)
+        assert scores[level][(0.0, 0.0)]["success_rate"] == pytest.approx(greedy.metrics.success_rate)
+    net = load_judge(tuned)[0]
+    assert net.by_trains == {7: best_setting({tm: s["success_rate"] for tm, s in scores["0"].items()}),
+                             10: best_setting({tm: s["success_rate"] for tm, s in scores["1"].items()})}
+    assert "**" in (out / "settings.md").read_text() and (out / "settings.png").stat().st_size > 0
+    # Interrupted after its fifth episode: the rerun plays the sixth only.
+    (out / "episodes.csv").write_text("\n".join(rows[:-1]) + "\n")
+    assert len(JudgeTuning(config, out).tasks()) == 1
+    JudgeTuning(config, out, progress=False).run()
+    assert len((out / "episodes.csv").read_text().strip().splitlines()) == 1 + 2 * 3
+    with pytest.raises(ResultsFileError, match="another run"):
+        JudgeTuning(TuningConfig(str(judge), levels=("0",), validation_seeds=1), out, progress=False).run()
+
+
+def test_tuning_refuses_what_it_cannot_tune(tmp_path, capsys):
+    from sb3_flatland.commands.tune_judge import main
+    from sb3_flatland.training.judge_tuning import TuningConfig
+
+    judge = str(save_judge(JudgeNet(), tmp_path / "a.judge"))
+    with pytest.raises(ValueError, match="counts must differ"):
+        TuningConfig(judge, levels=("3", "3-fractional"))
+    with pytest.raises(ValueError, match="margins"):
+        TuningConfig(judge, margins=(1.5,))
+    with pytest.raises(PartnerModelError):
+        TuningConfig(str(tmp_path / "missing.judge"))
+    with pytest.raises(UnknownNameError, match="routing partner"):
+        TuningConfig(judge, router="nope")
+    with pytest.raises(SystemExit) as exit_:
+        main(["--judge", str(tmp_path / "missing.judge"), "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and len(err) == 1 and "not a saved judge" in err[0]

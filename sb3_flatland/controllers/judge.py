@@ -38,8 +38,10 @@ class JudgeDispatcher(Controller):
     """Release the waiting trains whose predicted chance of arriving is at least ``threshold``.
 
     :param net: the judge's network (None: the conflict-aware rule).
-    :param threshold: release threshold in [0, 1] (None: the network's own, 0.5 for the rule).
-    :param margin: how sure the judge must be to overrule the conflict-aware rule (None: the network's own, 0): it
+    :param threshold: release threshold in [0, 1] (None: the network's own, for the episode's train count where it
+        has one per count, :meth:`~sb3_flatland.nets.judge.JudgeNet.setting`; 0.5 for the rule).
+    :param margin: how sure the judge must be to overrule the conflict-aware rule (None: the network's own, as the
+        threshold; 0 for the rule): it
         releases a train the rule would hold when its probability is at least ``threshold + margin``, and holds one
         the rule would release when it is below ``threshold - margin`` (0: the judge alone; 1: the rule).
     :param explore: probability of releasing a train the judge would hold (for the roll-outs it learns from).
@@ -52,6 +54,8 @@ class JudgeDispatcher(Controller):
 
     def __init__(self, net: Optional[JudgeNet] = None, threshold: Optional[float] = None, explore: float = 0.0,
                  seed: int = 0, record: bool = False, name: str = "judge", margin: Optional[float] = None) -> None:
+        # Left unset, they are the network's own, per episode where it has a setting per train count (reset).
+        self._own = (threshold is None, margin is None)
         threshold = (net.threshold if net is not None else 0.5) if threshold is None else float(threshold)
         margin = (net.margin if net is not None else 0.0) if margin is None else float(margin)
         if not 0.0 <= threshold <= 1.0:
@@ -90,6 +94,10 @@ class JudgeDispatcher(Controller):
         return f"JudgeDispatcher({what}, threshold={self.threshold:g}, margin={self.margin:g}, explore={self.explore:g})"
 
     def reset(self, sim: Simulator) -> None:
+        if self.net is not None and self.net.by_trains:
+            threshold, margin = self.net.setting(sim.n_trains)
+            self.threshold = threshold if self._own[0] else self.threshold
+            self.margin = margin if self._own[1] else self.margin
         self.releases = []
         self._rng = np.random.default_rng(self.seed)
 

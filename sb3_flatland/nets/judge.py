@@ -2,14 +2,15 @@
 
 A small MLP over the standardised features of :mod:`sb3_flatland.observations.judge`, one logit per train. A
 saved judge (``*.judge``, a ``torch.save`` of plain tensors and numbers) holds the weights, the feature
-standardisation, the feature names it was trained on, its release threshold and its margin.
+standardisation, the feature names it was trained on, its release threshold and its margin, and optionally a
+(threshold, margin) per train count, chosen on validation seeds of each level (:attr:`JudgeNet.by_trains`).
 """
 
 from __future__ import annotations
 
 import pickle
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -29,10 +30,13 @@ class JudgeNet(nn.Module):
     :param threshold: release threshold carried with the weights (set by the training loop on validation seeds).
     :param margin: how sure the judge must be to overrule the conflict-aware rule (also set on validation seeds;
         :class:`~sb3_flatland.controllers.judge.JudgeDispatcher`).
+    :param by_trains: ``{n_trains: (threshold, margin)}``: the setting of episodes of that many trains, in place of
+        ``threshold`` and ``margin`` (:meth:`setting`; empty: those two everywhere).
     """
 
     def __init__(self, n_features: int = len(JUDGE_FEATURES), hidden: Sequence[int] = (64, 64),
-                 threshold: float = 0.5, margin: float = 0.0) -> None:
+                 threshold: float = 0.5, margin: float = 0.0,
+                 by_trains: Mapping[int, tuple[float, float]] | None = None) -> None:
         super().__init__()
         self.hidden = [int(h) for h in hidden]
         self.body = nn.Sequential(mlp(n_features, self.hidden, "relu"), nn.Linear(self.hidden[-1] if self.hidden else n_features, 1))
@@ -40,6 +44,17 @@ class JudgeNet(nn.Module):
         self.register_buffer("std", torch.ones(n_features))
         self.threshold = float(threshold)
         self.margin = float(margin)
+        self.by_trains = check_by_trains(by_trains or {})
+
+    def setting(self, n_trains: int) -> tuple[float, float]:
+        """(threshold, margin) for an episode of ``n_trains`` trains: the :attr:`by_trains` entry of the largest
+        count <= ``n_trains`` (of the smallest count below them all), else the judge's own ``threshold`` and
+        ``margin``."""
+        if not self.by_trains:
+            return self.threshold, self.margin
+        counts = sorted(self.by_trains)
+        below = [c for c in counts if c <= n_trains]
+        return self.by_trains[below[-1] if below else counts[0]]
 
     def set_standardisation(self, x: np.ndarray) -> None:
         """Standardise inputs with the mean and std of ``x`` (float32 ``[m, n_features]``)."""
@@ -57,6 +72,21 @@ class JudgeNet(nn.Module):
         return torch.sigmoid(self(torch.as_tensor(np.asarray(x, dtype=np.float32)))).double().numpy()
 
 
+def check_by_trains(by_trains: Mapping[int, Sequence[float]]) -> dict[int, tuple[float, float]]:
+    """``by_trains`` as ``{int: (float, float)}``.
+
+    :raises ValueError: for a train count below 1, or a threshold or margin outside [0, 1].
+    """
+    out = {}
+    for n, setting in by_trains.items():
+        t, m = (float(v) for v in setting)
+        if int(n) < 1 or not (0.0 <= t <= 1.0 and 0.0 <= m <= 1.0):
+            raise ValueError(f"by_trains {{{n}: {tuple(setting)}}}: a train count >= 1 and a threshold and margin "
+                             "in [0, 1]")
+        out[int(n)] = (t, m)
+    return dict(sorted(out.items()))
+
+
 def save_judge(net: JudgeNet, path: Path | str, meta: dict[str, Any] | None = None) -> Path:
     """Write ``net`` (with its threshold) and ``meta`` (plain values: how it was made) to ``path``."""
     path = Path(path)
@@ -65,7 +95,8 @@ def save_judge(net: JudgeNet, path: Path | str, meta: dict[str, Any] | None = No
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     torch.save({"state_dict": net.state_dict(), "hidden": net.hidden, "features": list(JUDGE_FEATURES),
-                "threshold": net.threshold, "margin": net.margin, "meta": dict(meta or {})}, tmp)
+                "threshold": net.threshold, "margin": net.margin,
+                "by_trains": [[n, t, m] for n, (t, m) in net.by_trains.items()], "meta": dict(meta or {})}, tmp)
     tmp.replace(path)  # a run interrupted mid-write keeps the previous judge
     return path
 
@@ -83,7 +114,8 @@ def load_judge(path: Path | str) -> tuple[JudgeNet, dict[str, Any]]:
         raise PartnerModelError(f"{path}: not a saved judge ({e})") from None
     if list(features) != list(JUDGE_FEATURES):
         raise PartnerModelError(f"{path}: a judge of other features ({len(features)}); retrain it")
-    net = JudgeNet(len(features), hidden, saved["threshold"], saved.get("margin", 0.0))
+    by_trains = {int(n): (t, m) for n, t, m in saved.get("by_trains", [])}
+    net = JudgeNet(len(features), hidden, saved["threshold"], saved.get("margin", 0.0), by_trains)
     net.load_state_dict(saved["state_dict"])
     net.eval()
     return net, saved["meta"]

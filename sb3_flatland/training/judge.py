@@ -299,6 +299,29 @@ def auc(y: np.ndarray, p: np.ndarray) -> float:
     return float((ranks[y].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
+def check_run_folder(out: Path, config: dict, command: str) -> None:
+    """Make run folder ``out`` with its ``config.yml`` (``config``, ``command``, the git revision), or check that the
+    one there is of the same ``config``, so that a rerun resumes it.
+
+    :raises ResultsFileError: where ``out`` holds another run.
+    """
+    path = out / "config.yml"
+    if path.is_file():
+        saved = (yaml.safe_load(path.read_text()) or {}).get("config")
+        if saved != config:
+            raise ResultsFileError(f"{path} is of another run ({saved}); use another folder")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({"config": config, "command": command, "git_revision": git_revision()},
+                                   sort_keys=False))
+
+
+def best_setting(scores: dict[tuple[float, float], float]) -> tuple[float, float]:
+    """The (threshold, margin) of highest success in ``scores``; ties go to the larger margin (closer to the rule),
+    then to the lower threshold."""
+    return max(scores, key=lambda tm: (round(scores[tm], 6), tm[1], -tm[0]))
+
+
 class JudgeRun:
     """A resumable judge training run in ``out_dir`` (see the module docstring).
 
@@ -316,16 +339,7 @@ class JudgeRun:
 
     # ------------------------------------------------------------- the folder
     def _check_config(self) -> None:
-        path = self.out / "config.yml"
-        mine = self.config.as_dict()
-        if path.is_file():
-            saved = (yaml.safe_load(path.read_text()) or {}).get("config")
-            if saved != mine:
-                raise ResultsFileError(f"{path} is of another run ({saved}); use another folder")
-            return
-        self.out.mkdir(parents=True, exist_ok=True)
-        path.write_text(yaml.safe_dump({"config": mine, "command": self.command, "git_revision": git_revision()},
-                                       sort_keys=False))
+        check_run_folder(self.out, self.config.as_dict(), self.command)
 
     def judge_path(self, r: int) -> Path:
         return self.out / f"round_{r}.judge"
@@ -411,8 +425,7 @@ class JudgeRun:
             save_judge(net, self.judge_path(r), {"round": r, **stats})
             grid = [(float(t), float(m)) for t in c.thresholds for m in c.margins]
             scores = self.validate(str(self.judge_path(r)), grid)
-            # Ties go to the larger margin (closer to the rule), then to the lower threshold.
-            best = max(grid, key=lambda tm: (round(np.mean(list(scores[tm].values())), 6), tm[1], -tm[0]))
+            best = best_setting({tm: float(np.mean(list(scores[tm].values()))) for tm in grid})
             net.threshold, net.margin = best
             save_judge(net, self.judge_path(r), {"round": r, **stats, "threshold_scores": {
                 f"{t:g}/{m:g}": v for (t, m), v in scores.items()}, "config": c.as_dict()})
