@@ -19,6 +19,7 @@ from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 import numpy as np
+import yaml
 
 from sb3_flatland.levels import get_level, validation_seeds
 from sb3_flatland.nets.judge import load_judge, save_judge
@@ -176,14 +177,19 @@ class JudgeTuning:
         path = save_judge(net, self.out / "tuned.judge", {
             **meta, "tuned_from": c.judge, "tuning": {"router": c.router, "validation_seeds": c.validation_seeds,
                                                       "chosen": {lv: list(tm) for lv, tm in chosen.items()}}})
-        (self.out / "settings.md").write_text(settings_report(scores, chosen, c, self.command))
-        plot_settings(scores, chosen, self.out / "settings.png", f"judge behind {c.router}: validation success")
+        revision = (yaml.safe_load((self.out / "config.yml").read_text()) or {}).get("git_revision", "")
+        (self.out / "settings.md").write_text(settings_report(scores, chosen, c, self.command, revision))
+        plot_settings({str(lv): scores[str(lv)] for lv in c.levels}, chosen, self.out / "settings.png",
+                      f"judge behind {c.router}: validation success")
         return path
 
 
-def settings_report(scores: dict, chosen: dict, config: TuningConfig, command: str) -> str:
+def settings_report(scores: dict, chosen: dict, config: TuningConfig, command: str, revision: str = "") -> str:
     """Markdown: mean validation success of every setting (rows) at every level (columns), the chosen one in bold,
-    then each level's chosen setting with its cancelled and stuck shares."""
+    then each level's chosen setting with its cancelled and stuck shares.
+
+    :param revision: the git revision the episodes were played at (default: the current one).
+    """
     levels = [str(lv) for lv in config.levels]
     head = (f"# Judge settings per level: `{config.judge}` behind {config.router}\n\n"
             f"Mean success over validation seeds 900-{899 + config.validation_seeds} per level"
@@ -206,12 +212,12 @@ def settings_report(scores: dict, chosen: dict, config: TuningConfig, command: s
         chosen_lines.append(f"| {lv} | {get_level(lv).n_trains} | {t:g} | {m:g} | {s['success_rate']:.3f} | "
                             f"{s['cancelled_rate']:.3f} | {s['stuck_rate']:.3f} |")
     return (head + "\n".join(lines) + "\n\n## Chosen\n\n" + "\n".join(chosen_lines) + "\n\n"
-            + provenance(command) + "\n")
+            + provenance(command, [revision]) + "\n")
 
 
 def plot_settings(scores: dict, chosen: dict, path: Path, title: str) -> Path:
-    """One panel per level: validation success against the margin, one line per threshold, the chosen setting
-    circled; saved as ``path`` (PNG)."""
+    """One panel per level (in ``scores``' order): validation success against the margin, one line per threshold,
+    margin 1 (the rule's answers) as a dashed line, the chosen setting circled; saved as ``path`` (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,12 +227,20 @@ def plot_settings(scores: dict, chosen: dict, path: Path, title: str) -> Path:
     fig, axes = plt.subplots(1, len(levels), figsize=(3.0 * len(levels), 3.2), sharey=True, squeeze=False)
     for ax, lv in zip(axes[0], levels):
         by_threshold: dict[float, list] = defaultdict(list)
+        rule = None
         for (t, m), s in sorted(scores[lv].items(), key=lambda kv: (kv[0][0], kv[0][1])):
-            by_threshold[t].append((m, s["success_rate"]))
+            if m >= 1.0:
+                rule = s["success_rate"]
+            else:
+                by_threshold[t].append((m, s["success_rate"]))
         for t, points in by_threshold.items():
             ax.plot(*zip(*points), marker="o", markersize=3, label=f"threshold {t:g}")
+        if rule is not None:
+            ax.axhline(rule, color="grey", linestyle="--", linewidth=1, label="margin 1 (the rule)")
         t, m = chosen[lv]
-        ax.scatter([m], [scores[lv][(t, m)]["success_rate"]], s=120, facecolors="none", edgecolors="black", zorder=3)
+        # A chosen rule (margin 1) is circled on its dashed line at the largest margin drawn.
+        ax.scatter([min(m, max((p[0] for pts in by_threshold.values() for p in pts), default=m))],
+                   [scores[lv][(t, m)]["success_rate"]], s=120, facecolors="none", edgecolors="black", zorder=3)
         ax.set_title(f"level {lv}")
         ax.set_xlabel("margin")
     axes[0][0].set_ylabel("validation success rate")
