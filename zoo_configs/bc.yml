@@ -108,6 +108,28 @@ routing_paper_layout:
        max_class_weight: 3.0}
   validation: {levels: [1, 2, 3, 4], seeds: 8}
 
+# The decision gate's DAgger arm (results/learned_gate.md): the expert's routing cloned behind the greedy dispatcher
+# within the shield at level 3, the student's own states relabelled by the expert for ten iterations. make run's
+# warm start (zoo_configs/maskable_ppo.yml: 3 iterations, beta 1 / 0.3 / 0) validated at 0.18 / 0.29 / 0.48 and was
+# still rising when it stopped (results/ppo_credit/dagger/warm_start/curve.md).
+routing_shield:
+  learn: [routing]
+  drivers: {dispatch: greedy}
+  expert: pp_decisions
+  decision_set: signals
+  shield: true
+  mapf_layout: look_through
+  levels: [3]
+  episodes_per_level: 30
+  iterations: 10
+  beta: [1.0, 0.3, 0.0]
+  only_arrived: false
+  seed_start: 50000
+  networks:
+    routing: {policy: MlpPolicy, policy_kwargs: {net_arch: [256, 256]}}
+  bc: {epochs: 30, batch_size: 256, learning_rate: 1.0e-3, val_fraction: 0.1, patience: 4, class_weight: none}
+  validation: {levels: [3], seeds: 20}
+
 # ---------------------------------------------------------------------------------------------------------------
 # MCTS/BC (the MCTS issue). Expert mcts(SIMS,DEPTH[,CONFIDENT]):student searches with the current students as
 # priors and roll-out policy (before a layer's first clone: uniform priors, greedy routing / conflict-aware
