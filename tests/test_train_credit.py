@@ -165,6 +165,16 @@ def test_algo_class_picks_the_per_train_buffer_from_the_reward():
         algo_class("ppo", "train")
     with pytest.raises(ConfigError, match="credit"):
         reward_credit({"reward": {"credit": "mine"}})
+    # The shipped monolithic section trains on per-train credit (it collapsed on the global reward); the others'
+    # sections keep the global reward, which make run's --credit train overrides.
+    from pathlib import Path
+
+    from sb3_flatland.training.sb3 import load_hyperparams
+
+    conf = Path(__file__).resolve().parent.parent / "zoo_configs" / "maskable_ppo.yml"
+    credits = {view: reward_credit(load_hyperparams(conf, view, "maskable_ppo").env_kwargs)
+               for view in ("routing", "dispatch", "monolithic")}
+    assert credits == {"routing": "global", "dispatch": "global", "monolithic": "train"}
 
 
 def test_per_train_credit_refusals():

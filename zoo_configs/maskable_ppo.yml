@@ -89,13 +89,16 @@ monolithic:
   # paid at the end, hundreds of decisions later (waiting trains are asked every timestep).
   # Favour MOVE_FORWARD (dispatch off the map, straight on), pay an arrival double, don't discount.
   action_prior: [0.0, 0.0, 2.0, 0.0, 0.0]
-  env_kwargs: {reward: {arrival: 2.0}}
+  # Per-train credit (TrainCreditPPO): each train's decisions are paid its own outcome. With the global reward this
+  # section peaked at 0.38 validation success by 20k decisions and ended at 0.19 after 120k; with per-train credit
+  # it peaked at 0.48 and ended at 0.45 after 150k (results/no_collapse/).
+  env_kwargs: {reward: {arrival: 2.0, credit: train}}
   n_steps: 1024
   batch_size: 256
   n_epochs: 10
   gamma: 1.0
   gae_lambda: 0.95
-  # This view still falls to "dispatch nobody" when trained long (results/no_collapse/README.md): at a constant
+  # On the global reward this view fell to "dispatch nobody" when trained long (results/no_collapse/README.md): at a constant
   # 1e-3 (results/monolithic_level1) it peaked mid-run and degraded; at 3e-4 or 1e-4 with KL stops, and with a
   # cancellation charge and Monte-Carlo advantages, it never rose above 0.18 validation success and ended at 0.00.
   # A linear decay from 1e-3 learns first (0.38 at 20k of 120k decisions) and moves less as it goes; the run
