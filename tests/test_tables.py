@@ -147,7 +147,9 @@ def _records_named(text: str, path: Path) -> tuple[str, ...]:
 
 
 def _level_of(header: str) -> str | None:
-    m = re.fullmatch(r"(?:level |L)(\d+)", header)
+    """The level a column header names: ``level 3`` or ``L3`` -> ``3``, ``level 3-fractional`` -> ``3-fractional``
+    (a level with a speed profile, as its records name it)."""
+    m = re.fullmatch(r"(?:level |L)(\d+(?:-[a-z]+)?)", header)
     return m.group(1) if m else None
 
 
