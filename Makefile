@@ -124,9 +124,11 @@ tables: $(STAMP)
 	  --run "monolithic MLP=results/monolithic_level1" --run "TreeLSTM (monolithic view)=results/tree_lstm_level1" \
 	  --out results/training_curves.png
 	# The shipped routing, dispatch and monolithic sections trained 3x as long as make run (results/no_collapse/).
-	$(PY) scripts/plot_training.py --metric success --run "routing (--init pp_decisions, greedy dispatcher)=results/no_collapse/routing" \
-	  --run "dispatch (greedy router)=results/no_collapse/dispatch" --run "monolithic=results/no_collapse/monolithic" \
-	  --title "validation success, the shipped sections trained for 120,000 decisions" --out results/training_curves_success.png
+	$(PY) scripts/plot_training.py --metric success --run "routing, make run (level 3, shield, per-train credit)=results/no_collapse/routing_make_run" \
+	  --run "routing (level 1, --init pp_decisions, greedy dispatcher)=results/no_collapse/routing" \
+	  --run "dispatch (greedy router)=results/no_collapse/dispatch" --run "monolithic, global reward (before)=results/no_collapse/monolithic" \
+	  --run "monolithic, per-train credit (the section now)=results/no_collapse/monolithic_train" \
+	  --title "validation success, the shipped sections trained 3x as long" --out results/training_curves_success.png
 
 # The Maze-Flatland agent by imitation: DAgger + behavioural cloning of pp_decisions, MAPF first (pp dispatching),
 # then MADS (the frozen MAPF routing), then a joint round with both learned layers driving (zoo_configs/bc.yml;
