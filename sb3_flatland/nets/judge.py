@@ -48,8 +48,8 @@ class JudgeNet(nn.Module):
 
     def setting(self, n_trains: int) -> tuple[float, float]:
         """(threshold, margin) for an episode of ``n_trains`` trains: the :attr:`by_trains` entry of the largest
-        count <= ``n_trains`` (of the smallest count below them all), else the judge's own ``threshold`` and
-        ``margin``."""
+        count <= ``n_trains`` (for fewer trains than every count, the smallest count's); without a table, the
+        judge's own ``threshold`` and ``margin``."""
         if not self.by_trains:
             return self.threshold, self.margin
         counts = sorted(self.by_trains)
