@@ -316,6 +316,18 @@ def check_run_folder(out: Path, config: dict, command: str) -> None:
                                    sort_keys=False))
 
 
+def play_episodes(tasks: Sequence[JudgeEpisode], what: str, workers: int = 1, backend: str = "local",
+                  progress: bool = True, worker=play_judge_episode) -> Iterator[JudgeEpisodeResult]:
+    """``worker(task)`` for every task on ``workers`` processes of ``backend``, the largest levels first, yielded as
+    each ends (behind a progress bar named ``what`` where ``progress``)."""
+    results = run_tasks(worker, tasks, workers, backend, order=lambda t: -get_level(t.level).n_trains)
+    if progress:
+        from tqdm import tqdm
+
+        results = tqdm(results, total=len(tasks), desc=what, unit="ep")
+    return results
+
+
 def best_setting(scores: dict[tuple[float, float], float]) -> tuple[float, float]:
     """The (threshold, margin) of highest success in ``scores``; ties go to the larger margin (closer to the rule),
     then to the lower threshold."""
@@ -338,9 +350,6 @@ class JudgeRun:
         self.workers, self.backend, self.progress, self.command = workers, backend, progress, command
 
     # ------------------------------------------------------------- the folder
-    def _check_config(self) -> None:
-        check_run_folder(self.out, self.config.as_dict(), self.command)
-
     def judge_path(self, r: int) -> Path:
         return self.out / f"round_{r}.judge"
 
@@ -356,13 +365,7 @@ class JudgeRun:
 
     # ------------------------------------------------------------ the stages
     def _play(self, tasks: list[JudgeEpisode], what: str, worker=play_judge_episode) -> Iterator[JudgeEpisodeResult]:
-        results = run_tasks(worker, tasks, self.workers, self.backend,
-                            order=lambda t: -get_level(t.level).n_trains)
-        if self.progress:
-            from tqdm import tqdm
-
-            results = tqdm(results, total=len(tasks), desc=what, unit="ep")
-        return results
+        return play_episodes(tasks, what, self.workers, self.backend, self.progress, worker)
 
     def rollouts(self, r: int, judge: Optional[str]) -> None:
         """Round ``r``'s roll-outs with ``judge`` (None: the rule), saved to ``data/round_r.npz``."""
@@ -401,7 +404,7 @@ class JudgeRun:
     def run(self) -> Path:
         """Play every round not done yet; return the path of the best judge."""
         c = self.config
-        self._check_config()
+        check_run_folder(self.out, c.as_dict(), self.command)
         rows = self._curve_rows()
         if not rows:
             rule = self.validate(None, [(None, None)])[(None, None)]

@@ -27,7 +27,7 @@ from sb3_flatland.registry import resolve_partner
 from sb3_flatland.reporting import provenance, save_figure
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.options import SimOptions
-from sb3_flatland.training.judge import JudgeEpisode, best_setting, check_run_folder, play_judge_episode
+from sb3_flatland.training.judge import JudgeEpisode, best_setting, check_run_folder, play_episodes
 
 #: Columns of ``episodes.csv``.
 EPISODE_COLUMNS = ("level", "seed", "threshold", "margin", "success_rate", "cancelled_rate", "stuck_rate",
@@ -121,16 +121,14 @@ class JudgeTuning:
 
     def tasks(self) -> list[JudgeEpisode]:
         """The episodes of the grid not in ``episodes.csv`` yet."""
-        c = self.config
+        c, settings = self.config, self.config.settings
         done = {(r["level"], int(r["seed"]), float(r["threshold"]), float(r["margin"])) for r in self._played()}
         return [JudgeEpisode(c.router, str(level), seed, c.options, c.judge, t, margin=m)
-                for level in c.levels for seed in validation_seeds(c.validation_seeds) for t, m in c.settings
+                for level in c.levels for seed in validation_seeds(c.validation_seeds) for t, m in settings
                 if (str(level), seed, t, m) not in done]
 
     def play(self) -> None:
         """Play the missing episodes, each appended to ``episodes.csv`` as it ends."""
-        from sb3_flatland.parallel import run_tasks
-
         tasks = self.tasks()
         if not tasks:
             return
@@ -139,13 +137,7 @@ class JudgeTuning:
             writer = csv.writer(f)
             if new:
                 writer.writerow(EPISODE_COLUMNS)
-            results = run_tasks(play_judge_episode, tasks, self.workers, self.backend,
-                                order=lambda t: -get_level(t.level).n_trains)
-            if self.progress:
-                from tqdm import tqdm
-
-                results = tqdm(results, total=len(tasks), desc="tuning", unit="ep")
-            for res in results:
+            for res in play_episodes(tasks, "tuning", self.workers, self.backend, self.progress):
                 m, t = res.metrics, res.task
                 writer.writerow([t.level, t.seed, t.threshold, t.margin, m["success_rate"], m["cancelled_rate"],
                                  m["stuck_rate"], m["deadlock_rate"], m["elapsed_steps"]])
@@ -154,11 +146,11 @@ class JudgeTuning:
     def scores(self) -> dict[str, dict[tuple[float, float], dict[str, float]]]:
         """``{level: {(threshold, margin): {metric: mean over the seeds}}}`` of the episodes played."""
         c = self.config
-        seeds = set(validation_seeds(c.validation_seeds))
+        seeds, levels, settings = set(validation_seeds(c.validation_seeds)), set(map(str, c.levels)), set(c.settings)
         got: dict = defaultdict(lambda: defaultdict(list))
         for r in self._played():
             key = (float(r["threshold"]), float(r["margin"]))
-            if r["level"] in map(str, c.levels) and int(r["seed"]) in seeds and key in c.settings:
+            if r["level"] in levels and int(r["seed"]) in seeds and key in settings:
                 got[r["level"]][key].append(r)
         metrics = EPISODE_COLUMNS[4:8]
         return {lv: {tm: {k: float(np.mean([float(r[k]) for r in rows])) for k in metrics}
