@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines tables maze mcts joint_probe rllib
+.PHONY: run test setup clean bench baselines tables maze judge mcts joint_probe rllib
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -146,6 +146,18 @@ maze: $(STAMP)
 	$(PY) scripts/train_bc.py --view joint --init dispatch=$(MODELS)/maze_dispatch.zip --init routing=$(MODELS)/maze_routing.zip \
 	  --log-root logs/maze --export $(MAZE) --no-progress
 	for layer in dispatch routing; do mv $(MAZE)/$$layer.zip $(MODELS)/maze_$$layer.zip || exit 1; done
+
+# The shipped judge (`--controller judge`): the advantage judge trained on its own shielded roll-outs behind greedy
+# routing at levels 0-4 (results/judge/greedy_advantage/), then a threshold and margin per train count chosen on
+# validation seeds 900-949 (results/judge_tuning/greedy/), its tuned file copied into the package (update its
+# provenance in sb3_flatland/models/__init__.py). Both stages resume when rerun; hours on 2 cores.
+JUDGE := results/judge/greedy_advantage
+judge: $(STAMP)
+	$(PY) scripts/train_judge.py --router greedy --levels 0-4 --shield --label advantage --samples 40 --rounds 3 \
+	  --episodes 40 --validation-seeds 10 --thresholds 0.5 --margins 0.05 0.1 0.15 0.2 0.3 --workers 2 --out $(JUDGE) --no-progress
+	$(PY) scripts/tune_judge.py --judge $(JUDGE)/best.judge --router greedy --levels 0-4 --shield --validation-seeds 50 \
+	  --thresholds 0.0 0.3 0.4 0.5 0.6 --margins 0.0 0.1 0.2 0.3 1.0 --workers 2 --out results/judge_tuning/greedy --no-progress
+	cp results/judge_tuning/greedy/tuned.judge $(MODELS)/judge_dispatch.judge
 
 # The MCTS issue's agents (sized for 2 cores): MCTS/BC refinement of the maze agent (the best iteration it trained,
 # exported even where the shipped models validate better, to measure it), and the paper's recipe, stage by stage.

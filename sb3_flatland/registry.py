@@ -32,6 +32,7 @@ from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
+from sb3_flatland.models import model_path
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.specs import GUARD_PREFIX, JUDGE_SUFFIX, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
 
@@ -86,6 +87,10 @@ def _random(kinds=None) -> Callable[[], Controller]:
     return build
 
 
+def _shipped_judge() -> Controller:
+    return JudgeDispatcher.load(model_path("judge_dispatch"), name="judge_dispatch")
+
+
 def _pair(dispatcher: Callable[[], Controller], router: Callable[[], Controller], name: str) -> Callable[[], Controller]:
     def build() -> Controller:
         return HierarchicalController(dispatcher(), router(), name=name)
@@ -123,6 +128,10 @@ for _name, _entry in {
     "maze": ControllerEntry(maze_controller,
                             "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router "
                             "(sb3_flatland/models/, behavioural cloning + DAgger of pp_decisions)"),
+    "judge": ControllerEntry(_pair(_shipped_judge, GreedyRouter, "judge"),
+                             "the shipped learned dispatcher (a judge of whether a release pays, trained and tuned per "
+                             "train count on shielded roll-outs; sb3_flatland/models/) + GreedyRouter: run it with "
+                             "--shield", _shipped_judge),
 }.items():
     register_controller(_name, _entry)
 

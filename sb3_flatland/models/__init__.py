@@ -23,12 +23,15 @@ class ShippedModel:
 
     :param name: registry name (:func:`model_path`).
     :param file: file name inside this package.
-    :param view: the view it was trained on (``dispatch``: MADS, ``routing``: MAPF).
+    :param view: the layer it answers (``dispatch``: MADS, ``routing``: MAPF); for an SB3 checkpoint, the view it was
+        trained on.
     :param recipe: how it was made (make target and config section).
     :param command: the stage's command, as recorded when it ran (it names the paths of that time).
     :param revision: the git revision the recipe ran at.
     :param selected: which of the stage's models was shipped, and why.
     :param reports: where the stage's training reports are, in the repository.
+    :param format: ``sb3``: an SB3 checkpoint (:class:`~sb3_flatland.controllers.policy.PolicyController`);
+        ``judge``: a saved judge (:func:`~sb3_flatland.nets.judge.load_judge`).
     """
 
     name: str
@@ -39,6 +42,7 @@ class ShippedModel:
     revision: str
     selected: str
     reports: str
+    format: str = "sb3"
 
     @property
     def path(self) -> Path:
@@ -64,6 +68,17 @@ SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
         revision="40cfb2d", selected="iteration 2 of its DAgger iterations 0-2, the best on the validation seeds "
                                      "(validated within the dispatch guard)" + _JOINT,
         reports="results/maze/dispatch_*"),
+    ShippedModel(
+        name="judge_dispatch", file="judge_dispatch.judge", view="dispatch", format="judge",
+        recipe="make judge: the judge of release advantages, trained on its own shielded roll-outs behind greedy "
+               "routing (scripts/train_judge.py), then a threshold and margin per train count chosen on validation "
+               "seeds 900-949 (scripts/tune_judge.py)",
+        command="python scripts/tune_judge.py --judge results/judge/greedy_advantage/best.judge --router greedy "
+                "--levels 0-4 --shield --validation-seeds 50 --thresholds 0.0 0.3 0.4 0.5 0.6 --margins 0.0 0.1 0.2 "
+                "0.3 1.0 --workers 2 --out results/judge_tuning/greedy --no-progress",
+        revision="40fe89e", selected="the tuning's tuned.judge: the trained judge (the best of its rounds 0-2 on "
+                                     "its validation seeds) with each level's best setting, keyed by its train count",
+        reports="results/judge_tuning/greedy/*"),
 )}
 
 
