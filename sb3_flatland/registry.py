@@ -34,7 +34,7 @@ from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
 from sb3_flatland.models import model_path
 from sb3_flatland.sim.decisions import DecisionKind
-from sb3_flatland.specs import GUARD_PREFIX, JUDGE_SUFFIX, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
+from sb3_flatland.specs import GUARD_PREFIX, JUDGE_SUFFIX, SHIPPED_JUDGE, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
 
 @dataclass(frozen=True)
 class ControllerEntry:
@@ -128,7 +128,7 @@ for _name, _entry in {
     "maze": ControllerEntry(maze_controller,
                             "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router "
                             "(sb3_flatland/models/, behavioural cloning + DAgger of pp_decisions)"),
-    "judge": ControllerEntry(_pair(_shipped_judge, GreedyRouter, "judge"),
+    SHIPPED_JUDGE: ControllerEntry(_pair(_shipped_judge, GreedyRouter, SHIPPED_JUDGE),
                              "the shipped learned dispatcher (a judge of whether a release pays, trained and tuned per "
                              "train count on shielded roll-outs; sb3_flatland/models/) + GreedyRouter: run it with "
                              "--shield", _shipped_judge),

@@ -18,7 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from sb3_flatland.specs import Search, leaves, parse_spec
+from sb3_flatland.specs import SHIPPED_JUDGE, Search, leaves, parse_spec
 
 #: Metrics shown in summaries, with their labels; the first four are the paper's.
 SUMMARY_METRICS = {
@@ -301,10 +301,11 @@ FAMILIES = {
 def method_family(spec: str) -> str:
     """The family of a controller spec in the headline figure: ``planner`` (``pp*``), ``imitation`` (``maze``,
     ``mcts(...)`` and cloned models under ``results/maze*``, ``results/paper_recipe`` or shipped as
-    ``sb3_flatland/models/maze_*``), ``RL`` (any other trained model, a judge included) or ``heuristic``."""
+    ``sb3_flatland/models/maze_*``), ``RL`` (any other trained model, a judge included, and ``judge``, the shipped
+    one) or ``heuristic``."""
     tree = parse_spec(spec)
     parts = leaves(tree)
-    models = any(p.is_model_file or p.is_judge_file for p in parts)
+    models = any(p.is_model_file or p.is_judge_file or p.text == SHIPPED_JUDGE for p in parts)
     if any(p.text.startswith("pp") for p in parts) and not models:
         return "planner"
     if isinstance(tree, Search) or "maze" in spec or "paper_recipe" in spec:

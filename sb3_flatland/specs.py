@@ -30,6 +30,8 @@ from sb3_flatland.sim.decisions import DecisionKind
 GUARD_PREFIX = "guarded:"
 #: How a saved judge's file name ends (``PATH.judge``: a judge dispatcher part, sb3_flatland.controllers.judge).
 JUDGE_SUFFIX = ".judge"
+#: The registered name of the shipped judge behind greedy routing (sb3_flatland.models.SHIPPED_MODELS' judge_dispatch).
+SHIPPED_JUDGE = "judge"
 
 _MCTS = re.compile(r"^mcts(?:\((-?\d+),(-?\d+)(?:,(-?[0-9.]+))?\))?:(.+)$")
 _PERTURBED = re.compile(r"^perturbed\(([^,()]+)(?:,([a-z]+))?(?:,([a-z]+))?(?:,([a-z+]+))?\):(.+)$")

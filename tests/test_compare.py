@@ -76,7 +76,7 @@ def test_wall_time_is_a_metric_on_request(records, tmp_path):
     ("results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip", "imitation"), ("mcts(4,10,0.9):maze", "imitation"),
     ("guarded:sb3_flatland/models/maze_dispatch.zip+sb3_flatland/models/maze_routing.zip", "imitation"),
     ("greedy+results/routing_level1/best_model.zip", "RL"), ("results/monolithic_level1/best_model.zip", "RL"),
-    ("pp_decisions+logs/x/routing.zip", "RL"),
+    ("pp_decisions+logs/x/routing.zip", "RL"), ("judge", "RL"), ("judge+pp_decisions", "RL"),
 ])
 def test_method_family_of_a_spec(spec, family):
     from sb3_flatland.reporting import method_family
