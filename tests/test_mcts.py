@@ -14,7 +14,7 @@ from sb3_flatland.controllers import HierarchicalController, GreedyDispatcher
 from sb3_flatland.registry import make_controller
 from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.evaluation import run_episode
-from sb3_flatland.sim.decisions import DecisionKind, RoutingAction
+from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSConfigError, MCTSPlanner
 from sb3_flatland.sim.options import SimOptions
@@ -92,6 +92,26 @@ def test_visit_counts_follow_the_priors_when_all_returns_are_equal():
     result = MCTSPlanner(policy, MCTSConfig(n_simulations=200, depth=1), reward=zero).search(sim, decision)
     np.testing.assert_allclose(result.visits / 200, [0.6, 0.1, 0.3], atol=0.03)
     assert not result.q.any()
+
+
+class _Hold(GreedyDispatcher):
+    """Holds every train: a heuristic base whose answer is not action 0."""
+
+    def act(self, sim, decisions):
+        return {d.handle: int(DispatchAction.WAIT) for d in decisions}
+
+
+def test_a_search_that_sees_no_difference_keeps_the_policy_s_answer():
+    sim = Simulator(build_env(rails.passing_loop(), TRAINS, 40), options=SimOptions("decision_points"))
+    (decision,) = [d for d in sim.pending if d.handle == 0]
+    assert decision.kind == DecisionKind.DISPATCH and decision.mask.all()
+    zero = {"flatland": 0, "arrival": 0, "deadlock": 0}
+    policy = HierarchicalController(_Hold(), make_controller("greedy").router)
+    result = MCTSPlanner(policy, MCTSConfig(n_simulations=2, depth=1), reward=zero).search(sim, decision)
+    assert result.visits.tolist() == [1, 1] and not result.q.any()  # uniform priors, equal returns
+    assert result.action == DispatchAction.WAIT  # the policy's answer, not action 0 (Dispatch)
+    greedy = MCTSPlanner(make_controller("greedy"), MCTSConfig(n_simulations=2, depth=1), reward=zero)
+    assert greedy.search(sim, decision).action == DispatchAction.DISPATCH
 
 
 def test_bad_settings_and_a_decision_that_is_not_pending():

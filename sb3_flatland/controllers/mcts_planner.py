@@ -195,8 +195,13 @@ class MCTSPlanner:
             sim.restore(root_snap)
         q = np.divide(root.value_sum, root.visits, out=np.zeros_like(root.value_sum), where=root.visits > 0)
         visits = root.visits.copy()
-        # The most visited action; among equally visited ones the better mean return, then the higher prior.
-        order = np.lexsort((-root.prior, -q, -np.where(root.mask, visits, -1)))
+        # The most visited action; among equally visited ones the better mean return, then the higher prior, then
+        # the policy's own answer: a heuristic's priors are uniform, and a search that sees no difference should
+        # leave its answer (not take action 0: Dispatch, which turned a conflict-aware base into greedy dispatching).
+        own = np.zeros_like(root.prior)
+        if getattr(self.policy, "stateless", False):  # asking a stateful policy would move its state
+            own[self.policy.act(sim, [decision])[decision.handle]] = 1.0
+        order = np.lexsort((-own, -root.prior, -q, -np.where(root.mask, visits, -1)))
         action = int(order[0])
         return SearchResult(action=action, visits=visits, q=q, simulations=self.config.n_simulations, timesteps=steps)
 
