@@ -128,10 +128,10 @@ for _name, _entry in {
     "maze": ControllerEntry(maze_controller,
                             "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router "
                             "(sb3_flatland/models/, behavioural cloning + DAgger of pp_decisions)"),
-    SHIPPED_JUDGE: ControllerEntry(_pair(_shipped_judge, GreedyRouter, SHIPPED_JUDGE),
-                             "the shipped learned dispatcher (a judge of whether a release pays, trained and tuned per "
-                             "train count on shielded roll-outs; sb3_flatland/models/) + GreedyRouter: run it with "
-                             "--shield", _shipped_judge),
+    SHIPPED_JUDGE: ControllerEntry(
+        _pair(_shipped_judge, GreedyRouter, SHIPPED_JUDGE),
+        "the shipped learned dispatcher (a judge of whether a release pays, trained and tuned per train count on "
+        "shielded roll-outs; sb3_flatland/models/) + GreedyRouter: run it with --shield", _shipped_judge),
 }.items():
     register_controller(_name, _entry)
 
