@@ -198,11 +198,13 @@ class MCTSPlanner:
         # The most visited action; among equally visited ones the better mean return, then the higher prior, then
         # the policy's own answer: a heuristic's priors are uniform, and a search that sees no difference should
         # leave its answer (not take action 0: Dispatch, which turned a conflict-aware base into greedy dispatching).
-        own = np.zeros_like(root.prior)
-        if getattr(self.policy, "stateless", False):  # asking a stateful policy would move its state
-            own[self.policy.act(sim, [decision])[decision.handle]] = 1.0
-        order = np.lexsort((-own, -root.prior, -q, -np.where(root.mask, visits, -1)))
-        action = int(order[0])
+        keys = np.stack([-root.prior, -q, -np.where(root.mask, visits, -1)])
+        order = np.lexsort(keys)
+        tied = [int(a) for a in order if (keys[:, a] == keys[:, order[0]]).all()]
+        action = tied[0]
+        if len(tied) > 1 and getattr(self.policy, "stateless", False):  # asking a stateful policy moves its state
+            own = int(self.policy.act(sim, [decision])[decision.handle])
+            action = own if own in tied else action
         return SearchResult(action=action, visits=visits, q=q, simulations=self.config.n_simulations, timesteps=steps)
 
     def _simulate(self, sim: Simulator, root: _Node, handle: int, t0: int, fixed: dict) -> int:
