@@ -129,10 +129,16 @@ def write_outputs(outputs: Mapping[Path | str, str | Callable[[Path], object] | 
     print("wrote " + (", ".join(written[:-1]) + " and " if len(written) > 1 else "") + written[-1])
 
 
-def parse_levels(values: Sequence[str]) -> list[int]:
-    """``["0-4"]``, ``["0,2"]`` or ``["0", "3"]`` -> level ids, order kept, duplicates dropped."""
-    out: list[int] = []
+def parse_levels(values: Sequence[str]) -> list[int | str]:
+    """``["0-4"]``, ``["0,2"]`` or ``["0", "3"]`` -> level ids, order kept, duplicates dropped; a level file (a path
+    ending in ``.pkl`` / ``.mpk``, :func:`~sb3_flatland.levels.is_level_file`) is kept whole, as given."""
+    from sb3_flatland.levels import is_level_file
+
+    out: list[int | str] = []
     for v in values:
+        if is_level_file(str(v)):  # a path may hold "-" or ",": it is not a list of ids
+            out.append(str(v))
+            continue
         for part in str(v).split(","):
             part = part.strip()
             if not part:
@@ -149,18 +155,41 @@ def parse_levels(values: Sequence[str]) -> list[int]:
     return list(dict.fromkeys(out))
 
 
-def level_option(prog: str, values: Sequence[str]) -> list[int]:
-    """The ``--levels`` of a script: :func:`parse_levels`, each a known level; else one error line and exit 2."""
-    from sb3_flatland.levels import LEVELS
+def level_option(prog: str, values: Sequence[str]) -> list[int | str]:
+    """The ``--levels`` of a script: :func:`parse_levels`, each a known level or a level file saved by Flatland's
+    ``RailEnvPersister`` (given by its record name ``PATH#DIGEST``, :class:`~sb3_flatland.levels.FileLevel`, so that it
+    matches its records); else one error line and exit 2."""
+    from sb3_flatland.levels import LEVELS, get_level
 
     try:
         levels = parse_levels(values)
     except ValueError as exc:
         fail(prog, str(exc))
-    bad = [lv for lv in levels if lv not in LEVELS]
-    if bad:
-        fail(prog, f"unknown level {bad[0]}; known levels: {', '.join(map(str, LEVELS))}")
-    return levels
+    out: list[int | str] = []
+    for lv in levels:
+        if isinstance(lv, str):
+            try:
+                out.append(get_level(lv).name)
+            except Sb3FlatlandError as exc:
+                fail(prog, str(exc))
+        elif lv not in LEVELS:
+            fail(prog, f"unknown level {lv}; known levels: {', '.join(map(str, LEVELS))} or a level file (.pkl, .mpk)")
+        else:
+            out.append(lv)
+    return out
+
+
+def level_id_or_file(text: str) -> int | str:
+    """argparse type of a single ``--level``: a level id >= 0, or a level file's record name (``PATH#DIGEST``,
+    :class:`~sb3_flatland.levels.FileLevel`); a bad file is the file's error."""
+    from sb3_flatland.levels import get_level, is_level_file
+
+    if is_level_file(text):
+        try:
+            return get_level(text).name
+        except Sb3FlatlandError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return non_negative_int(text)
 
 
 def add_speed_profile_option(parser: argparse.ArgumentParser) -> None:
@@ -255,6 +284,6 @@ def command_line(script: str, argv: Sequence[str] | None) -> str:
 
 __all__ = [
     "ArgumentParser", "Sb3FlatlandError", "add_backend_options", "add_sim_options", "check_backend_options", "command_line", "fail",
-    "interrupt_on_termination", "key_value_pairs", "level_option", "non_negative_int", "parse_levels", "positive_int", "probability", "sim_options",
+    "interrupt_on_termination", "key_value_pairs", "level_id_or_file", "level_option", "non_negative_int", "parse_levels", "positive_int", "probability", "sim_options",
     "write_outputs",
 ]

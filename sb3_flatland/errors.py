@@ -46,3 +46,19 @@ class InvalidNetConfigError(Sb3FlatlandError, ValueError):
 
 class PerturbationError(Sb3FlatlandError, ValueError):
     """Settings of a perturbed controller (``perturbed(...)``) that cannot be used."""
+
+
+class TakeoverError(Sb3FlatlandError, ValueError):
+    """A take-over that cannot run: a fraction outside (0, 1), or a controller that cannot hand over or take over a
+    live decision-level simulator mid-episode."""
+
+
+class FlatlandPolicyError(Sb3FlatlandError, RuntimeError):
+    """A controller run as a Flatland policy (:mod:`sb3_flatland.controllers.flatland_policy`) asked about an env it
+    cannot follow: no env in its observations, an env stepped without asking it, or an env whose trains are not where
+    the policy's simulator has them."""
+
+
+class LevelFileError(Sb3FlatlandError, ValueError):
+    """A level file (``--level PATH``) that is missing, unreadable, or not an env saved by Flatland's
+    ``RailEnvPersister``."""

@@ -13,10 +13,16 @@ step and which the simulator does not need.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import numbers
+import os
+import re
 import sys
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Mapping, Union
 
 from flatland.core.env_observation_builder import DummyObservationBuilder, ObservationBuilder
@@ -25,7 +31,7 @@ from flatland.envs.malfunction_generators import MalfunctionParameters, ParamMal
 from flatland.envs.rail_env import RailEnv
 from flatland.envs.rail_generators import sparse_rail_generator
 
-from sb3_flatland.errors import InvalidLevelError, InvalidSeedError, UnknownNameError
+from sb3_flatland.errors import InvalidLevelError, InvalidSeedError, LevelFileError, UnknownNameError
 
 #: Named speed profiles: maps of speed -> share of trains.
 SPEED_PROFILES: dict[str, dict[float, float]] = {
@@ -114,17 +120,140 @@ LEVELS: dict[int, Level] = {
     4: Level(n_trains=80, width=35, height=30, n_cities=5, malfunction_interval=7200, name="4"),
 }
 
+#: The endings of the env files Flatland's ``RailEnvPersister`` writes and reads (pickle, msgpack).
+LEVEL_FILE_SUFFIXES = (".pkl", ".mpk")
+#: A level file's record name: its path, ``#``, the first 12 hex digits of its SHA-256.
+_FILE_NAME = re.compile(r"^(?P<path>.+?)(?:#(?P<digest>[0-9a-f]{6,64}))?$")
+_DIGEST_LEN = 12
+
+
+@dataclass(frozen=True)
+class FileLevel(Level):
+    """A level read from an env file saved by Flatland's ``RailEnvPersister`` (``.pkl``, ``.mpk``): one fixed episode,
+    its rail, timetable, trains and malfunction generator's random state as saved, at timestep 0.
+
+    The parameters of :class:`Level` are read from the file (``n_cities`` is 0: a file does not say how its rail was
+    generated). The file holds one episode, so a seed does not change it: every seed plays the file as saved, as
+    Flatland's own runner plays ``--env-path FILE`` (without ``--post-seed``). Build one with :func:`get_level`.
+
+    :param path: the file, as given.
+    :param sha256: the hex SHA-256 of the file's bytes; :func:`make_env` refuses the file if it has changed since.
+    """
+
+    path: str = ""
+    sha256: str = ""
+
+    def __post_init__(self) -> None:
+        # Nothing to check: the parameters are what Flatland saved, not settings a generator must be able to build.
+        pass
+
+    def with_speed_profile(self, profile: Union[str, Mapping[float, float]]) -> "Level":
+        """Refused: a file's trains run at the speeds saved in it.
+
+        :raises InvalidLevelError: always.
+        """
+        raise InvalidLevelError(f"level file {self.path!r}: its trains' speeds are the file's, not a speed profile "
+                                f"({profile!r})")
+
+
+def is_level_file(level: object) -> bool:
+    """Whether ``level`` names a level file: a path (or its record name ``PATH#DIGEST``) ending in ``.pkl`` / ``.mpk``."""
+    if isinstance(level, os.PathLike):
+        level = os.fspath(level)
+    if not isinstance(level, str):
+        return False
+    m = _FILE_NAME.match(level)
+    return m is not None and m["path"].lower().endswith(LEVEL_FILE_SUFFIXES)
+
+
+def _load_file_env(path: str, obs_builder: ObservationBuilder | None = None) -> RailEnv:
+    """The env of a level file, as saved; whatever goes wrong is a :class:`LevelFileError` naming the file."""
+    from flatland.envs.persistence import RailEnvPersister
+
+    if not Path(path).is_file():
+        raise LevelFileError(f"level file {path!r} does not exist")
+    try:
+        env_dict = RailEnvPersister.load_env_dict(path)
+        if not isinstance(env_dict, dict) or "grid" not in env_dict or "agents" not in env_dict:
+            raise LevelFileError(f"level file {path!r} is not an env saved by Flatland's RailEnvPersister "
+                                 f"(it holds a {type(env_dict).__name__}{'' if not isinstance(env_dict, dict) else ' without grid and agents'})")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env, _ = RailEnvPersister.load_new(path, obs_builder=obs_builder if obs_builder is not None else DummyObservationBuilder())
+    except LevelFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt file fails anywhere in pickle, msgpack or Flatland
+        raise LevelFileError(f"level file {path!r} cannot be read as a Flatland env: {type(exc).__name__}: {exc}") from exc
+    if env.get_num_agents() < 1:
+        raise LevelFileError(f"level file {path!r} has no trains")
+    if env._elapsed_steps != 0:
+        raise LevelFileError(f"level file {path!r} was saved at timestep {env._elapsed_steps}, not at the start of an "
+                             "episode")
+    return env
+
+
+def _sha256(path: str) -> str:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as exc:
+        raise LevelFileError(f"level file {path!r} cannot be read: {exc}") from exc
+
+
+@functools.lru_cache(maxsize=64)
+def _file_level(path: str, mtime_ns: int, size: int) -> FileLevel:
+    """The :class:`FileLevel` of ``path`` (cached per version of the file: levels are resolved often)."""
+    digest = _sha256(path)
+    env = _load_file_env(path)
+    speeds = Counter(float(a.speed_counter.max_speed) for a in env.agents)
+    malfunction = env.malfunction_process_data
+    rate = float(getattr(malfunction, "malfunction_rate", 0.0) or 0.0)
+    return FileLevel(
+        n_trains=env.get_num_agents(), width=env.width, height=env.height, n_cities=0,
+        malfunction_interval=round(1.0 / rate) if rate > 0 else 0,
+        malfunction_duration=(int(getattr(malfunction, "min_duration", 0)), int(getattr(malfunction, "max_duration", 0))),
+        speed_profile={s: c / env.get_num_agents() for s, c in speeds.items()},
+        name=f"{path}#{digest[:_DIGEST_LEN]}", path=path, sha256=digest,
+    )
+
+
+def level_file(level: Union[str, os.PathLike]) -> FileLevel:
+    """The :class:`FileLevel` of a level file's path, or of its record name ``PATH#DIGEST`` (which also checks that the
+    file is still the one recorded).
+
+    :raises LevelFileError: for a missing, unreadable or corrupt file, one that is not a Flatland env, one saved after
+        timestep 0, or a file whose SHA-256 no longer starts with the recorded digest.
+    """
+    m = _FILE_NAME.match(os.fspath(level))
+    path, digest = m["path"], m["digest"]
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise LevelFileError(f"level file {path!r} does not exist") from None
+    except OSError as exc:
+        raise LevelFileError(f"level file {path!r} cannot be read: {exc}") from exc
+    lvl = _file_level(path, st.st_mtime_ns, st.st_size)
+    if digest is not None and not lvl.sha256.startswith(digest):
+        raise LevelFileError(f"level file {path!r} has changed: its SHA-256 is {lvl.sha256[:_DIGEST_LEN]}..., the "
+                             f"record names {digest}")
+    return lvl
+
+
 LevelLike = Union[int, str, Level]
 
 
 def get_level(level: LevelLike) -> Level:
     """Resolve a level id (0-4, ``"3"``, ``"level3"``), a level id with a named speed profile (``"4-fractional"``: the
-    name :meth:`Level.with_speed_profile` gives, so a record's level resolves again), or pass a :class:`Level` through.
+    name :meth:`Level.with_speed_profile` gives, so a record's level resolves again), the path of an env file saved by
+    Flatland's ``RailEnvPersister`` (``.pkl`` / ``.mpk``, or its record name ``PATH#DIGEST``: a :class:`FileLevel`),
+    or pass a :class:`Level` through.
 
     :raises UnknownNameError: for an id that is not one of the paper's levels.
+    :raises LevelFileError: for a level file that is missing, corrupt, not a Flatland env, or changed since its record.
     """
     if isinstance(level, Level):
         return level
+    if is_level_file(level):
+        return level_file(level)
     key = level
     if isinstance(key, str):
         base, sep, profile = key.rpartition("-")
@@ -182,14 +311,22 @@ def make_env(level: LevelLike, seed: int, obs_builder: ObservationBuilder | None
 
     The same (level, seed) gives the same rail, timetable and malfunctions every time.
 
-    :param level: a level id or a :class:`Level`.
+    :param level: a level id, a :class:`Level`, or a level file (:class:`FileLevel`: its env as saved, for any seed).
     :param seed: integer >= 0, seeds rail, line, timetable and malfunction generation.
     :param obs_builder: Flatland observation builder; default :class:`DummyObservationBuilder`.
     :raises InvalidLevelError: when Flatland cannot build the level (e.g. cities do not fit).
+    :raises LevelFileError: for a level file that is missing, corrupt, not a Flatland env, or changed.
     """
     lvl = get_level(level)
     seed = check_seed(seed)
     release_flatland_caches()
+    if isinstance(lvl, FileLevel):
+        # One episode, as saved (the seed does not change it: see FileLevel); a file changed since it was resolved is
+        # another level.
+        if _sha256(lvl.path) != lvl.sha256:
+            raise LevelFileError(f"level file {lvl.path!r} has changed since it was read (SHA-256 was "
+                                 f"{lvl.sha256[:_DIGEST_LEN]}...)")
+        return _load_file_env(lvl.path, obs_builder)
     interval = lvl.malfunction_interval if lvl.malfunction_interval > 0 else sys.maxsize
     lo, hi = lvl.malfunction_duration
     env = RailEnv(

@@ -73,9 +73,11 @@ def register_controller(name: str, entry: ControllerEntry) -> None:
     REGISTRY[name] = entry
 
 
-def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions") -> Callable[[], Controller]:
+def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions",
+                  shield_rule: bool = False) -> Callable[[], Controller]:
     def build() -> Controller:
-        return PPDecisionController(**({} if kinds is None else {"kinds": kinds}), repair=repair, name=name)
+        return PPDecisionController(**({} if kinds is None else {"kinds": kinds}), repair=repair, name=name,
+                                    shield_rule=shield_rule)
 
     return build
 
@@ -125,6 +127,14 @@ for _name, _entry in {
         "(for comparison)",
         _pp_decisions(_DISPATCH, False, "pp_decisions_full_replan_dispatcher"),
         _pp_decisions(_ROUTING, False, "pp_decisions_full_replan_router"), labels=True),
+    # The planner that plans within the shield's rule (the rescheduler issue's first item): every search is checked
+    # against the rule on the plan's own timeline (sb3_flatland/planning/shield_rule.py).
+    "pp_decisions_admissible": ControllerEntry(
+        _pp_decisions(name="pp_decisions_admissible", shield_rule=True),
+        "pp_decisions planning only moves the shield admits (with --shield: each search is checked against the "
+        "shield's rule on the plan's timeline and searched again where a move would be masked)",
+        _pp_decisions(_DISPATCH, name="pp_decisions_admissible_dispatcher", shield_rule=True),
+        _pp_decisions(_ROUTING, name="pp_decisions_admissible_router", shield_rule=True), labels=True),
     "maze": ControllerEntry(maze_controller,
                             "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router "
                             "(sb3_flatland/models/, behavioural cloning + DAgger of pp_decisions)"),

@@ -31,13 +31,20 @@ def main(argv: list[str] | None = None) -> int:
         + "; DISPATCHER+ROUTER: a partner name or trained model path per layer; a monolithic model .zip",
     )
     parser.add_argument("--controller", nargs="+", default=["greedy"], metavar="NAME", help="one or several controller names")
-    parser.add_argument("--levels", nargs="+", default=["0"], help="level ids: 0-4, 0,2 or 0 3 (default 0)")
+    parser.add_argument("--levels", "--level", nargs="+", default=["0"],
+                        help="level ids: 0-4, 0,2 or 0 3 (default 0), or env files saved by Flatland's RailEnvPersister "
+                        "(PATH.pkl, PATH.mpk: one episode each, as saved, so with --seeds 1; records name them PATH#SHA256)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="number of seeds per level (default 50)")
     add_speed_profile_option(parser)
     parser.add_argument("--seed-start", type=non_negative_int, default=0, help="first seed (default 0)")
     add_backend_options(parser, workers=1, workers_help="parallel worker processes", runs="the episodes")
     parser.add_argument("--out", default="results/evaluation", help="output prefix: writes OUT.csv, OUT.md, OUT.png")
     add_sim_options(parser, note="; records of another set are named CONTROLLER@SET")
+    parser.add_argument("--trajectories", metavar="DIR",
+                        help="also write every episode run as a Flatland trajectory, played by Flatland's PolicyRunner "
+                        "through the adapter: DIR/EPISODE/ (event_logs/, serialised_state/EPISODE.pkl), EPISODE = "
+                        "CONTROLLER_LLEVEL_sSEED; replay one with flatland-trajectory-evaluate --data-dir DIR/EPISODE "
+                        "--ep-id EPISODE (docs/flatland.md)")
     parser.add_argument("--render", metavar="PATH.gif", help="also save the first episode (first controller, level, seed) as a GIF")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -57,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             fail(parser.prog, f"--shield: {exc}")
     levels = level_option(parser.prog, args.levels)
+    files = [lv for lv in levels if isinstance(lv, str)]
+    if files and args.seeds > 1:  # every seed of a file plays the same saved episode: 50 copies of one record
+        fail(parser.prog, f"level file {files[0]!r} holds one episode (played as saved, whatever the seed): use --seeds 1")
     levels = with_speed_profile(parser.prog, levels, args.speed_profile)
     if args.render and not args.render.lower().endswith(".gif"):
         fail(parser.prog, f"--render path {args.render!r} must end in .gif")
@@ -67,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     try:
         rows = evaluate(args.controller, levels, seeds, out.with_suffix(".csv"), workers=args.workers, progress=not args.no_progress,
-                        options=options, backend=args.backend, address=args.address)
+                        options=options, backend=args.backend, address=args.address, trajectories=args.trajectories)
     except Sb3FlatlandError as exc:
         fail(parser.prog, str(exc))
     except KeyboardInterrupt:

@@ -19,8 +19,8 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, add_speed_profile_option, command_line, fail, interrupt_on_termination, non_negative_int, positive_int,
-    with_speed_profile,
+    ArgumentParser, add_speed_profile_option, command_line, fail, interrupt_on_termination, level_id_or_file, non_negative_int,
+    positive_int, with_speed_profile,
 )
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository of an editable install
@@ -30,7 +30,8 @@ def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="train_sb3.py", description="Train a dispatch, routing, monolithic or timestep view with SB3.")
     p.add_argument("--algo", default="maskable_ppo", help="maskable_ppo (default) or ppo (no masks, for comparison)")
     p.add_argument("--view", default="routing", help="routing (default), dispatch, monolithic or timestep (the joint student)")
-    p.add_argument("--level", type=non_negative_int, default=1, help="training level 0-4 (default 1)")
+    p.add_argument("--level", type=level_id_or_file, default=1,
+                   help="training level 0-4 (default 1), or an env file saved by Flatland's RailEnvPersister (.pkl, .mpk)")
     add_speed_profile_option(p)
     p.add_argument("--timesteps", type=positive_int, help="total decisions to train on (default: the config's n_timesteps)")
     p.add_argument("--partner", help="the other layer: a heuristic name or a trained model path (default: greedy)")

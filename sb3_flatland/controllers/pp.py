@@ -83,6 +83,9 @@ class PrioritisedPlanningController(FlatlandController):
     :param max_expansions: node expansions per SIPP search before the train counts as infeasible.
     :param repair: repair the plan when the trains leave it, and re-time trains held when the plan moved them
         (False: replan every train from where it stands, and let MCP absorb holds).
+    :param shield_rule: on a shielded decision-level simulator, plan only moves the shield admits
+        (:mod:`sb3_flatland.planning.shield_rule`); False: plan by the cells alone and let the repair re-time what the
+        shield masks (the planner before the rescheduler issue).
     :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or ``lns_iterations``, or a
         non-positive budget.
 
@@ -108,6 +111,7 @@ class PrioritisedPlanningController(FlatlandController):
         wait_at_decisions_only: Optional[bool] = None,
         full_replan_on_malfunction: bool = False,
         repair: bool = True,
+        shield_rule: bool = False,
     ) -> None:
         self.ordering = check_ordering(ordering)
         if n_random_orders < 0:
@@ -123,6 +127,7 @@ class PrioritisedPlanningController(FlatlandController):
         self.wait_at_decisions_only = wait_at_decisions_only
         self.full_replan_on_malfunction = bool(full_replan_on_malfunction)
         self.repair = bool(repair)
+        self.shield_rule = bool(shield_rule)
         self.decision_level = False  # resolved per episode in reset()
         self.n_random_orders = int(n_random_orders)
         self.replan = bool(replan)
@@ -144,7 +149,8 @@ class PrioritisedPlanningController(FlatlandController):
         """Plan every train of ``sim`` (from step 0, or from the current state when attached mid-episode)."""
         self._sim = sim
         self.decision_level = sim.skip_steps if self.wait_at_decisions_only is None else bool(self.wait_at_decisions_only)
-        self.problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=self.decision_level)
+        self.problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=self.decision_level,
+                                                      shield_rule=self.shield_rule)
         n = sim.n_trains
         self.parked: dict[int, int] = {}  # on-map trains without a path -> the cell they hold forever
         self.stats = {"planning_time_s": 0.0, "orders_tried": 0, "budget_exceeded": 0, "malfunction_events": 0,
@@ -440,19 +446,24 @@ class PrioritisedPlanningController(FlatlandController):
         ``"signals"`` decision set that costs almost nothing against Flatland-level control; with the paper's
         ``"decision_points"`` a train can only be held on a switch, and far fewer trains fit in.
         """
+        return decision.or_hold(self.planned_action(sim, decision))
+
+    def planned_action(self, sim: Simulator, decision: Decision) -> int:
+        """The plan's answer to one pending decision, whatever its mask (:meth:`decision_action` holds the train
+        where the mask forbids it: a move the shield masked)."""
         self.flatland_actions(sim)
         h = decision.handle
         nxt = self._moves_to.get(h)
         if h in self.parked and sim.shield is not None:
             # The plan gave this train up where it stands; under the shield it can follow its shortest path safely.
-            return decision.or_hold(RoutingAction.PLANNED)
+            return int(RoutingAction.PLANNED)
         if decision.kind == DecisionKind.DISPATCH:
-            return decision.or_hold(DispatchAction.DISPATCH) if nxt is not None else int(DispatchAction.WAIT)
+            return int(DispatchAction.DISPATCH) if nxt is not None else int(DispatchAction.WAIT)
         if nxt is None:
             return int(RoutingAction.STOP)
         planned, alt = sim.next_states(h)
         if nxt == planned:
-            return decision.or_hold(RoutingAction.PLANNED)
+            return int(RoutingAction.PLANNED)
         if nxt == alt:
-            return decision.or_hold(RoutingAction.DEVIATE)
+            return int(RoutingAction.DEVIATE)
         return int(RoutingAction.STOP)

@@ -29,6 +29,7 @@ class PPDecisionController(Controller):
 
     def __init__(self, kinds: Optional[Iterable[DecisionKind]] = None, name: str = "pp_decisions", **planner_kwargs) -> None:
         self.planner = PrioritisedPlanningController(wait_at_decisions_only=True, **planner_kwargs)
+        self.masked_moves = 0
         if kinds is not None:
             self.kinds = frozenset(kinds)
         self.name = name
@@ -37,6 +38,8 @@ class PPDecisionController(Controller):
         return f"PPDecisionController(kinds={sorted(k.name for k in self.kinds)}, planner={self.planner!r})"
 
     def reset(self, sim: Simulator) -> None:
+        #: Decisions of this episode where the plan moved a train and the shield masked the move.
+        self.masked_moves = 0
         if not sim.skip_steps:
             raise ValueError("pp_decisions answers decisions: give it a step-skipping Simulator (skip_steps=True)")
         self.planner.reset(sim)
@@ -45,4 +48,10 @@ class PPDecisionController(Controller):
             sim.refresh_masks()
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        return {d.handle: self.planner.decision_action(sim, d) for d in decisions}
+        out = {}
+        for d in decisions:
+            planned = self.planner.planned_action(sim, d)
+            out[d.handle] = d.or_hold(planned)
+            if out[d.handle] != planned:
+                self.masked_moves += 1  # the shield masked a move of the plan
+        return out

@@ -15,6 +15,7 @@ import numpy as np
 
 from sb3_flatland.planning.paths import INF_TIME, TimedPath
 from sb3_flatland.planning.reservations import ReservationTable
+from sb3_flatland.planning.shield_rule import ShieldRule
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS, Start, sipp
 from sb3_flatland.sim.rail_graph import UNREACHABLE, RailGraph
 from sb3_flatland.sim.simulator import Simulator
@@ -50,6 +51,8 @@ class PlanningProblem:
     :ivar deadline: T_max, the last timestep at which an arrival counts.
     :ivar can_wait: ``can_wait[s]``: trains may stop in state ``s``; None: everywhere (Flatland-level control).
         For a decision-level simulator only its decision states (see :meth:`from_simulator`).
+    :ivar shield_rule: where the simulator runs shielded, the shield's rule every search is checked against
+        (:mod:`~sb3_flatland.planning.shield_rule`: the plan's moves are ones the shield admits); None: not checked.
     """
 
     graph: RailGraph
@@ -60,6 +63,7 @@ class PlanningProblem:
     steps_per_cell: np.ndarray
     deadline: int
     can_wait: Optional[list[bool]] = None
+    shield_rule: Optional[ShieldRule] = None
 
     @property
     def n_trains(self) -> int:
@@ -80,19 +84,29 @@ class PlanningProblem:
     ) -> Optional[TimedPath]:
         """SIPP for train ``h`` from ``start`` around ``reservations`` (deadline: T_max if omitted).
 
-        :param wait_anywhere: ignore :attr:`can_wait` (let the train stop in any state).
+        :param wait_anywhere: ignore :attr:`can_wait` (let the train stop in any state; not checked against the
+            shield's rule, as such a path cannot be carried out by decisions anyway).
         """
-        return sipp(start, self.successors, self.heuristics[h], reservations,
-                    self.deadline if deadline is None else deadline, int(self.steps_per_cell[h]), max_expansions,
-                    can_wait=None if wait_anywhere else self.can_wait)
+        def run() -> Optional[TimedPath]:
+            return sipp(start, self.successors, self.heuristics[h], reservations,
+                        self.deadline if deadline is None else deadline, int(self.steps_per_cell[h]), max_expansions,
+                        can_wait=None if wait_anywhere else self.can_wait)
+
+        path = run()
+        if self.shield_rule is None or wait_anywhere:
+            return path
+        return self.shield_rule.search(h, run, path, reservations)
 
     @classmethod
-    def from_simulator(cls, sim: Simulator, wait_at_decisions_only: bool = False) -> "PlanningProblem":
+    def from_simulator(cls, sim: Simulator, wait_at_decisions_only: bool = False,
+                       shield_rule: bool = True) -> "PlanningProblem":
         """The planning instance of ``sim``'s episode.
 
         :param wait_at_decisions_only: plan waits only in the simulator's decision states (its decision set) and
             off the map, as a decision-level simulator (:meth:`Simulator.step`) can hold a train nowhere else
             (queueing behind a train ahead is still planned anywhere: Flatland enforces it).
+        :param shield_rule: with ``wait_at_decisions_only`` on a shielded simulator, check every search against the
+            shield's rule (:attr:`shield_rule`); False: plan by the cells alone.
         """
         graph = sim.graph
         tables: dict[int, list[int]] = {}
@@ -114,4 +128,5 @@ class PlanningProblem:
             steps_per_cell=sim.steps_per_cell.copy(),
             deadline=int(sim.max_episode_steps),
             can_wait=sim.is_decision_state.tolist() if wait_at_decisions_only else None,
+            shield_rule=ShieldRule(sim.shield) if (shield_rule and wait_at_decisions_only and sim.shield is not None) else None,
         )

@@ -34,6 +34,7 @@ class ReservationTable:
         self._cells: dict[int, list[Reservation]] = {}
         self._by_train: dict[int, list[tuple[int, Reservation]]] = {}
         self._safe: dict[int, list[SafeInterval]] = {}
+        self._paths: dict[int, TimedPath] = {}  # train -> the path it reserved (what the shield's rule reads)
 
     def __contains__(self, train: int) -> bool:
         return train in self._by_train
@@ -58,6 +59,11 @@ class ReservationTable:
         """Reserve every visit of ``path`` (see :meth:`TimedPath.occupancy`)."""
         for c, t_in, t_out, frm in path.occupancy():
             self.add(train, c, t_in, t_out, frm)
+        self._paths[int(train)] = path
+
+    def path_of(self, train: int) -> Optional[TimedPath]:
+        """The path ``train`` reserved by :meth:`add_path` (None: none, or only single cells)."""
+        return self._paths.get(int(train))
 
     def add_paths(self, paths: Iterable[tuple[int, Optional[TimedPath]]]) -> None:
         """Reserve ``(train, path)`` pairs; None paths are skipped."""
@@ -67,6 +73,7 @@ class ReservationTable:
 
     def remove(self, train: int) -> None:
         """Drop every reservation of ``train`` (no-op if it has none)."""
+        self._paths.pop(int(train), None)
         for cell, r in self._by_train.pop(train, ()):
             lst = self._cells[cell]
             lst.pop(bisect.bisect_left(lst, r))
@@ -123,4 +130,5 @@ class ReservationTable:
         out = ReservationTable()
         out._cells = {c: list(v) for c, v in self._cells.items()}
         out._by_train = {h: list(v) for h, v in self._by_train.items()}
+        out._paths = dict(self._paths)
         return out

@@ -1,0 +1,106 @@
+"""The information probe of the forecast issue: the student with the expert's plan, the forecast or the paper's
+observation alone (:mod:`sb3_flatland.analysis.information_probe`).
+
+Example::
+
+    python scripts/information_probe.py --levels 2-4 --train-seeds 60 --test-seeds 20 --rollout-seeds 20 \\
+        --workers 2 --work logs/information_probe --out results/information_probe
+
+Stages, each resumed from ``--work``: the shielded expert's episodes on validation seeds (900 on: training, then
+held-out, then roll-out seeds, disjoint), one MLP per layer and variant, held-out accuracy, roll-outs of every
+variant driving both layers under the shield beside the expert and the heuristics. Writes ``OUT.md`` (both tables,
+the share of the expert's lead over the paper's observation that each variant closes, the command and revision),
+``OUT.csv`` (the roll-out records), ``OUT_heldout.csv`` and ``OUT.png``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+from sb3_flatland.cli import (
+    ArgumentParser, command_line, fail, level_option, positive_int, write_outputs,
+)
+
+#: The rows the variants are measured against, all shielded.
+BASELINES = ("pp_decisions", "conflict_aware", "greedy")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = ArgumentParser(prog="information_probe.py", description="Does the student lack information or capacity?")
+    parser.add_argument("--levels", nargs="+", default=["2-4"], help="levels (default 2-4, the gate's)")
+    parser.add_argument("--variants", nargs="+", default=None, metavar="VARIANT", help="variants (default: all)")
+    parser.add_argument("--train-seeds", type=positive_int, default=60, help="expert episodes per level to fit on (default 60)")
+    parser.add_argument("--test-seeds", type=positive_int, default=20, help="held-out expert episodes per level (default 20)")
+    parser.add_argument("--rollout-seeds", type=positive_int, default=20, help="roll-out episodes per level and row (default 20)")
+    parser.add_argument("--epochs", type=positive_int, default=20, help="training epochs per MLP (default 20)")
+    parser.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
+    parser.add_argument("--work", default="logs/information_probe", help="working folder: episodes, models (resumed)")
+    parser.add_argument("--out", default="results/information_probe", help="output prefix: OUT.md, OUT.csv, OUT.png")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+
+    from sb3_flatland.analysis import information_probe as probe
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.levels import validation_seeds
+    from sb3_flatland.reporting import pivot_table, plot_summary, provenance, summarize
+
+    levels = level_option(parser.prog, args.levels)
+    try:
+        variants = probe.check_variants(args.variants or list(probe.VARIANTS))
+        seeds = validation_seeds(args.train_seeds + args.test_seeds + args.rollout_seeds)
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
+    train = seeds[: args.train_seeds]
+    test = seeds[args.train_seeds: args.train_seeds + args.test_seeds]
+    rollout = seeds[args.train_seeds + args.test_seeds:]
+    work, out = Path(args.work), Path(args.out)
+    say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr))
+    try:
+        train_paths = probe.collect(work, levels, train, args.workers, progress=not args.no_progress)
+        test_paths = probe.collect(work, levels, test, args.workers, progress=not args.no_progress)
+        held = probe.fit_variants(work, variants, train_paths, test_paths, epochs=args.epochs, progress=say)
+        specs = [probe.StudentFactory(work, v) for v in variants] + list(BASELINES)
+        rows = evaluate(specs, levels, rollout, out.with_suffix(".csv"), workers=args.workers,
+                        progress=not args.no_progress, options=probe.PROBE_OPTIONS)
+    except Sb3FlatlandError as exc:
+        fail(parser.prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; what finished is kept in {work} and {out.with_suffix('.csv')}", file=sys.stderr)
+        return 130
+    shutil.copyfile(work / "heldout.csv", out.parent / f"{out.name}_heldout.csv")
+    wanted = {f"probe:{v}@shield" for v in variants} | {f"{b}@shield" for b in BASELINES}
+    rows = [r for r in rows if r["controller"] in wanted and int(r["seed"]) in set(rollout)
+            and str(r["level"]) in {str(lv) for lv in levels}]
+    summary = summarize(rows)
+    gaps = ["| variant | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---|" + "---|" * len(levels)]
+    for v in variants:
+        cells = [probe.gap_closed(summary, f"probe:{v}@shield", "probe:paper@shield", "pp_decisions@shield", str(lv))
+                 for lv in levels]
+        gaps.append(f"| {v} | " + " | ".join("" if c is None else f"{c:.2f}" for c in cells) + " |")
+    markdown = (
+        "# The information probe: what the student lacks\n\n"
+        "The shielded expert (`pp_decisions`) drives both layers on validation seeds; one MLP per layer (2 x 256, "
+        f"{args.epochs} epochs, levels {', '.join(map(str, levels))} pooled) is fitted per variant on its informative "
+        f"decisions ({args.train_seeds} episodes per level, seeds {train[0]}-{train[-1]}), scored on held-out expert "
+        f"episodes (seeds {test[0]}-{test[-1]}), then drives both layers under the shield on seeds "
+        f"{rollout[0]}-{rollout[-1]} (`sb3_flatland/analysis/information_probe.py` says what each input is).\n\n"
+        "## Held-out accuracy on the expert's states\n\n" + probe.heldout_table(held) + "\n\n"
+        "Actions: dispatch 0 Dispatch, 1 Wait; routing 0 Planned, 1 Deviate, 2 Stop. Balanced accuracy: the mean "
+        "recall over the actions that occur.\n\n"
+        "## Roll-out success under the shield (mean with 95% CI)\n\n" + pivot_table(summary, "success_rate") + "\n\n"
+        "Deadlock rate:\n\n" + pivot_table(summary, "deadlock_rate") + "\n\n"
+        "## Share of the expert's lead over the paper's observation that each variant closes\n\n"
+        "(variant - paper) / (pp_decisions - paper), mean roll-out success per level:\n\n" + "\n".join(gaps) + "\n\n"
+        f"Records: `{out.with_suffix('.csv')}` (roll-outs), `{out.parent / (out.name + '_heldout.csv')}` (held-out).\n\n"
+        f"{provenance(command_line(__file__, argv), [r.get('git_rev', '') for r in rows])}\n")
+    write_outputs({out.with_suffix(".csv"): None, out.with_suffix(".png"): lambda path: plot_summary(
+        summary, path, title="information probe: roll-out success under the shield"), out.with_suffix(".md"): markdown},
+        shown=pivot_table(summary, "success_rate"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
