@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test setup clean bench baselines tables maze judge mcts joint_probe rllib
+.PHONY: run test test-fast setup clean bench baselines tables maze judge mcts joint_probe rllib
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -204,6 +204,12 @@ joint_probe: $(STAMP)
 # The ray extra is installed above, so its tests must run (tests/extras.py): a skip would hide a broken install.
 test: $(STAMP)
 	SB3_FLATLAND_REQUIRE_EXTRAS=ray $(PY) -m pytest -q
+
+# The development loop (under 2 minutes on 2 cores): every test except those marked slow in tests/conftest.py (they
+# train, tune, install, re-play records, start other processes or play many episodes); make test above runs them all.
+# pytest's exit 5 (nothing collected) fails the target like any failure.
+test-fast: $(STAMP)
+	SB3_FLATLAND_REQUIRE_EXTRAS=ray $(PY) -m pytest -q -m "not slow"
 
 # The RLlib example (scripts/train_rllib.py, docs/multi_agent.md): its own venv with the rllib extra (RLlib pins
 # versions the main one does not take), the example's test with RLlib required, then 10 PPO iterations on level 0

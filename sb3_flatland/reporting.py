@@ -156,6 +156,48 @@ def episode_span(summary: Sequence[dict]) -> str:
     return str(lo) if lo == hi else f"{lo}-{hi}"
 
 
+def paired_differences(rows: Sequence[dict], minuend: str, subtrahend: str, metric: str = "success_rate") -> list[dict]:
+    """Per level, ``minuend - subtrahend`` of ``metric`` over the seeds both controllers played there.
+
+    :param rows: per-episode records (``controller``, ``level``, ``seed`` and the metric).
+    :return: one dict per level with a pair, in level order: ``level``, ``n`` (seeds paired), ``mean`` (mean
+        difference), ``se`` (its standard error, ``std(ddof=1) / sqrt(n)``; NaN for one pair).
+    """
+    values: dict[tuple[str, str], dict[int, float]] = {}
+    for r in rows:
+        if r["controller"] in (minuend, subtrahend):
+            values.setdefault((r["controller"], str(r["level"])), {})[int(r["seed"])] = float(r[metric])
+    out = []
+    levels = sorted({lv for _, lv in values}, key=_level_key)
+    for lv in levels:
+        a, b = values.get((minuend, lv), {}), values.get((subtrahend, lv), {})
+        seeds = sorted(set(a) & set(b))
+        if not seeds:
+            continue
+        d = np.array([a[s] - b[s] for s in seeds])
+        se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.nan
+        out.append({"level": lv, "n": len(d), "mean": float(d.mean()), "se": se})
+    return out
+
+
+def paired_table(rows: Sequence[dict], pairs: Sequence[tuple[str, str]], metric: str = "success_rate",
+                 labels: Mapping[str, str] | None = None) -> str:
+    """Markdown: one row per ``(minuend, subtrahend)`` pair, one column per level, cells ``mean ± se (n)`` of the
+    paired differences (:func:`paired_differences`); a level without a pair is ``–``."""
+    labels = labels or {}
+    diffs = {pair: {d["level"]: d for d in paired_differences(rows, *pair, metric)} for pair in pairs}
+    levels = sorted({lv for per in diffs.values() for lv in per}, key=_level_key)
+    digits = _digits(metric) + 1
+    lines = ["| difference | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---|" + "---|" * len(levels)]
+    for (a, b), per in diffs.items():
+        cells = []
+        for lv in levels:
+            d = per.get(lv)
+            cells.append("–" if d is None else f"{d['mean']:+.{digits}f} ± {d['se']:.{digits}f} ({d['n']})")
+        lines.append(f"| {labels.get(a, a)} − {labels.get(b, b)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def pivot_report(summary: Sequence[dict], metrics: Sequence[str], header: Sequence[str], command: Sequence[str] | str,
                  revisions: Sequence[str] = ()) -> str:
     """Markdown of several controllers side by side: the ``header`` paragraphs, one controllers x levels table

@@ -175,3 +175,37 @@ def test_plot_training_bad_input(args, needle):
     res = subprocess.run([sys.executable, str(PLOT_TRAINING), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
+
+
+def test_paired_differences_pair_by_seed_with_exact_mean_and_standard_error():
+    from sb3_flatland.reporting import paired_differences, paired_table
+
+    rows = [
+        {"controller": "a", "level": "0", "seed": 0, "success_rate": 1.0},
+        {"controller": "a", "level": "0", "seed": 1, "success_rate": 0.5},
+        {"controller": "a", "level": "0", "seed": 2, "success_rate": 0.5},  # no partner: left out
+        {"controller": "b", "level": "0", "seed": 1, "success_rate": 0.75},
+        {"controller": "b", "level": "0", "seed": 0, "success_rate": 0.5},
+        {"controller": "a", "level": "1", "seed": 0, "success_rate": 0.0},
+        {"controller": "b", "level": "1", "seed": 0, "success_rate": 0.25},
+    ]
+    (d0, d1) = paired_differences(rows, "a", "b")
+    # level 0: differences +0.5 and -0.25 -> mean 0.125, sd 0.53033, se 0.375
+    assert (d0["level"], d0["n"]) == ("0", 2) and d0["mean"] == pytest.approx(0.125) and d0["se"] == pytest.approx(0.375)
+    assert (d1["level"], d1["n"], d1["mean"]) == ("1", 1, -0.25) and d1["se"] != d1["se"]  # NaN for one pair
+    table = paired_table(rows, [("a", "b")], labels={"a": "A"}).splitlines()
+    assert table[0] == "| difference | level 0 | level 1 |"
+    assert table[2] == "| A − b | +0.125 ± 0.375 (2) | -0.250 ± nan (1) |"  # the sign is shown
+
+
+def test_compare_paired_section_and_unshown_controller_error(records, tmp_path):
+    a, b = records
+    out = tmp_path / "cmp"
+    res = run("--records", str(a), str(b), "--paired", "dla", "greedy", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    md = out.with_suffix(".md").read_text()
+    assert "## Paired differences: success" in md and "| dla − greedy |" in md
+    assert md.index("## Paired differences") < md.index("- command:")
+    res = run("--records", str(a), "--controllers", "greedy", "--paired", "greedy", "dla", "--out", str(out))
+    assert res.returncode == 2 and res.stderr.strip().count("\n") == 0
+    assert "--paired names controllers that are not shown: dla" in res.stderr

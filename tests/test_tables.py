@@ -1,15 +1,16 @@
 """Every number in the results tables is the aggregate of its per-episode records.
 
 Recomputed from the CSVs here, independently of the code that wrote the tables: the mean with numpy, the 95%
-bootstrap interval with :func:`sb3_flatland.reporting.bootstrap_ci` (the seeded resampling the tables state), each
-compared at the precision the table shows.
+bootstrap interval with a percentile bootstrap written here (:func:`percentile_bootstrap`: the seeded resampling the
+tables state, checked against :func:`sb3_flatland.reporting.bootstrap_ci`), each compared at the precision the table
+shows, sign included.
 
 - ``results/*.md`` written by ``scripts/evaluate.py``, ``compare.py``, ``ablation.py`` and ``expert_robustness.py``
   are read by their layout (the records, names and seeds each file states).
 - Tables composed by hand in ``docs/results.md`` and the README say where their numbers come from in an HTML comment
   just above them (grammar in :func:`_annotation`): ``records:`` (recomputed from the records), ``rows of:`` (each row
-  a row of a checked results table) or ``numbers from:`` (each number in a file a script wrote, for numbers that are
-  not episode aggregates: training logs, timings).
+  a row of a checked results table) or ``numbers from:`` (each number on its row's line of a file a script wrote, for
+  numbers that are not episode aggregates: training logs, timings; see :func:`_check_annotated`).
 - Results tables that are not episode aggregates are listed in ``NOT_FROM_RECORDS`` with what they come from.
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import math
 import re
+from decimal import ROUND_HALF_UP, Decimal
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -38,6 +40,7 @@ TOKEN = re.compile(rf"({NUMBER}) \[({NUMBER}), ({NUMBER})\]|(?<![\w.])({NUMBER})
 #: Results tables that are not aggregates of episode records, and what writes them.
 NOT_FROM_RECORDS = {
     "action_distribution.md": "scripts/action_distribution.py: decision counts of one policy",
+    "flatland_runner.md": "scripts/flatland_check.py: our evaluation against Flatland's PolicyRunner, episode by episode",
     "joint_probe.md": "scripts/joint_probe.py: label accuracy and the probe runs' own validation",
     "sections.md": "scripts/plot_sections.py: the section model of one map",
     "speed_impact.md": "scripts/speed_analysis.py: timetables of the speed profiles",
@@ -99,8 +102,25 @@ def _decimals(text: str) -> int:
 
 
 def _same(shown: str, value: float) -> bool:
-    return f"{value:.{_decimals(shown)}f}" in (shown, shown.lstrip("-")) or (
-        float(shown) == 0 and abs(value) < 10 ** -_decimals(shown) / 2)
+    """``shown`` is ``value`` at the precision it shows, sign included (a zero may be shown for a tiny negative)."""
+    return f"{value:.{_decimals(shown)}f}" == shown or (float(shown) == 0 and abs(value) < 10 ** -_decimals(shown) / 2)
+
+
+def percentile_bootstrap(values: list[float], n_boot: int = 2000, seed: int = 0, level: float = 0.95
+                         ) -> tuple[float, float, float]:
+    """(mean, low, high): the plain percentile bootstrap of the mean the tables state, written here apart from
+    :func:`sb3_flatland.reporting.bootstrap_ci`: ``n_boot`` resamples of the finite values (in the given order) drawn
+    as ``numpy.random.default_rng(seed).integers(0, n, (n_boot, n))``, and the (1 - level) / 2 and (1 + level) / 2
+    percentiles of their means."""
+    x = np.array([v for v in values if not math.isnan(v)], dtype=np.float64)
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    if x.size == 1:
+        return float(x[0]), float(x[0]), float(x[0])
+    draws = np.random.default_rng(seed).integers(0, x.size, size=(n_boot, x.size))
+    means = np.array([x[row].sum() / x.size for row in draws])
+    lo, hi = np.percentile(means, [50 * (1 - level), 50 * (1 + level)])
+    return float(x.sum() / x.size), float(lo), float(hi)
 
 
 def _check_cell(table: Table, i: int, cell: str, episodes: list[dict], metrics: list[str], what: str) -> None:
@@ -119,7 +139,7 @@ def _check_cell(table: Table, i: int, cell: str, episodes: list[dict], metrics: 
         mean = float(np.mean(values))
         assert _same(shown[0], mean), f"{table.where(i)}: {what} {metric} shows {shown[0]}, records give {mean:.4f}"
         if len(shown) == 3:
-            _, lo, hi = bootstrap_ci([float(r[metric]) for r in episodes])
+            _, lo, hi = percentile_bootstrap([float(r[metric]) for r in episodes])
             assert _same(shown[1], lo) and _same(shown[2], hi), \
                 f"{table.where(i)}: {what} {metric} CI [{shown[1]}, {shown[2]}], records give [{lo:.4f}, {hi:.4f}]"
         table.checked += 1
@@ -218,7 +238,10 @@ def _annotation(table: Table) -> dict[str, str]:
       ``{row}`` for the row's spec, the level read from the row's ``level`` column, ``2 / 3 / 4`` giving one number
       per level, or from ``level: N``) and ``seeds: A-B`` (default 0-49);
     - ``rows of: results/X.md`` (every row is a row of that file's tables);
-    - ``numbers from: PATH [PATH ...]`` (every number appears in those files).
+    - ``numbers from: PATH [PATH ...]`` (every number stands on its row's line of those files, with its sign: a line
+      whose first table cell is the row's key, or its column's, see :func:`_keyed_lines`), optionally with
+      ``keys: KEY; KEY; ...`` (one per body row: the first cell of its lines in those files, where the row's own first
+      cell is not).
     """
     m = re.search(r"<!--(.*?)-->\s*$", table.before, flags=re.S)
     assert m, f"{table.where()}: a table with numbers and no comment above it saying where they come from"
@@ -229,11 +252,56 @@ def _annotation(table: Table) -> dict[str, str]:
     return out
 
 
+def _rounded(text: str, decimals: int) -> set[str]:
+    """A decimal number as written, rounded to ``decimals``: half to even as Python formats its float, and half up as
+    by hand (0.205: 0.20 and 0.21)."""
+    half_up = Decimal(text).quantize(Decimal(1).scaleb(-decimals), rounding=ROUND_HALF_UP)
+    return {f"{float(text):.{decimals}f}", str(half_up)}
+
+
 def _shown_in(number: str, source: set[str]) -> bool:
-    """``number`` is one of ``source``'s, or one of them rounded to its precision (0.41 for 0.412)."""
-    number = number.lstrip("-")
+    """``number`` is one of ``source``'s, or one of them rounded to its precision (0.41 for 0.412), sign included."""
     return number in source or any(
-        _decimals(s) > _decimals(number) and f"{float(s):.{_decimals(number)}f}" == number for s in source)
+        _decimals(s) > _decimals(number) and number in _rounded(s, _decimals(number)) for s in source)
+
+
+#: A number standing alone in a text (not part of a word, a version or a range such as 0-49), with its sign.
+LONE_NUMBER = rf"(?<![\w.]){NUMBER}(?![\w.])"
+
+#: Tables whose ``numbers from:`` note is still checked against the whole of its files (each number somewhere in
+#: them, sign ignored), because the numbers of one row come from several lines or files or are computed from them;
+#: by (page, first header cell). Every other note is checked line by line.
+NUMBERS_ANYWHERE = {
+    ("results.md", "section"): "best, last and test of a section from a curve and an evaluation; last - best computed",
+    ("results.md", "agent"): "widths from config.yml, decisions and wall time from training_time.txt, best from curves",
+    ("results.md", "stage"): "iterations, shares and epochs from the lines of each iteration of a curve",
+    ("results.md", "paper's statement"): "prose comparing numbers of a dozen results files",
+}
+
+
+def _plain(text: str) -> str:
+    return re.sub(r"[`*]", "", text).strip()
+
+
+def _keyed_lines(paths: list[str]) -> dict[str, list[set[str]]]:
+    """The numbers of each table line of ``paths`` by its first cell: ``{first cell: [numbers of one line, ...]}``."""
+    out: dict[str, list[set[str]]] = {}
+    for p in paths:
+        for line in (ROOT / p).read_text().splitlines():
+            if line.startswith("|"):
+                cells = _cells(line)
+                out.setdefault(_plain(cells[0]), []).append(set(re.findall(LONE_NUMBER, " | ".join(cells[1:]))))
+    return out
+
+
+def _row_numbers(row: list[str]) -> list[list[str]]:
+    """The numbers of each cell of a row, as a hand-written table shows them (20k: 20000; 51,200: 51200)."""
+    out = []
+    for cell in row:
+        text = re.sub(r"(\d+)k\b", r"\g<1>000", cell)
+        text = re.sub(r"(?<=\d),(?=\d{3}\b)", "", text)
+        out.append(re.findall(LONE_NUMBER, text.replace(",", " ")))
+    return out
 
 
 def _check_annotated(table: Table) -> None:
@@ -246,18 +314,33 @@ def _check_annotated(table: Table) -> None:
             table.checked += 1
         return
     if "numbers from" in note:
-        shown = set()
-        for p in note["numbers from"].split():
-            shown |= {n.lstrip("-") for n in re.findall(NUMBER, (ROOT / p).read_text())}
+        paths = note["numbers from"].split()
         missing = []
+        if (table.path.name, table.header[0]) in NUMBERS_ANYWHERE:
+            shown = set()
+            for p in paths:
+                shown |= {n.lstrip("-") for n in re.findall(NUMBER, (ROOT / p).read_text())}
+            for i, row in enumerate(table.rows):
+                for n in (n for cell in _row_numbers(row) for n in cell):
+                    if not _shown_in(n.lstrip("-"), shown):
+                        missing.append(f"{table.where(i)}: {n}")
+                    table.checked += 1
+            assert missing == [], f"in none of {note['numbers from']}: {missing}"
+            return
+        assert "keys" not in note or len(note["keys"].split(";")) == len(table.rows), \
+            f"{table.where()}: one key per row"
+        keys = [k.strip() for k in note["keys"].split(";")] if "keys" in note else [_plain(r[0]) for r in table.rows]
+        lines = _keyed_lines(paths)
         for i, row in enumerate(table.rows):
-            text = re.sub(r"(\d+)k\b", r"\g<1>000", " ".join(row))  # 20k: 20000 decisions
-            text = re.sub(r"(?<=\d),(?=\d{3}\b)", "", text)  # 51,200: 51200
-            for n in re.findall(rf"(?<![\w.]){NUMBER}(?![\w.])", text.replace(",", " ")):
-                if not _shown_in(n, shown):
-                    missing.append(f"{table.where(i)}: {n}")
-                table.checked += 1
-        assert missing == [], f"in none of {note['numbers from']}"
+            for header, numbers in zip(table.header, _row_numbers(row)):
+                # The lines of the row's key, or of its column's (a table with an iteration per column).
+                own = [nums for key in {keys[i], _plain(header), _plain(header).split(" ")[0]}
+                       for nums in lines.get(key, [])]
+                for n in numbers:
+                    if not any(_shown_in(n, nums) for nums in own):
+                        missing.append(f"{table.where(i)}: {n}")
+                    table.checked += 1
+        assert missing == [], f"in none of {note['numbers from']} on its row's line: {missing}"
         return
     records = tuple(note["records"].split())
     specs = [s.strip() for s in note["rows"].split(";")]
@@ -323,8 +406,41 @@ def test_a_changed_number_fails_every_kind_of_check():
     copied = next(t for t in DOC_TABLES if "rows of: results/baselines.md" in t.before[-200:])
     with pytest.raises(AssertionError, match="not a row of results/baselines.md"):
         _check_annotated(_edited(copied, 0, 3, "0.80 [", "0.81 ["))
-    probe = next(t for t in DOC_TABLES if "numbers from: results/joint_probe.md" in t.before[-200:])
+    probe = next(t for t in DOC_TABLES if "numbers from: results/joint_probe.md" in t.before[-400:])
     with pytest.raises(AssertionError, match="in none of results/joint_probe.md"):
         _check_annotated(_edited(probe, 0, 3, "0.130", "0.131"))
+    # A number of the file on another row's line (arm (a) full replan's deadlocks), or with its sign flipped, fails.
+    assert probe.rows[1][3] == "0.193"
+    with pytest.raises(AssertionError, match=r"on its row's line: \['docs/results.md:\d+: 0.193'\]"):
+        _check_annotated(_edited(probe, 0, 3, "0.130", "0.193"))
+    with pytest.raises(AssertionError, match=r"on its row's line: \['docs/results.md:\d+: -0.130'\]"):
+        _check_annotated(_edited(probe, 0, 3, "0.130", "-0.130"))
+    # A flipped sign fails a mean and an interval, in a results file and in a table of the docs.
+    with pytest.raises(AssertionError, match="dla level 0 success_rate shows -0.80, records give 0.80"):
+        check_results_table(_edited(table, 0, 3, "0.80 [", "-0.80 ["), path.read_text())
+    with pytest.raises(AssertionError, match=r"CI \[-0.73, 0.87\], records give \[0.73"):
+        check_results_table(_edited(table, 0, 3, "[0.73", "[-0.73"), path.read_text())
+    with pytest.raises(AssertionError, match="greedy level 0 success_rate shows -0.49, records give 0.4857"):
+        _check_annotated(_edited(headline, 0, 2, "0.49", "-0.49"))
     with pytest.raises(AssertionError, match="no comment above it"):
         _check_annotated(Table(headline.path, headline.line, headline.header, headline.rows, "text without a note"))
+
+
+def test_the_interval_is_the_packages_bootstrap_and_a_plain_percentile_bootstrap():
+    # The bootstrap written here and sb3_flatland.reporting.bootstrap_ci give the same interval on the same seeded
+    # resamples, negative values and NaNs (left out) included; and the interval is what the resampling gives by hand.
+    gen = np.random.default_rng(7)
+    cases = [gen.normal(size=50).tolist(), (-gen.random(30)).tolist(), [0.0, 1.0] * 25, [0.5, math.nan, -2.0, 3.0],
+             [1.25], [math.nan], (gen.integers(0, 5, size=13) - 2.0).tolist()]
+    for values in cases:
+        mine, theirs = percentile_bootstrap(values), bootstrap_ci(values)
+        assert np.allclose(mine, theirs, rtol=0, atol=1e-12, equal_nan=True), (values, mine, theirs)
+    x = np.array([0.0, 0.0, 1.0, 1.0])
+    draws = np.random.default_rng(0).integers(0, 4, size=(2000, 4))
+    means = np.sort(x[draws].mean(axis=1))
+    # numpy's default (linear) percentile of 2000 sorted means: 2.5% lies 0.025 * 1999 = 49.975 into them.
+    lo = means[49] + 0.975 * (means[50] - means[49])
+    hi = means[1949] + 0.025 * (means[1950] - means[1949])
+    assert percentile_bootstrap(x.tolist()) == (0.5, pytest.approx(lo, abs=1e-15), pytest.approx(hi, abs=1e-15))
+    # A mean whose sign is flipped is a different mean: -0.5 is not shown for 0.5, a zero is shown for -0.001.
+    assert not _same("-0.50", 0.5) and _same("0.50", 0.5) and _same("0.00", -0.001) and not _same("0.50", -0.5)

@@ -43,7 +43,7 @@ from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.levels import LevelLike, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
-from sb3_flatland.sim.decisions import Decision, DecisionKind
+from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind
 from sb3_flatland.sim.forecast import Forecast
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
@@ -440,8 +440,7 @@ def fit_variants(folder: Path, variants: Sequence[str], train: Sequence[Path], t
                 student = fit(x, m, y, inputs, epochs=epochs, hidden=hidden)
                 student.save(path)
             xt, mt, yt = load_layer(test, layer, inputs)
-            n_actions = 2 if layer == "dispatch" else 3
-            row = {"variant": variant, "layer": layer, **scores(predict(student, xt, mt), yt, n_actions)}
+            row = {"variant": variant, "layer": layer, **scores(predict(student, xt, mt), yt, N_ACTIONS[LAYERS[layer]])}
             row["train_accuracy"] = float(np.mean(predict(student, x, m) == y))
             rows.append({k: row.get(k, "") for k in HELDOUT_FIELDS})
             if progress is not None:

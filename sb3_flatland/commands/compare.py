@@ -12,7 +12,9 @@ band, families of methods told apart by colour and line style) and ``OUT_metrics
 figure: four metrics per level, grouped bars). ``--controllers`` picks and orders the controllers (default:
 all, in the order they appear); ``--label SPEC=NAME`` renames one; ``--family SPEC=FAMILY`` sets the family of
 one (heuristic, planner, imitation or RL; by default read from the spec, see
-:func:`sb3_flatland.reporting.method_family`).
+:func:`sb3_flatland.reporting.method_family`). ``--paired A B`` (repeatable) adds, for the first metric, a table of
+A minus B paired by seed: mean difference, its standard error and the number of seeds per level
+(:func:`sb3_flatland.reporting.paired_differences`).
 """
 
 from __future__ import annotations
@@ -33,13 +35,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--family", action="append", default=[], metavar="SPEC=FAMILY",
                         help="family of a controller in the headline figure: heuristic, planner, imitation or RL "
                         "(repeatable; default: read from the spec)")
+    parser.add_argument("--paired", nargs=2, action="append", default=[], metavar=("A", "B"),
+                        help="also a table of A minus B paired by seed (mean ± standard error per level; repeatable)")
     parser.add_argument("--out", default="results/comparison", help="output prefix: writes OUT.md, OUT.png and OUT_metrics.png")
     args = parser.parse_args(argv)
 
     from sb3_flatland.evaluation import read_records
     from sb3_flatland.reporting import (
-        EXTRA_METRICS, FAMILIES, SUMMARY_METRICS, episode_span, labelled_summary, method_family, pivot_report, pivot_table,
-        plot_headline, plot_summary,
+        EXTRA_METRICS, FAMILIES, SUMMARY_METRICS, episode_span, labelled_summary, method_family, metric_label,
+        paired_table, pivot_report, pivot_table, plot_headline, plot_summary,
     )
 
     metrics = args.metrics or list(SUMMARY_METRICS)
@@ -68,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     missing = [c for c in wanted if c not in found]
     if missing:
         fail(parser.prog, f"no records for {', '.join(map(repr, missing))}; found: {', '.join(found)}")
+    unshown = [c for pair in args.paired for c in pair if c not in wanted]
+    if unshown:
+        fail(parser.prog, f"--paired names controllers that are not shown: {', '.join(dict.fromkeys(unshown))}")
     for flag, named in (("--label", labels), ("--family", family_of)):
         unknown = sorted(set(named) - set(wanted))
         if unknown:
@@ -86,8 +93,15 @@ def main(argv: list[str] | None = None) -> int:
     if labels:
         header.append("Names: " + "; ".join(f"{name} = `{spec}`" for spec, name in labels.items()) + ".\n")
     families = {labels.get(spec, spec): family_of.get(spec) or method_family(spec) for spec in wanted}
+    report = pivot_report(summary, metrics, header, command, [r.get("git_rev", "") for r in rows])
+    if args.paired:
+        section = (f"## Paired differences: {metric_label(metrics[0])}\n\nA minus B over the seeds both played, per "
+                   "level: mean ± standard error (seeds).\n\n" + paired_table(rows, [tuple(p) for p in args.paired],
+                                                                         metrics[0], labels) + "\n\n")
+        cut = report.rindex("- command:")
+        report = report[:cut] + section + report[cut:]
     write_outputs({
-        out.with_suffix(".md"): pivot_report(summary, metrics, header, command, [r.get("git_rev", "") for r in rows]),
+        out.with_suffix(".md"): report,
         out.with_suffix(".png"): lambda path: plot_headline(summary, path, families, title="trains delivered (success rate) per level"),
         out.with_name(out.name + "_metrics.png"): lambda path: plot_summary(summary, path, title="all controllers"),
     }, shown=pivot_table(summary, "success_rate"))
