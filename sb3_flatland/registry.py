@@ -14,6 +14,8 @@ the controllers by name through it (``envs/`` imports no module of ``controllers
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -21,6 +23,7 @@ from typing import Any, Callable, Optional
 from sb3_flatland.controllers.base import Controller, HierarchicalController, RandomController
 from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
+from sb3_flatland.controllers.forecast_rule import ForecastRuleController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
 from sb3_flatland.controllers.guarded import GuardedDispatcher
 from sb3_flatland.controllers.judge import JudgeDispatcher
@@ -135,6 +138,11 @@ for _name, _entry in {
         "shield's rule on the plan's timeline and searched again where a move would be masked)",
         _pp_decisions(_DISPATCH, name="pp_decisions_admissible_dispatcher", shield_rule=True),
         _pp_decisions(_ROUTING, name="pp_decisions_admissible_router", shield_rule=True), labels=True),
+    "forecast_rule": ControllerEntry(
+        ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
+        "others (released, moved or held by it; the forecast's timing read by a rule)",
+        functools.partial(ForecastRuleController, _DISPATCH, name="forecast_rule_dispatcher"),
+        functools.partial(ForecastRuleController, _ROUTING, name="forecast_rule_router"), labels=True),
     "maze": ControllerEntry(maze_controller,
                             "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router "
                             "(sb3_flatland/models/, behavioural cloning + DAgger of pp_decisions)"),

@@ -126,3 +126,46 @@ def test_bad_sizes_raise(kwargs):
 def test_unknown_train_or_option_raises(handle, option):
     with pytest.raises(ForecastError, match="no option"):
         Forecast(_facing_on_single_track()).option_cells(handle, option)
+
+
+def test_forecast_wait_of_a_train_waiting_for_an_oncoming_one_on_single_track():
+    from sb3_flatland.planning.forecast_wait import ForecastWait
+
+    # Train 1 runs west from (0, 8) to (0, 1); train 0 waits at (0, 1) to run east once it may (ED 4). At step 4
+    # train 1 stands on cell 6 and is forecast on cell 1 at step 9, its target, held until 10: train 0 can enter
+    # its start cell at 10 at the earliest, so it waits 5 steps, then runs 7 cells and arrives at 17 (T_max 40).
+    env = build_env(rails.single_track(10), [Train((0, 1), E, (0, 8), earliest_departure=4), Train((0, 8), W, (0, 1))], 40)
+    sim = Simulator(env, skip_steps=False, options=SimOptions())
+    for _ in range(4):
+        sim.step({d.handle: 0 if d.handle == 1 else 1 for d in sim.pending})
+    assert sim.elapsed_steps == 4 and (sim.positions // 4).tolist() == [-1, 6]
+    fw = ForecastWait(sim)
+    p = fw.path(0)
+    assert p.from_off_map and [s >> 2 for s in p.states] == list(range(1, 9)) and p.times == list(range(10, 18))
+    np.testing.assert_allclose(fw.features(0), [5 / 32, 1.0, 23 / 40], rtol=1e-6)
+    np.testing.assert_allclose(fw.features(1), [0.0, 1.0, 31 / 40], rtol=1e-6)  # nobody in its way
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_forecast_rule_releases_a_train_once_the_oncoming_one_has_passed(shield):
+    from flatland.envs.step_utils.states import TrainState
+
+    from sb3_flatland.controllers.forecast_rule import ForecastRuleController
+    from sb3_flatland.evaluation import run_episode
+    from sb3_flatland.registry import make_controller
+
+    # Single track, train 0 east from (0, 1) (ready at 1), train 1 west from (0, 8) (ready at 2). Greedy sends both
+    # in and they meet head-on; the rule releases train 1 only when its path around train 0's forecast enters the
+    # map: train 0 arrives at (0, 8) at step 9 and holds it until 10, train 1 enters at 10 and arrives at 17.
+    def episode(controller):
+        env = build_env(rails.single_track(10), [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1), earliest_departure=2)], 40)
+        sim = Simulator(env, options=SimOptions(shield=shield))
+        return env, run_episode(controller, sim)
+
+    env, m = episode(ForecastRuleController())
+    assert m.success_rate == 1.0 and m.n_deadlocked == 0
+    assert [a.state for a in env.agents] == [TrainState.DONE] * 2
+    assert [a.arrival_time for a in env.agents] == [9, 17]
+    if not shield:
+        _, greedy = episode(make_controller("greedy"))
+        assert greedy.success_rate == 0.0 and greedy.n_deadlocked == 2

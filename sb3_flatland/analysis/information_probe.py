@@ -11,6 +11,8 @@ The inputs (:data:`INPUTS`), per decision:
 - ``paper``: the paper's observation, flattened: MADS (float32 ``[565]`` at 80 slots: global 5, conflicts
   80 x 2 x 3, active mask 80) or MAPF (``paper`` layout, float32 ``[159]`` = 3 x 53);
 - ``forecast``: :class:`~sb3_flatland.sim.forecast.Forecast` along the decision's move options, float32 ``[66]``;
+- ``forecast_wait``: :class:`~sb3_flatland.planning.forecast_wait.ForecastWait`, the train's earliest conflict-free
+  path around the forecast of the others (its wait before its next move, found, arrival slack), float32 ``[3]``;
 - ``oracle_wait``: the expert's plan: timesteps until it moves this train next (/ 32, clipped to 1) and whether it
   has a plan for it, float32 ``[2]``;
 - ``oracle_action``: the expert's answer itself, one-hot float32 ``[3]`` (the probe's ceiling: a student that
@@ -43,17 +45,19 @@ from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.levels import LevelLike, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
+from sb3_flatland.planning.forecast_wait import ForecastWait
 from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind
 from sb3_flatland.sim.forecast import Forecast
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
 
 #: The inputs a variant draws on (module docstring).
-INPUTS = ("paper", "forecast", "oracle_wait", "oracle_action")
+INPUTS = ("paper", "forecast", "forecast_wait", "oracle_wait", "oracle_action")
 #: The variants: name -> inputs. ``paper`` is the student today.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "paper": ("paper",),
     "paper+forecast": ("paper", "forecast"),
+    "paper+forecast+forecast_wait": ("paper", "forecast", "forecast_wait"),
     "paper+oracle_wait": ("paper", "oracle_wait"),
     "paper+forecast+oracle_wait": ("paper", "forecast", "oracle_wait"),
     "paper+oracle_action": ("paper", "oracle_action"),
@@ -96,6 +100,13 @@ class DecisionInputs:
         self.dispatch_obs = DispatchObservation(sim)
         self.routing_obs = RoutingObservation(sim, layout="paper")
         self.forecast = Forecast(sim)
+        self._forecast_wait: Optional[ForecastWait] = None  # built on first use: it plans, the others only read
+
+    @property
+    def forecast_wait(self) -> ForecastWait:
+        if self._forecast_wait is None:
+            self._forecast_wait = ForecastWait(self.sim)
+        return self._forecast_wait
 
     def paper(self, kind: DecisionKind, decisions: Sequence[Decision]) -> np.ndarray:
         """float32 ``[m, 565]`` (dispatch) or ``[m, 159]`` (routing): the paper's observations, flattened."""
@@ -142,6 +153,8 @@ class DecisionInputs:
                 parts.append(self.paper(kind, decisions))
             elif name == "forecast":
                 parts.append(self.forecast.batch(decisions))
+            elif name == "forecast_wait":
+                parts.append(np.stack([self.forecast_wait.features(d.handle) for d in decisions]))
             elif name in ("oracle_wait", "oracle_action"):
                 if oracle is None:
                     oracle = self.oracle(decisions, answers if answers is not None else {})
@@ -169,7 +182,7 @@ def collect_episode(level: LevelLike, seed: int, folder: Path | str) -> Path:
     finished episode is not played again.
     """
     path = episode_path(Path(folder), level, seed)
-    if path.is_file():
+    if path.is_file() and _has_every_input(path):
         return path
     lvl = get_level(level)
     with warnings.catch_warnings():
@@ -210,6 +223,12 @@ def collect_episode(level: LevelLike, seed: int, folder: Path | str) -> Path:
     np.savez_compressed(tmp, **arrays)
     os.replace(tmp, path)
     return path
+
+
+def _has_every_input(path: Path) -> bool:
+    """Whether a stored episode holds every input of :data:`INPUTS` (one of an older probe is collected again)."""
+    with np.load(path, allow_pickle=False) as z:
+        return all(f"{layer}__{name}" in z.files for layer in LAYERS if f"{layer}__label" in z.files for name in INPUTS)
 
 
 def _widths(inputs: DecisionInputs, kind: DecisionKind, ds: Sequence[Decision], answers: dict[int, int]) -> list[int]:
@@ -458,7 +477,8 @@ def collect(folder: Path, levels: Sequence[LevelLike], seeds: Sequence[int], wor
     from sb3_flatland.parallel import init_worker, run_tasks
 
     episodes = Path(folder) / "episodes"
-    tasks = [(lv, s, episodes) for lv in levels for s in seeds if not episode_path(episodes, lv, s).is_file()]
+    tasks = [(lv, s, episodes) for lv in levels for s in seeds
+             if not (episode_path(episodes, lv, s).is_file() and _has_every_input(episode_path(episodes, lv, s)))]
     results = run_tasks(_collect_task, tasks, workers, initializer=init_worker, order=lambda t: -get_level(t[0]).n_trains)
     if progress:
         from tqdm import tqdm
