@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test test-fast setup clean bench baselines tables maze judge mcts joint_probe rllib
+.PHONY: run test test-fast mutation setup clean bench baselines tables maze judge mcts joint_probe rllib
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -210,6 +210,11 @@ test: $(STAMP)
 # pytest's exit 5 (nothing collected) fails the target like any failure.
 test-fast: $(STAMP)
 	SB3_FLATLAND_REQUIRE_EXTRAS=ray $(PY) -m pytest -q -m "not slow"
+
+# Mutation testing of sim/shield.py, sim/deadlocks.py and sim/metrics.py against the fast tests that reach them (mutmut,
+# one process, in the copy build/mutation/; resumes, --fresh starts over): results/mutation.md.
+mutation: $(STAMP)
+	$(PY) scripts/mutation.py
 
 # The RLlib example (scripts/train_rllib.py, docs/multi_agent.md): its own venv with the rllib extra (RLlib pins
 # versions the main one does not take), the example's test with RLlib required, then 10 PPO iterations on level 0

@@ -309,7 +309,9 @@ def release_flatland_caches() -> None:
 def make_env(level: LevelLike, seed: int, obs_builder: ObservationBuilder | None = None) -> RailEnv:
     """Build and reset the RailEnv of ``level`` with ``seed``.
 
-    The same (level, seed) gives the same rail, timetable and malfunctions every time.
+    The same (level, seed) gives the same rail, timetable and malfunctions every time, on machines where numpy
+    picks the same SIMD kernels: Flatland's timetable rounds a float mean of travel times, and numpy's AVX-512 sum
+    can round it the other way (level 4 seed 992; ``NPY_DISABLE_CPU_FEATURES`` turns those kernels off).
 
     :param level: a level id, a :class:`Level`, or a level file (:class:`FileLevel`: its env as saved, for any seed).
     :param seed: integer >= 0, seeds rail, line, timetable and malfunction generation.

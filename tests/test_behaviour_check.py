@@ -1,27 +1,29 @@
 """The refactor of issue 26 (one definition per concept) changed no behaviour: the records of ``maze``, ``pp_decisions``
 and ``conflict_aware`` (and greedy and maze under the paper's decision set) on 5 levels x 10 test seeds, made by
-``scripts/evaluate.py`` at revision e650975 (before) and after the refactor, agree on every metric of every episode.
+``scripts/evaluate.py`` at revision e650975 (before) and after the refactor, agree on every metric of every episode;
+and the code as it is now plays them again: a sample of the episodes (every controller's cheapest, plus ``SAMPLE``
+drawn per controller by a generator seeded with its run and name) is re-played and compared on every metric field.
 
-``results/behaviour_check/README.md`` has the commands. The folder is outside ``results/*.csv``, so the sampled
-reproduction (``tests/test_results.py``) does not re-run these rows; it ties the current code to the older records
-there.
+``results/behaviour_check/README.md`` has the commands. ``tests/test_results.py`` leaves this folder to this module.
 """
 
 from __future__ import annotations
 
 import csv
+import random
 from pathlib import Path
 
 import pytest
 
-from sb3_flatland.evaluation import read_records
+from sb3_flatland.evaluation import _evaluate_task, read_records, split_controller_name
+from sb3_flatland.parallel import init_worker, run_tasks
 from sb3_flatland.sim.metrics import EpisodeMetrics
-
-pytestmark = pytest.mark.doc
 
 FOLDER = Path(__file__).resolve().parents[1] / "results" / "behaviour_check"
 RUNS = {"default": 150, "shield": 150, "decision_points": 100}
 BEFORE = "e650975"
+#: Episodes re-played per controller besides its cheapest.
+SAMPLE = 2
 
 
 def _same(a, b) -> bool:
@@ -41,6 +43,34 @@ def differences(before_path: Path, after_path: Path) -> list[tuple]:
             if not _same(before[k][f], after[k][f])]
 
 
+def sampled_rows(run: str) -> list[dict]:
+    """Every controller's cheapest row of ``after_RUN.csv`` (fewest trains, then the lowest level, then the shortest
+    wall time) and ``SAMPLE`` others, drawn by a generator seeded with the run and the controller."""
+    by_controller: dict[str, list[dict]] = {}
+    for r in read_records(FOLDER / f"after_{run}.csv"):
+        by_controller.setdefault(r["controller"], []).append(r)
+    out = []
+    for controller, rows in by_controller.items():
+        cheapest = min(rows, key=lambda r: (r["n_trains"], r["level"], r["wall_time_s"], r["seed"]))
+        others = [r for r in rows if r is not cheapest]
+        out += [cheapest] + random.Random(f"{run}:{controller}").sample(others, SAMPLE)
+    return out
+
+
+@pytest.fixture(scope="module")
+def replayed() -> dict[tuple, dict]:
+    """The sampled episodes of every run re-played on two worker processes: ``{(controller, level, seed): metrics}``
+    (the runs' controller names differ, so one key names one episode)."""
+    tasks = []
+    for run in RUNS:
+        for r in sampled_rows(run):
+            spec, options = split_controller_name(r["controller"])
+            tasks.append((spec, r["level"], r["seed"], options))
+    return {(rec.controller, rec.level, rec.seed): rec.metrics.as_dict()
+            for rec in run_tasks(_evaluate_task, tasks, workers=2, initializer=init_worker)}
+
+
+@pytest.mark.doc
 @pytest.mark.parametrize("run", RUNS)
 def test_every_episode_has_the_same_metrics_before_and_after(run):
     before, after = FOLDER / f"before_{run}.csv", FOLDER / f"after_{run}.csv"
@@ -50,6 +80,23 @@ def test_every_episode_has_the_same_metrics_before_and_after(run):
     assert differences(before, after) == []
 
 
+@pytest.mark.parametrize("run", RUNS)
+def test_the_code_now_replays_a_sample_of_the_episodes(run, replayed):
+    rows = sampled_rows(run)
+    controllers = {r["controller"] for r in read_records(FOLDER / f"after_{run}.csv")}
+    assert {r["controller"] for r in rows} == controllers and len(rows) == (1 + SAMPLE) * len(controllers)
+    assert len({(r["controller"], r["level"], r["seed"]) for r in rows}) == len(rows)
+    before = _by_key(FOLDER / f"before_{run}.csv")
+    found = []
+    for r in rows:
+        key = (r["controller"], r["level"], r["seed"])
+        m = replayed[key]
+        found += [(key, f, r[f], m[f]) for f in EpisodeMetrics.field_names()
+                  if not (_same(r[f], m[f]) and _same(before[key][f], m[f]))]
+    assert found == []
+
+
+@pytest.mark.doc
 def test_the_check_finds_an_edited_metric(tmp_path):
     rows = list(csv.DictReader((FOLDER / "after_default.csv").open(newline="")))
     rows[7]["n_arrived"] = str(int(rows[7]["n_arrived"]) + 1)

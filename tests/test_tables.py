@@ -40,7 +40,10 @@ TOKEN = re.compile(rf"({NUMBER}) \[({NUMBER}), ({NUMBER})\]|(?<![\w.])({NUMBER})
 #: Results tables that are not aggregates of episode records, and what writes them.
 NOT_FROM_RECORDS = {
     "action_distribution.md": "scripts/action_distribution.py: decision counts of one policy",
+    "information_probe_heldout.md": "scripts/information_probe.py: held-out label accuracy of the probe's MLPs, and "
+                                    "the share of a gap between roll-out means (information_probe.md, checked)",
     "flatland_runner.md": "scripts/flatland_check.py: our evaluation against Flatland's PolicyRunner, episode by episode",
+    "plan_admissibility.md": "scripts/plan_admissibility.py: means of a planner's masked moves per episode",
     "joint_probe.md": "scripts/joint_probe.py: label accuracy and the probe runs' own validation",
     "sections.md": "scripts/plot_sections.py: the section model of one map",
     "speed_impact.md": "scripts/speed_analysis.py: timetables of the speed profiles",

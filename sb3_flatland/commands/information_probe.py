@@ -8,13 +8,15 @@ Example::
 
 Stages, each resumed from ``--work``: the shielded expert's episodes on validation seeds (900 on: training, then
 held-out, then roll-out seeds, disjoint), one MLP per layer and variant, held-out accuracy, roll-outs of every
-variant driving both layers under the shield beside the expert and the heuristics. Writes ``OUT.md`` (both tables,
-the share of the expert's lead over the paper's observation that each variant closes, the command and revision),
+variant driving both layers under the shield beside the expert and the heuristics. Writes ``OUT.md`` (the roll-outs:
+success, deadlock, cancelled and stuck rates with 95% CIs), ``OUT_heldout.md`` (held-out accuracy, and the share of
+the expert's lead over the paper's observation that each variant closes), both with the command and revision,
 ``OUT.csv`` (the roll-out records), ``OUT_heldout.csv`` and ``OUT.png``.
 """
 
 from __future__ import annotations
 
+import csv
 import shutil
 import sys
 from pathlib import Path
@@ -39,13 +41,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", default="logs/information_probe", help="working folder: episodes, models (resumed)")
     parser.add_argument("--out", default="results/information_probe", help="output prefix: OUT.md, OUT.csv, OUT.png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--report-only", action="store_true",
+                        help="only rewrite the reports from OUT.csv and OUT_heldout.csv (no --work needed)")
     args = parser.parse_args(argv)
 
     from sb3_flatland.analysis import information_probe as probe
     from sb3_flatland.errors import Sb3FlatlandError
-    from sb3_flatland.evaluation import evaluate
     from sb3_flatland.levels import validation_seeds
-    from sb3_flatland.reporting import pivot_table, plot_summary, provenance, summarize
+    from sb3_flatland.reporting import pivot_report, pivot_table, plot_summary, provenance, summarize
 
     levels = level_option(parser.prog, args.levels)
     try:
@@ -57,20 +60,20 @@ def main(argv: list[str] | None = None) -> int:
     test = seeds[args.train_seeds: args.train_seeds + args.test_seeds]
     rollout = seeds[args.train_seeds + args.test_seeds:]
     work, out = Path(args.work), Path(args.out)
-    say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr))
-    try:
-        train_paths = probe.collect(work, levels, train, args.workers, progress=not args.no_progress)
-        test_paths = probe.collect(work, levels, test, args.workers, progress=not args.no_progress)
-        held = probe.fit_variants(work, variants, train_paths, test_paths, epochs=args.epochs, progress=say)
-        specs = [probe.StudentFactory(work, v) for v in variants] + list(BASELINES)
-        rows = evaluate(specs, levels, rollout, out.with_suffix(".csv"), workers=args.workers,
-                        progress=not args.no_progress, options=probe.PROBE_OPTIONS)
-    except Sb3FlatlandError as exc:
-        fail(parser.prog, str(exc))
-    except KeyboardInterrupt:
-        print(f"\ninterrupted; what finished is kept in {work} and {out.with_suffix('.csv')}", file=sys.stderr)
-        return 130
-    shutil.copyfile(work / "heldout.csv", out.parent / f"{out.name}_heldout.csv")
+    heldout_csv = out.parent / f"{out.name}_heldout.csv"
+    if args.report_only:
+        if not (out.with_suffix(".csv").is_file() and heldout_csv.is_file()):
+            fail(parser.prog, f"--report-only needs {out.with_suffix('.csv')} and {heldout_csv}")
+        from sb3_flatland.evaluation import read_records
+
+        with heldout_csv.open(newline="") as f:
+            held = [r for r in csv.DictReader(f) if r["variant"] in variants]
+        rows = read_records(out.with_suffix(".csv"))
+    else:
+        rows, held = _measure(parser.prog, args, probe, variants, levels, train, test, rollout, work, out)
+        if rows is None:
+            return 130
+        shutil.copyfile(work / "heldout.csv", heldout_csv)
     wanted = {f"probe:{v}@shield" for v in variants} | {f"{b}@shield" for b in BASELINES}
     rows = [r for r in rows if r["controller"] in wanted and int(r["seed"]) in set(rollout)
             and str(r["level"]) in {str(lv) for lv in levels}]
@@ -80,26 +83,55 @@ def main(argv: list[str] | None = None) -> int:
         cells = [probe.gap_closed(summary, f"probe:{v}@shield", "probe:paper@shield", "pp_decisions@shield", str(lv))
                  for lv in levels]
         gaps.append(f"| {v} | " + " | ".join("" if c is None else f"{c:.2f}" for c in cells) + " |")
-    markdown = (
-        "# The information probe: what the student lacks\n\n"
-        "The shielded expert (`pp_decisions`) drives both layers on validation seeds; one MLP per layer (2 x 256, "
-        f"{args.epochs} epochs, levels {', '.join(map(str, levels))} pooled) is fitted per variant on its informative "
-        f"decisions ({args.train_seeds} episodes per level, seeds {train[0]}-{train[-1]}), scored on held-out expert "
-        f"episodes (seeds {test[0]}-{test[-1]}), then drives both layers under the shield on seeds "
-        f"{rollout[0]}-{rollout[-1]} (`sb3_flatland/analysis/information_probe.py` says what each input is).\n\n"
+    intro = ("The shielded expert (`pp_decisions`) drives both layers on validation seeds; one MLP per layer (2 x 256, "
+             f"{args.epochs} epochs, levels {', '.join(map(str, levels))} pooled) is fitted per variant on its informative "
+             f"decisions ({args.train_seeds} episodes per level, seeds {train[0]}-{train[-1]}), scored on held-out expert "
+             f"episodes (seeds {test[0]}-{test[-1]}), then drives both layers under the shield on seeds "
+             f"{rollout[0]}-{rollout[-1]} (`sb3_flatland/analysis/information_probe.py` says what each input is).")
+    heldout_md = (
+        "# The information probe: held-out accuracy and the share of the gap each variant closes\n\n" + intro + "\n\n"
         "## Held-out accuracy on the expert's states\n\n" + probe.heldout_table(held) + "\n\n"
         "Actions: dispatch 0 Dispatch, 1 Wait; routing 0 Planned, 1 Deviate, 2 Stop. Balanced accuracy: the mean "
         "recall over the actions that occur.\n\n"
-        "## Roll-out success under the shield (mean with 95% CI)\n\n" + pivot_table(summary, "success_rate") + "\n\n"
-        "Deadlock rate:\n\n" + pivot_table(summary, "deadlock_rate") + "\n\n"
         "## Share of the expert's lead over the paper's observation that each variant closes\n\n"
-        "(variant - paper) / (pp_decisions - paper), mean roll-out success per level:\n\n" + "\n".join(gaps) + "\n\n"
-        f"Records: `{out.with_suffix('.csv')}` (roll-outs), `{out.parent / (out.name + '_heldout.csv')}` (held-out).\n\n"
+        "(variant - paper) / (pp_decisions - paper), mean roll-out success per level (the roll-outs: "
+        f"`{out.with_suffix('.md')}`):\n\n" + "\n".join(gaps) + "\n\n"
+        f"Records: `{out.parent / (out.name + '_heldout.csv')}` (held-out), `{out.with_suffix('.csv')}` (roll-outs).\n\n"
         f"{provenance(command_line(__file__, argv), [r.get('git_rev', '') for r in rows])}\n")
+    markdown = (
+        f"# The information probe: roll-outs of each variant driving both layers under the shield, seeds "
+        f"{rollout[0]}-{rollout[-1]}\n\n" + intro
+        + " Mean over episodes with 95% bootstrap CI; held-out accuracy and the "
+        f"share of the gap closed: `{out.parent / (out.name + '_heldout.md')}`. Records: `{out.with_suffix('.csv')}`.\n\n"
+        + pivot_report(summary, ("success_rate", "deadlock_rate", "cancelled_rate", "stuck_rate"), [],
+                       command_line(__file__, argv), [r.get("git_rev", "") for r in rows]))
     write_outputs({out.with_suffix(".csv"): None, out.with_suffix(".png"): lambda path: plot_summary(
-        summary, path, title="information probe: roll-out success under the shield"), out.with_suffix(".md"): markdown},
+        summary, path, title="information probe: roll-out success under the shield"),
+        out.parent / f"{out.name}_heldout.md": heldout_md, out.with_suffix(".md"): markdown},
         shown=pivot_table(summary, "success_rate"))
     return 0
+
+
+def _measure(prog, args, probe, variants, levels, train, test, rollout, work: Path, out: Path):
+    """Collect, fit, score and roll out (each stage resumed from ``work``): ``(roll-out records, held-out rows)``, or
+    ``(None, None)`` when interrupted."""
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.evaluation import evaluate
+
+    say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr))
+    try:
+        train_paths = probe.collect(work, levels, train, args.workers, progress=not args.no_progress)
+        test_paths = probe.collect(work, levels, test, args.workers, progress=not args.no_progress)
+        held = probe.fit_variants(work, variants, train_paths, test_paths, epochs=args.epochs, progress=say)
+        specs = [probe.StudentFactory(work, v) for v in variants] + list(BASELINES)
+        rows = evaluate(specs, levels, rollout, out.with_suffix(".csv"), workers=args.workers,
+                        progress=not args.no_progress, options=probe.PROBE_OPTIONS)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; what finished is kept in {work} and {out.with_suffix('.csv')}", file=sys.stderr)
+        return None, None
+    return rows, held
 
 
 if __name__ == "__main__":

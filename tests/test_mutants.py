@@ -1,0 +1,83 @@
+"""Tests that kill the mutants of sim/metrics.py, sim/deadlocks.py and sim/shield.py that the other fast tests let
+survive (make mutation; results/mutation.md lists them): exact values of the metrics, the deadlock finder on
+hand-written wait graphs, and the shield on the hand-made rails of tests/rails.py."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from sb3_flatland.sim.deadlocks import deadlocked_among, find_deadlocked
+from sb3_flatland.sim.metrics import EpisodeMetrics, compute_metrics
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+
+# ------------------------------------------------------------------------------------------------ metrics
+def _five() -> EpisodeMetrics:
+    """Five trains: 0 arrived 3 steps late, 1 arrived 2 early (no delay), 2 deadlocked, 3 never departed, 4 still on
+    the map; 0 is also flagged deadlocked (an arrived train is never counted deadlocked)."""
+    return compute_metrics(
+        arrival_time=np.array([13, 8, -1, -1, -1]), latest_arrival=np.array([10, 10, 10, 10, 10]),
+        deadlocked=np.array([True, False, True, False, False]), departed=np.array([True, True, True, False, True]),
+        max_episode_steps=20, elapsed_steps=17, total_reward=-30.0, n_decisions=7, n_malfunctions=2, n_shield_holds=4)
+
+
+def test_compute_metrics_exact_values():
+    m = _five()
+    assert (m.n_trains, m.max_episode_steps, m.elapsed_steps) == (5, 20, 17)
+    assert (m.n_arrived, m.n_deadlocked, m.n_cancelled, m.n_in_transit) == (2, 1, 1, 1)
+    assert m.arrival_delay == 1.5  # mean of 3 and max(0, -2) = 0
+    assert (m.total_reward, m.normalized_reward) == (-30.0, 1.0 - 30.0 / 100)
+    assert (m.n_decisions, m.n_malfunctions, m.n_shield_holds) == (7, 2, 4)
+    assert (m.success_rate, m.deadlock_rate, m.cancelled_rate, m.stuck_rate) == (0.4, 0.2, 0.2, 0.2)
+
+
+def test_as_dict_holds_every_field_and_the_four_rates():
+    d = _five().as_dict()
+    assert list(d) == EpisodeMetrics.field_names()
+    assert {k: d[k] for k in ("success_rate", "deadlock_rate", "cancelled_rate", "stuck_rate")} == \
+        {"success_rate": 0.4, "deadlock_rate": 0.2, "cancelled_rate": 0.2, "stuck_rate": 0.2}
+    assert d["n_shield_holds"] == 4 and d["arrival_delay"] == 1.5
+
+
+def test_no_arrival_no_delay_and_defaults():
+    m = compute_metrics(arrival_time=np.array([-1, -1]), latest_arrival=np.array([5, 5]),
+                        deadlocked=np.array([False, False]), departed=np.array([False, False]), max_episode_steps=10,
+                        elapsed_steps=10, total_reward=0.0, n_decisions=0, n_malfunctions=0)
+    assert math.isnan(m.arrival_delay)
+    assert (m.n_cancelled, m.n_in_transit, m.n_shield_holds, m.normalized_reward) == (2, 0, 0, 1.0)
+    assert EpisodeMetrics(2, 10, 10, 0, 0, 2, 0, math.nan, 0.0, 1.0, 0, 0).n_shield_holds == 0
+
+
+# ---------------------------------------------------------------------------------------------- deadlocks
+@pytest.mark.parametrize("waits, known, dead", [
+    ({0: [1], 1: [0]}, (), {0, 1}),  # head-on pair
+    ({0: [1], 1: [0], 2: [1]}, (), {0, 1, 2}),  # and a train queued behind it
+    ({0: [1], 1: [0, 2], 2: [1]}, (), {0, 1, 2}),  # a tree of head-on pairs (0-1-2): no cycle of three
+    ({0: [1, 3], 1: [0], 2: [3], 3: [2, 0]}, (), {0, 1, 2, 3}),  # a path of four trains, pairs head-on
+    ({0: [1], 1: [2], 2: [0]}, (), set()),  # a cycle of three advances together
+    ({0: [1], 1: [2], 2: [0], 3: [0]}, (), set()),  # and the train waiting on it may move after it
+    ({0: [1], 1: [2], 2: [3], 3: [0]}, (), set()),  # a cycle of four
+    ({0: [1, 2], 1: [0, 2], 2: [0, 1]}, (), set()),  # a triangle of head-on pairs holds a cycle of three
+    ({0: [1], 1: [0], 2: [3], 3: [4], 4: [2]}, (), {0, 1}),  # a pair beside a cycle of three
+    ({0: [1], 1: [5]}, (), set()),  # 5 can move (not examined, not known)
+    ({0: [1], 1: [5]}, (5,), {0, 1}),  # 5 is known deadlocked
+    ({0: [1], 1: [0], 2: [1, 7]}, (), {0, 1}),  # 2 has a way out past 7
+    ({3: [2], 2: [1], 1: [0], 0: [9]}, (), set()),  # a queue behind a moving train, dropped link by link
+])
+def test_deadlocked_among(waits, known, dead):
+    assert deadlocked_among(waits, frozenset(known)) == dead
+
+
+def test_find_deadlocked_reads_the_occupants_of_every_next_cell():
+    occupant = np.array([0, 1, -1, 2, 3])  # trains 0-3 in cells 0, 1, 3, 4; cell 2 free
+    # 0 and 1 face each other; 2 waits on 1 and on the free cell 2; 3 has no next cell (not examined)
+    assert find_deadlocked(occupant, [[1], [0], [1, 2], []], [0, 1, 2, 3]) == [0, 1]
+    assert find_deadlocked(occupant, [[1], [0], [1], []], [2, 1, 0, 3]) == [2, 1, 0]  # in the order of handles
+    assert find_deadlocked(occupant, [[1], [4]], [0, 1], known=(3,)) == [0, 1]
+    assert find_deadlocked(occupant, [[1], [4]], [0, 1]) == []
