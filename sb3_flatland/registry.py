@@ -77,10 +77,10 @@ def register_controller(name: str, entry: ControllerEntry) -> None:
 
 
 def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions",
-                  shield_rule: bool = False) -> Callable[[], Controller]:
+                  shield_rule: bool = False, retry_cancelled: bool = False) -> Callable[[], Controller]:
     def build() -> Controller:
         return PPDecisionController(**({} if kinds is None else {"kinds": kinds}), repair=repair, name=name,
-                                    shield_rule=shield_rule)
+                                    shield_rule=shield_rule, retry_cancelled=retry_cancelled)
 
     return build
 
@@ -138,6 +138,14 @@ for _name, _entry in {
         "shield's rule on the plan's timeline and searched again where a move would be masked)",
         _pp_decisions(_DISPATCH, name="pp_decisions_admissible_dispatcher", shield_rule=True),
         _pp_decisions(_ROUTING, name="pp_decisions_admissible_router", shield_rule=True), labels=True),
+    # The planner that tries again, after each arrival, the trains its plan gave up before they departed (the
+    # rescheduler issue's second item: a plan made from a state it did not make cancels many).
+    "pp_decisions_retry": ControllerEntry(
+        _pp_decisions(name="pp_decisions_retry", retry_cancelled=True),
+        "pp_decisions that fits the trains its plan gave up before they departed again, around the plan, after each "
+        "arrival",
+        _pp_decisions(_DISPATCH, name="pp_decisions_retry_dispatcher", retry_cancelled=True),
+        _pp_decisions(_ROUTING, name="pp_decisions_retry_router", retry_cancelled=True), labels=True),
     "forecast_rule": ControllerEntry(
         ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
         "others (released, moved or held by it; the forecast's timing read by a rule)",

@@ -4,7 +4,8 @@
 mutmut (the dev extra) runs in scratch copies of the package and the tests (build/mutation/GROUP/, never the working
 tree), one per group of GROUPS: each mutant of the group's modules is run against the group's fast tests that reach
 it (mutmut records which tests call which function), fastest first, one process at a time. A rerun resumes: mutants
-with a result keep it (``--fresh`` starts over; a group limited to some functions reruns them all). The report counts
+with a result keep it, but survivors and time-outs are tried again against the current tests (``--fresh`` starts
+over; a group limited to some functions reruns them all). The report counts
 killed / survived / timed out per module and lists every survivor with its change and, from EQUIVALENT below, why it
 cannot change behaviour.
 
@@ -80,7 +81,9 @@ def _config(g: Group) -> str:
         "", "[tool.mutmut]", 'source_paths = ["sb3_flatland"]', f"only_mutate = {json.dumps(list(g.modules))}",
         f"pytest_add_cli_args_test_selection = {json.dumps(list(g.tests))}",
         'pytest_add_cli_args = ["-m", "not slow", "-p", "no:cacheprovider", "-p", "mutation_order"]',
-        'also_copy = ["mutation_order.py"]', "use_git_change_detection = false", ""])
+        'also_copy = ["mutation_order.py"]', "use_git_change_detection = false",
+        # A mutant that loops for ever is stopped after 6x the CPU time of its tests (+1 s), not mutmut's 30x.
+        "timeout_multiplier = 3.0", ""])
 
 
 def prepare(work: Path, g: Group, fresh: bool) -> None:
@@ -189,9 +192,15 @@ def main() -> None:
         for g in GROUPS:
             if g.name in a.groups:
                 work = a.work / g.name
+                # The survivors of an earlier run are tried again: the tests may have changed since (mutmut keeps
+                # a mutant's result while its function is unchanged).
+                survivors = [k for codes in _results(work, g).values() for k, v in codes.items()
+                             if _status(v) == "survived"] if not a.fresh else []
                 prepare(work, g, a.fresh)
-                subprocess.run(["nice", "-n", "19", sys.executable, "-m", "mutmut", "run", "--max-children",
-                                str(a.max_children), *g.functions], cwd=work, check=False)
+                run = [sys.executable, "-m", "mutmut", "run", "--max-children", str(a.max_children)]
+                if survivors:
+                    subprocess.run(["nice", "-n", "19", *run, *survivors], cwd=work, check=False)
+                subprocess.run(["nice", "-n", "19", *run, *g.functions], cwd=work, check=False)
     ok = report(a.work, a.out, command)
     print(a.out.read_text())
     sys.exit(0 if ok else 1)

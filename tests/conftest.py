@@ -77,7 +77,6 @@ def _trains_in_doc_example(item: pytest.Item) -> bool:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    seen: set[str] = set()
     files = {item.path.name for item in items}
     for item in items:
         name = getattr(item, "originalname", item.name)
@@ -86,8 +85,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if hit or name in spawning or spawning.intersection(getattr(item, "fixturenames", ())) \
                 or _trains_in_doc_example(item):
             item.add_marker(pytest.mark.slow)
-        seen.update(hit)
-    stale = sorted(k for k in SLOW if k.split("::")[0] in files and k not in seen)
+    # Against the modules, not the items: a run of some of a module's tests (test ids, -k) collects the others not.
+    modules = {item.path.name: getattr(item, "module", None) for item in items}
+    stale = sorted(k for k in SLOW if "::" in k and k.split("::")[0] in files
+                   and not hasattr(modules[k.split("::")[0]], k.split("::")[1]))
     if stale:
         raise pytest.UsageError(f"tests/conftest.py SLOW names tests that do not exist: {', '.join(stale)}")
 

@@ -81,3 +81,33 @@ def test_find_deadlocked_reads_the_occupants_of_every_next_cell():
     assert find_deadlocked(occupant, [[1], [0], [1], []], [2, 1, 0, 3]) == [2, 1, 0]  # in the order of handles
     assert find_deadlocked(occupant, [[1], [4]], [0, 1], known=(3,)) == [0, 1]
     assert find_deadlocked(occupant, [[1], [4]], [0, 1]) == []
+
+
+# ------------------------------------------------------------------------------------------------- head_on
+def _line(cells: list[int], holds: list[bool] | None = None) -> "Track":
+    from sb3_flatland.sim.shield import Track
+
+    return Track(cells, holds or [False] * len(cells), n_cells=10)
+
+
+def test_head_on_walks_the_whole_run_to_the_oncoming_trains_commitment():
+    """Cells 0-5 of one line: the mover runs east from 0, the other west from 5. Its first edge opposes the other's
+    first edge only through the whole run of five edges, walked one edge at a time on both routes."""
+    from sb3_flatland.sim.shield import head_on
+
+    east, west = _line([0, 1, 2, 3, 4, 5]).route(), _line([5, 4, 3, 2, 1, 0]).route()
+    assert head_on(east, 1, west, 1) and head_on(west, 1, east, 1)
+    # The run ends where the routes part: west of 3 the other train runs on to 9, away from the mover's line.
+    assert not head_on(east, 1, _line([5, 4, 3, 8, 9]).route(), 2)
+    # From 2 the mover's first edge (2 -> 3) is not on the run (3-5); its second is.
+    north = _line([5, 4, 3, 8, 9]).route()
+    assert not head_on(_line([2, 3, 4, 5]).route(), 1, north, 1) and head_on(_line([2, 3, 4, 5]).route(), 2, north, 1)
+
+
+def test_head_on_with_no_committed_edge_is_never_met():
+    """A commitment of no edges opposes nothing, also where the other route's passed edges would continue the run."""
+    from sb3_flatland.sim.shield import head_on
+
+    east, west = _line([0, 1, 2, 3, 4, 5]).route(), _line([5, 4, 3, 2, 1, 0])
+    assert not head_on(east, 5, west.route(1), 0) and head_on(east, 5, west.route(1), 1)
+    assert not head_on(east, 5, west.route(0), 0)

@@ -20,6 +20,7 @@ from sb3_flatland.evaluation import (
     check_fraction, evaluate_episode, hand_over, read_records, split_controller_name, split_takeover_spec, take_over,
     evaluate_takeovers, takeover_episodes, takeover_spec, takeover_step,
 )
+from sb3_flatland.levels import make_env
 from sb3_flatland.registry import make_controller
 from sb3_flatland.sim.decisions import Decision
 from sb3_flatland.sim.options import SimOptions
@@ -254,3 +255,19 @@ def test_pp_decisions_takes_over_a_jam_on_a_passing_loop_and_delivers_every_trai
         delivered[then] = take_over(make_controller(then), sim, handed)
     assert delivered["pp_decisions"].success_rate == 1.0 and delivered["pp_decisions"].deadlock_rate == 0.0
     assert delivered["greedy"].success_rate == 0.0  # a jam indeed: the shortest paths run head-on
+
+
+# ------------------------------------------------------------------------------------------ trains given up
+def test_pp_decisions_retry_fits_a_train_its_take_over_plan_gave_up_once_others_have_arrived():
+    """Shielded greedy's first quarter of level 2 seed 3 leaves a state from which pp_decisions' plan gives up three of
+    the trains still waiting to depart; pp_decisions_retry tries them again after each arrival and delivers one of
+    them. Where nothing is given up, the retry changes nothing."""
+    base, retry = takeover_episodes("greedy", 0.25, ["pp_decisions", "pp_decisions_retry"], 2, 3, SHIELD)
+    assert (base.metrics.n_arrived, base.metrics.n_cancelled) == (14, 3)
+    assert (retry.metrics.n_arrived, retry.metrics.n_cancelled) == (15, 2)
+    assert retry.controller == "greedy>25%>pp_decisions_retry@shield"
+    sim = Simulator(make_env(1, 0), options=SHIELD)
+    plain = take_over(make_controller("pp_decisions"), sim)
+    retrying = make_controller("pp_decisions_retry")
+    assert take_over(retrying, Simulator(make_env(1, 0), options=SHIELD)) == plain
+    assert plain.n_cancelled == 0 and retrying.planner.stats.get("retries", 0) == 0

@@ -86,6 +86,9 @@ class PrioritisedPlanningController(FlatlandController):
     :param shield_rule: on a shielded decision-level simulator, plan only moves the shield admits
         (:mod:`sb3_flatland.planning.shield_rule`); False: plan by the cells alone and let the repair re-time what the
         shield masks (the planner before the rescheduler issue).
+    :param retry_cancelled: after each arrival, fit the trains the plan gave up before they departed again around
+        the plan (:meth:`_repair`; an arrival is where room appears that a plan made from a dense state, e.g. on
+        taking over mid-episode, did not have). False: a train given up stays cancelled.
     :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or ``lns_iterations``, or a
         non-positive budget.
 
@@ -93,7 +96,7 @@ class PrioritisedPlanningController(FlatlandController):
         malfunction events, replans (accepted), full replans, ``repairs`` (events), ``repaired_trains`` (trains
         replanned by them), ``repair_time_s``, ``repair_cancelled`` (trains with a plan before a repair and none
         after it, parked trains included), ``repair_full_replans`` (repairs that kept the full replan instead) and
-        ``retimings`` (re-timings of held trains).
+        ``retimings`` (re-timings of held trains), ``retries`` (tries of ``retry_cancelled``).
     """
 
     name = "pp"
@@ -112,6 +115,7 @@ class PrioritisedPlanningController(FlatlandController):
         full_replan_on_malfunction: bool = False,
         repair: bool = True,
         shield_rule: bool = False,
+        retry_cancelled: bool = False,
     ) -> None:
         self.ordering = check_ordering(ordering)
         if n_random_orders < 0:
@@ -128,6 +132,7 @@ class PrioritisedPlanningController(FlatlandController):
         self.full_replan_on_malfunction = bool(full_replan_on_malfunction)
         self.repair = bool(repair)
         self.shield_rule = bool(shield_rule)
+        self.retry_cancelled = bool(retry_cancelled)
         self.decision_level = False  # resolved per episode in reset()
         self.n_random_orders = int(n_random_orders)
         self.replan = bool(replan)
@@ -162,6 +167,7 @@ class PrioritisedPlanningController(FlatlandController):
         self._moves_to: dict[int, int] = {}
         self._counters = sim.malfunction_remaining()
         self._last_now = sim.elapsed_steps
+        self._arrived_at_retry = int((sim.train_states == _DONE).sum())
         now = sim.elapsed_steps
         t_start = time.perf_counter()
         if (sim.positions < 0).all() and (sim.train_states != _DONE).all():
@@ -320,6 +326,19 @@ class PrioritisedPlanningController(FlatlandController):
             if overdue:
                 self._replan_after_malfunction(sim, sorted(overdue), counters)
                 self.stats["retimings"] += 1
+        if self.retry_cancelled and self.replan:
+            self._retry(sim, tst, pos, counters)
+
+    def _retry(self, sim: Simulator, tst: list[int], pos: list[int], counters: np.ndarray) -> None:
+        """Trains the plan gave up before they departed, fitted again around the plan once a train has arrived since
+        the last try (an arrival is when room appears that the plan did not have)."""
+        arrived = sum(t == _DONE for t in tst)
+        waiting = {h for h, p in enumerate(self.schedule.paths) if p is None and tst[h] != _DONE and pos[h] < 0}
+        if not waiting or arrived == self._arrived_at_retry:
+            return
+        self._arrived_at_retry = arrived
+        self._repair(sim, waiting, self._free_at(sim, counters))
+        self.stats["retries"] = self.stats.get("retries", 0) + 1
 
     def _overdue(self, free_at: list[int]) -> set[int]:
         """Trains that cannot make their next planned move in time: held when the plan moved them, or broken down.
