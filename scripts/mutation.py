@@ -66,7 +66,95 @@ def pytest_collection_modifyitems(items):
         items.sort(key=lambda item: duration.get(item.nodeid, 0.0))
 '''
 #: Survivors that cannot change behaviour, by mutant name: why.
-EQUIVALENT: dict[str, str] = {}
+#: Each was read against the code it mutates; a name that no longer exists (the code changed) is reported.
+EQUIVALENT: dict[str, str] = {
+    'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_3':
+        "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
+    'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_4':
+        "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
+    'sb3_flatland.sim.shield.xǁShieldǁdeviation__mutmut_3':
+        'the cache key offset - state instead of offset + state: offsets are multiples of the number of states, so (target, state) -> key stays one-to-one',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_24':
+        'the route cache looked up under None: `self.route` returns the same cached Route',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_45':
+        'grants counted from 1 instead of 0: the count is only compared with itself (the memo)',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_56':
+        'the tie-break by handle replaced: `asked` comes in handle order (its contract) and `sorted` is stable, so ties keep handle order',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_59':
+        'the initial answers: every entry is assigned in the loop (`order` covers all of them)',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_60':
+        'the initial answers: every entry is assigned in the loop (`order` covers all of them)',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_73':
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_74':
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_75':
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_95':
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_96':
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_80':
+        'a memo hit answers None instead of its answer: a hit only ever carries a refusal (an allowed dispatch is a grant, which moves the count past the entry), and None reads as false like it',
+    'sb3_flatland.sim.shield.xǁShieldǁ_leave__mutmut_4':
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_17':
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_8':
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_13':
+        'a train that has not moved along its track is indexed again (left, then entered on the same route): the same index',
+    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_14':
+        'a train that has not moved along its track drops no edge either way: the same index',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_1':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_8':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_12':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_54':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_55':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_34':
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_35':
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_36':
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_37':
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_42':
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_43':
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_31':
+        'every edge of every track counted as repeated: passed edges stay indexed, it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_34':
+        'every edge of a track that repeats one counted as repeated: it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_36':
+        'the repeated edges computed for every track, not only those with a repeat: the same (empty) set',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_40':
+        'the initial `hold_after`: every entry is assigned (the loop, then the last)',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_42':
+        "one more `hold_after` entry, never read (a route starts at most at the track's end)",
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_44':
+        'after the last hold the stretch runs to position n + 1 instead of n - 1: a slice past the end of the edges is the same slice',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_55':
+        'the loop runs once more, for i = -1, writing the last entry, which is assigned after the loop',
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_61':
+        "the stretch from the track's end: edges[n:n + 2] and edges[n:n] are both empty",
+    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_62':
+        "the stretch from the track's end: edges[n:n - 1] and edges[n:n] are both empty",
+    'sb3_flatland.sim.shield.xǁRouteǁ__init____mutmut_1':
+        'the default of `start`: every caller passes it',
+    'sb3_flatland.sim.deadlocks.x__on_long_cycles__mutmut_16':
+        'len(edges) / 2 instead of // 2: the test comes after `reciprocated`, and a reciprocated set of edges has an even count',
+    'sb3_flatland.sim.metrics.x_compute_metrics__mutmut_6':
+        "arrived as arrival_time > 0 instead of >= 0: Flatland's arrival time is -1 or at least 1 (a train enters the map at step 1 at the earliest)",
+    'sb3_flatland.sim.metrics.x_compute_metrics__mutmut_7':
+        "arrived as arrival_time >= 1 instead of >= 0: Flatland's arrival time is -1 or at least 1",
+}
 
 
 def _status(code: int | None) -> str:
@@ -130,7 +218,8 @@ def report(base: Path, out: Path, command: str) -> bool:
             killed = c["killed"] + c["caught by type check"]
             left = [k for k, v in codes.items() if _status(v) in ("survived", "no tests", "suspicious")]
             explained = sum(k in EQUIVALENT for k in left)
-            score = killed / tried if tried else 0.0
+            # A mutant that makes the tests run for ever is caught too (mutmut's own score counts it so).
+            score = (killed + c["timeout"]) / tried if tried else 0.0
             ok &= bool(codes) and tried == len(codes) and score >= 0.85 and explained == len(left)
             label = f"`{m}`" + (" (mask code)" if g.functions and m.endswith("simulator.py") else "")
             rows.append(f"| {label} | {len(codes)} | {tried} | {killed} | {c['survived']} | {c['timeout']} "
@@ -145,16 +234,23 @@ def report(base: Path, out: Path, command: str) -> bool:
         "",
         *runs,
         "",
-        "Killed: a test failed; timed out: the tests ran past mutmut's limit (counted apart, not as killed); survived:",
-        "every test passed; no test reaches it: no selected test calls the function.",
+        "Killed: a test failed; timed out: the tests ran past mutmut's limit (a loop the mutant made endless; caught,",
+        "like a kill, and counted apart); survived: every test passed; no test reaches it: no selected test calls the",
+        "function. Caught: killed or timed out, of the mutants tried.",
         "",
-        "| module | mutants | tried | killed | survived | timed out | no test reaches it | killed (%) | survivors explained |",
+        "| module | mutants | tried | killed | survived | timed out | no test reaches it | caught (%) | survivors explained |",
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         "## Survivors",
         "",
     ]
+    every = {k for g in GROUPS for codes in _results(base / g.name, g).values() for k in codes}
+    stale = sorted(k for k in EQUIVALENT if k not in every)
+    ok &= not stale
+    if stale:
+        text += ["Explanations in `scripts/mutation.py` of mutants that no longer exist (the code changed): "
+                 + ", ".join(f"`{k}`" for k in stale), ""]
     if survivors:
         text += ["| mutant | status | the change | why it cannot change behaviour |", "|---|---|---|---|"]
         for work, k, s in survivors:

@@ -198,6 +198,16 @@ def test_an_oncoming_train_keeps_two_trains_at_one_start_out():
     assert outcome(sim) == ([9, 17, 16], (3, 0, 16, 0))
 
 
+def test_two_trains_at_one_start_for_one_target_get_one_answer_while_the_oncoming_train_runs():
+    # As above with one target for both: they ask the same question (one route), answered once per grant: masked at
+    # 1-8 (train 2's answer is train 1's), both allowed at 9, when train 0 has arrived; train 1 enters first.
+    sim = shielded(rails.single_track(), [Train((0, 8), W, (0, 1)), Train((0, 1), E, (0, 8)), Train((0, 1), E, (0, 8))])
+    assert play(sim) == [(1, [(0, "D", [1, 1]), (1, "D", [0, 1]), (2, "D", [0, 1])])] + [
+        (t, [(1, "D", [0, 1]), (2, "D", [0, 1])]) for t in range(2, 9)] + [
+        (9, [(1, "D", [1, 1]), (2, "D", [1, 1])]), (10, [(2, "D", [1, 1])])]
+    assert outcome(sim) == ([9, 17, 18], (3, 0, 16, 0))
+
+
 # ------------------------------------------------------------------------------------- ring
 def test_opposing_trains_on_the_ring_one_waits_and_unshielded_they_deadlock():
     # The ring has no switch, so no decision on it. Train 0 runs clockwise (0, 1) -> (0, 2) -> (1, 2) -> (2, 2) -> (2, 1)
