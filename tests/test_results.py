@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import fnmatch
+import math
 import random
 import subprocess
 from pathlib import Path
@@ -323,10 +324,14 @@ def test_the_sample_covers_every_family_of_every_top_level_records_file():
             assert sum(method_family(split_controller_name(r["controller"])[0]) == family for r in sample) >= SAMPLE, (name, family)
 
 
+def _same(a, b) -> bool:
+    """Equal, NaN equal to NaN (no train arrived: no delay); what the other modules that re-play records compare by."""
+    return (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)) or a == b
+
+
 def differences(row: dict, metrics: dict) -> list[tuple]:
     """``(field, recorded, re-played)`` of every metric field that differs (NaN equals NaN: no train arrived)."""
-    return [(k, v, metrics[k]) for k, v in expected(row).items()
-            if not (v == metrics[k] or (v != v and metrics[k] != metrics[k]))]
+    return [(k, v, metrics[k]) for k, v in expected(row).items() if not _same(v, metrics[k])]
 
 
 def test_differences_see_every_field():
