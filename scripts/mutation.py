@@ -68,6 +68,16 @@ def pytest_collection_modifyitems(items):
 #: Survivors that cannot change behaviour, by mutant name: why.
 #: Each was read against the code it mutates; a name that no longer exists (the code changed) is reported.
 EQUIVALENT: dict[str, str] = {
+    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_12':
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_19':
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_23':
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_24':
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_26':
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
     'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_3':
         "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
     'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_4':

@@ -111,3 +111,20 @@ def test_head_on_with_no_committed_edge_is_never_met():
     east, west = _line([0, 1, 2, 3, 4, 5]).route(), _line([5, 4, 3, 2, 1, 0])
     assert not head_on(east, 5, west.route(1), 0) and head_on(east, 5, west.route(1), 1)
     assert not head_on(east, 5, west.route(0), 0)
+
+
+# -------------------------------------------------------------------------------------------- decision sets
+@pytest.mark.parametrize("name", ["decision_points", "signals", "single_signals"])
+def test_decision_states_are_cached_per_graph_and_read_only(name):
+    """The simulator and the shield index the decision set of a graph by reference: one array per (graph, set), which
+    nobody can change."""
+    from rails import Train, build_env, passing_loop, E
+
+    from sb3_flatland.sim.decision_sets import decision_states
+    from sb3_flatland.sim.simulator import Simulator
+
+    sim = Simulator(build_env(passing_loop(), [Train((1, 1), E, (1, 6))], 30))
+    states = decision_states(sim.graph, name)
+    assert decision_states(sim.graph, name) is states and states.dtype == bool
+    with pytest.raises(ValueError):
+        states[0] = not states[0]

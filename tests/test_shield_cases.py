@@ -208,6 +208,19 @@ def test_two_trains_at_one_start_for_one_target_get_one_answer_while_the_oncomin
     assert outcome(sim) == ([9, 17, 18], (3, 0, 16, 0))
 
 
+# ----------------------------------------------------------------- both options of a decision point
+def test_both_options_allowed_at_a_decision_point_keep_out_a_train_against_either():
+    # Train 0 is asked at S at step 3 with nothing against it: Planned (the main line) and Deviate (the siding) are
+    # both allowed, and both count as its commitments for the trains served after it. Train 1, ready at 3 on the
+    # siding for its west end (0, 2), runs against the Deviate branch only: masked at 3. Train 0 takes the main line,
+    # so at 4 train 1 is dispatched; both arrive at 7.
+    sim = shielded(rails.passing_loop(), [Train((1, 1), E, (1, 6)), Train((0, 4), W, (0, 2), earliest_departure=3)])
+    assert play(sim) == [(1, [(0, "D", [1, 1])]), (2, [(0, "R", [1, 0, 1])]),
+                         (3, [(0, "R", [1, 1, 1]), (1, "D", [0, 1])]), (4, [(0, "R", [1, 0, 1]), (1, "D", [1, 1])]),
+                         (5, [(0, "R", [1, 0, 1])]), (6, [(1, "R", [1, 0, 1])])]
+    assert outcome(sim) == ([7, 7], (2, 0, 1, 0))
+
+
 # ------------------------------------------------------------------------------------- ring
 def test_opposing_trains_on_the_ring_one_waits_and_unshielded_they_deadlock():
     # The ring has no switch, so no decision on it. Train 0 runs clockwise (0, 1) -> (0, 2) -> (1, 2) -> (2, 2) -> (2, 1)

@@ -308,6 +308,8 @@ def test_routing_mask_without_alternative():
     assert sim.next_states(0) == (sid(sim, ((3, 3), E)), -1)
     with pytest.raises(InvalidActionError, match=r"train 0: routing action 1 is masked"):
         sim.step({0: RoutingAction.DEVIATE})
+    with pytest.raises(InvalidActionError, match=r"train 0: routing action 1 is masked"):
+        sim.step({0: 1})  # a plain int, as the fast path of the answers takes it, is named masked the same
     assert sim.elapsed_steps == 3 and pending_of(sim) == [(0, DecisionKind.ROUTING, [True, False, True])]
     sim.step({0: RoutingAction.PLANNED})
     assert sim.done and env.agents[0].arrival_time == 3 + 4
@@ -447,6 +449,7 @@ def test_decisions_translate_to_flatland_actions():
         ({0: 1.5}, r"train 0: dispatch action 1\.5 is outside"),
         ({0: "x"}, r"train 0: action 'x' is not an integer"),
         ({0: None}, r"train 0: action None is not an integer"),
+        ({2: 0}, r"missing \[0\], not pending \[2\]"),  # one answer for one pending train, for a handle past the last
     ],
 )
 def test_invalid_dispatch_answers(actions, pattern):
