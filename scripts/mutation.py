@@ -233,7 +233,8 @@ def report(base: Path, out: Path, command: str) -> bool:
             ok &= bool(codes) and tried == len(codes) and score >= 0.85 and explained == len(left)
             label = f"`{m}`" + (" (mask code)" if g.functions and m.endswith("simulator.py") else "")
             rows.append(f"| {label} | {len(codes)} | {tried} | {killed} | {c['survived']} | {c['timeout']} "
-                        f"| {c['no tests']} | {score:.1%} | {explained} of {len(left)} |")
+                        f"| {c['no tests']} | {killed / tried if tried else 0.0:.1%} | {score:.1%} "
+                        f"| {explained} of {len(left)} |")
             survivors += [(work, k, _status(codes[k])) for k in sorted(left, key=_order)]
     text = [
         "# Mutation testing: the shield, the deadlock finder, the metrics, the decision sets and the masks",
@@ -248,8 +249,8 @@ def report(base: Path, out: Path, command: str) -> bool:
         "like a kill, and counted apart); survived: every test passed; no test reaches it: no selected test calls the",
         "function. Caught: killed or timed out, of the mutants tried.",
         "",
-        "| module | mutants | tried | killed | survived | timed out | no test reaches it | caught (%) | survivors explained |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| module | mutants | tried | killed | survived | timed out | no test reaches it | killed (%) | caught (%) | survivors explained |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         "## Survivors",
@@ -291,6 +292,8 @@ def main() -> None:
                    help="the runs to do (the report covers all)")
     p.add_argument("--fresh", action="store_true", help="start over (default: resume)")
     p.add_argument("--report-only", action="store_true", help="write the report from the last runs")
+    p.add_argument("--retry-timeouts", action="store_true",
+                   help="on resume, try the timed-out mutants again too (a loaded machine can time out a slow test)")
     p.add_argument("--max-children", type=int, default=1)
     a = p.parse_args()
     command = "python scripts/mutation.py" + (" --fresh" if a.fresh else "")
@@ -301,7 +304,8 @@ def main() -> None:
                 # The survivors of an earlier run are tried again: the tests may have changed since (mutmut keeps
                 # a mutant's result while its function is unchanged).
                 survivors = [k for codes in _results(work, g).values() for k, v in codes.items()
-                             if _status(v) == "survived"] if not a.fresh else []
+                             if _status(v) == "survived" or (a.retry_timeouts and _status(v) == "timeout")] \
+                    if not a.fresh else []
                 prepare(work, g, a.fresh)
                 run = [sys.executable, "-m", "mutmut", "run", "--max-children", str(a.max_children)]
                 if survivors:
