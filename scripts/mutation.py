@@ -68,6 +68,12 @@ def pytest_collection_modifyitems(items):
 #: Survivors that cannot change behaviour, by mutant name: why.
 #: Each was read against the code it mutates; a name that no longer exists (the code changed) is reported.
 EQUIVALENT: dict[str, str] = {
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_129':
+        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_130':
+        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_131':
+        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_12':
         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_19':
