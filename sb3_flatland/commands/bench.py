@@ -18,7 +18,8 @@ On one level-4 instance (80 trains):
    one torch thread (absolute, for orientation).
 3c. the shield (``Simulator(options=SimOptions(shield=True))``, sim/shield.py): its time per simulated timestep (every call of its rule
    in a shielded greedy episode, route caches filled as met) against a raw step replaying the same Flatland actions,
-   at level 4 (target <= 0.2) and on a larger network of 320 trains, 70 x 70 cells, 20 cities (target <= 0.5).
+   at level 4 (target <= 0.2) and on a larger network of 320 trains, 70 x 70 cells, 20 cities (target <= 0.5); and
+   the same with ``pp_decisions`` driving (its intended routes in the shield; targets <= 0.3 and <= 1.0).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
    inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
    the shipped priors). The search replays timesteps it has already simulated (``MCTSConfig.reuse``); the same
@@ -191,12 +192,14 @@ def bench_conflict_graph(level: int, seed: int, decision_set: str) -> tuple[floa
 LARGE = Level(n_trains=320, width=70, height=70, n_cities=20, malfunction_interval=7200, name="large")
 
 
-def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str) -> tuple[float, float]:
-    """(shield s/timestep, raw env.step s/timestep), best of ``repeats`` shielded greedy episodes each: the shield's
-    rule timed inside the simulator, the raw step replaying the actions the simulator sent on a fresh env."""
+def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str,
+                 controller_spec: str = "greedy") -> tuple[float, float]:
+    """(shield s/timestep, raw env.step s/timestep), best of ``repeats`` shielded episodes of ``controller_spec`` each:
+    the shield's rule timed inside the simulator (the planner's intended routes included, for ``pp_decisions``), the raw
+    step replaying the actions the simulator sent on a fresh env."""
     shield_times, raw_times = [], []
     for _ in range(repeats):
-        controller = make_controller("greedy")
+        controller = make_controller(controller_spec)
         env = make_env(level, seed)
         gc.collect()
         sim = _Recorder(env, options=SimOptions(decision_set, True))
@@ -217,11 +220,17 @@ def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str) -
     return min(shield_times), min(raw_times)
 
 
+#: The shield's lines: (controller, network, target ratio); the planner's targets are the rescheduler issue's.
+SHIELD_LINES = (("greedy", "level", 0.2), ("greedy", "large", 0.5), ("pp_decisions", "level", 0.3),
+                ("pp_decisions", "large", 1.0))
+
+
 def print_shield(level: int, seed: int, repeats: int, ds: str) -> None:
-    for lvl, target, reps in ((level, 0.2, repeats), (LARGE, 0.5, max(1, repeats // 2))):
-        shield_t, raw_t = bench_shield(lvl, seed, reps, ds)
+    for spec, network, target in SHIELD_LINES:
+        lvl, reps = (level, repeats) if network == "level" else (LARGE, max(1, repeats // 2))
+        shield_t, raw_t = bench_shield(lvl, seed, reps, ds, spec)
         name = f"level {lvl}" if isinstance(lvl, int) else f"{LARGE.n_trains} trains, {LARGE.width}x{LARGE.height}, {LARGE.n_cities} cities"
-        print(f"shield ({name}, greedy) {shield_t * 1e3:.3f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
+        print(f"shield ({name}, {spec}) {shield_t * 1e3:.3f} ms/timestep, raw step {raw_t * 1e3:.2f} ms")
         print(f"  ratio shield / step             = {shield_t / raw_t:.2f}  (target <= {target})")
 
 
