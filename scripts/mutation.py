@@ -68,6 +68,32 @@ def pytest_collection_modifyitems(items):
 #: Survivors that cannot change behaviour, by mutant name: why.
 #: Each was read against the code it mutates; a name that no longer exists (the code changed) is reported.
 EQUIVALENT: dict[str, str] = {
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_2':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_3':
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_110':
+        'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_111':
+        'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_112':
+        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_113':
+        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_116':
+        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_2':
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (trains that left the map stay indexed; those on it are indexed again)',
+    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_7':
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)',
+    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_18':
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_19':
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_20':
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_21':
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_129':
         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_130':
@@ -222,6 +248,9 @@ def report(base: Path, out: Path, command: str) -> bool:
     """Write the table of every group's run under ``base``; whether each module reaches the bar (85 % killed, every
     mutant tried, every survivor explained)."""
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    modules = [m for g in GROUPS for m in g.modules]
+    changed = subprocess.run(["git", "log", "-1", "--format=%h", "--", *modules], cwd=ROOT, capture_output=True,
+                             text=True).stdout.strip()
     rows, survivors, runs, ok = [], [], [], True
     for g in GROUPS:
         work = base / g.name
@@ -240,12 +269,15 @@ def report(base: Path, out: Path, command: str) -> bool:
             label = f"`{m}`" + (" (mask code)" if g.functions and m.endswith("simulator.py") else "")
             rows.append(f"| {label} | {len(codes)} | {tried} | {killed} | {c['survived']} | {c['timeout']} "
                         f"| {c['no tests']} | {killed / tried if tried else 0.0:.1%} | {score:.1%} "
+                        f"| {(killed + c['timeout']) / (tried - explained) if tried > explained else 0.0:.1%} "
                         f"| {explained} of {len(left)} |")
             survivors += [(work, k, _status(codes[k])) for k in sorted(left, key=_order)]
     text = [
         "# Mutation testing: the shield, the deadlock finder, the metrics, the decision sets and the masks",
         "",
-        f"Revision `{rev}`. mutmut {_version()}, run by `make mutation` (`{command}`): each mutant against the fast tests",
+        f"Revision `{rev}` (the mutated modules last changed at `{changed}`; a resumed run keeps the results of "
+        "unchanged functions and tries the survivors again).",
+        f"mutmut {_version()}, run by `make mutation` (`{command}`): each mutant against the fast tests",
         "that reach its function (mutmut records which tests call which function; `-m \"not slow\"`, fastest first,",
         "stopping at the first failure), one process at a time, in copies of the package and the tests:",
         "",
@@ -253,10 +285,11 @@ def report(base: Path, out: Path, command: str) -> bool:
         "",
         "Killed: a test failed; timed out: the tests ran past mutmut's limit (a loop the mutant made endless; caught,",
         "like a kill, and counted apart); survived: every test passed; no test reaches it: no selected test calls the",
-        "function. Caught: killed or timed out, of the mutants tried.",
+        "function. Caught: killed or timed out, of the mutants tried; of the non-equivalent: of those tried less the",
+        "survivors explained below as equivalent (the usual mutation score).",
         "",
-        "| module | mutants | tried | killed | survived | timed out | no test reaches it | killed (%) | caught (%) | survivors explained |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| module | mutants | tried | killed | survived | timed out | no test reaches it | killed (%) | caught (%) | caught of the non-equivalent (%) | survivors explained |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         "## Survivors",
