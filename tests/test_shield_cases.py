@@ -221,6 +221,20 @@ def test_both_options_allowed_at_a_decision_point_keep_out_a_train_against_eithe
     assert outcome(sim) == ([7, 7], (2, 0, 1, 0))
 
 
+# --------------------------------------------------------------------------- a route back over itself
+@pytest.mark.parametrize("rail, train, arrival", [
+    (rails.passing_loop, Train((1, 3), E, (1, 1)), 12),  # east to the dead end, turned, back west past S
+    (lambda: rails.fork(3), Train((1, 1), E, (1, 0)), 13),  # into a branch, turned at its dead end, back to the stem
+])
+def test_a_train_whose_route_turns_back_over_its_own_track_is_not_held_by_itself(rail, train, arrival):
+    # Its route runs over the reverse of the edges it is committed to (a dead end turns it round): against its own
+    # commitment, which never masks its own move. It is asked at each hold and never masked.
+    sim = shielded(rail(), [train])
+    log = play(sim)
+    assert all(mask[0] == 1 for _, asked in log for _, _, mask in asked)
+    assert outcome(sim) == ([arrival], (1, 0, 0, 0))
+
+
 # ------------------------------------------------------------------------------------- ring
 def test_opposing_trains_on_the_ring_one_waits_and_unshielded_they_deadlock():
     # The ring has no switch, so no decision on it. Train 0 runs clockwise (0, 1) -> (0, 2) -> (1, 2) -> (2, 2) -> (2, 1)
