@@ -120,6 +120,12 @@ LEVELS: dict[int, Level] = {
     4: Level(n_trains=80, width=35, height=30, n_cities=5, malfunction_interval=7200, name="4"),
 }
 
+#: The larger networks of the bench's shield lines and the rescheduler issue, by their train counts.
+SCALE_LEVELS: dict[str, Level] = {
+    "160": Level(n_trains=160, width=50, height=50, n_cities=10, malfunction_interval=7200, name="160"),
+    "320": Level(n_trains=320, width=70, height=70, n_cities=20, malfunction_interval=7200, name="320"),
+}
+
 #: The endings of the env files Flatland's ``RailEnvPersister`` writes and reads (pickle, msgpack).
 LEVEL_FILE_SUFFIXES = (".pkl", ".mpk")
 #: A level file's record name: its path, ``#``, the first 12 hex digits of its SHA-256.

@@ -85,6 +85,13 @@ def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions",
     return build
 
 
+def _pp_decisions_entry(name: str, description: str, **options) -> ControllerEntry:
+    """A ``pp_decisions`` variant of both layers and its ``NAME_dispatcher`` and ``NAME_router`` parts, an expert."""
+    return ControllerEntry(_pp_decisions(name=name, **options), description,
+                           _pp_decisions(_DISPATCH, name=f"{name}_dispatcher", **options),
+                           _pp_decisions(_ROUTING, name=f"{name}_router", **options), labels=True)
+
+
 def _random(kinds=None) -> Callable[[], Controller]:
     def build() -> Controller:
         return RandomController(seed=0, **({} if kinds is None else {"kinds": kinds}))
@@ -118,34 +125,26 @@ for _name, _entry in {
     "pp": ControllerEntry(PrioritisedPlanningController,
                           "prioritised planning: SIPP in longest-first order + LNS, MCP execution, replanning on "
                           "malfunctions"),
-    "pp_decisions": ControllerEntry(
-        _pp_decisions(), "the same plans carried out only through Dispatch/Wait + Planned/Deviate/Stop decisions "
-        "(the imitation expert; also a DISPATCHER or ROUTER part)",
-        _pp_decisions(_DISPATCH, name="pp_decisions_dispatcher"), _pp_decisions(_ROUTING, name="pp_decisions_router"),
-        labels=True),
+    "pp_decisions": _pp_decisions_entry(
+        "pp_decisions", "the same plans carried out only through Dispatch/Wait + Planned/Deviate/Stop decisions "
+        "(the imitation expert; also a DISPATCHER or ROUTER part)"),
     # The expert before plan repair (it replans everyone when trains leave its plan): the probe's other labels.
-    "pp_decisions_full_replan": ControllerEntry(
-        _pp_decisions(repair=False, name="pp_decisions_full_replan"),
+    "pp_decisions_full_replan": _pp_decisions_entry(
+        "pp_decisions_full_replan",
         "pp_decisions before plan repair: when the trains leave its plan it replans every train from where it stands "
-        "(for comparison)",
-        _pp_decisions(_DISPATCH, False, "pp_decisions_full_replan_dispatcher"),
-        _pp_decisions(_ROUTING, False, "pp_decisions_full_replan_router"), labels=True),
+        "(for comparison)", repair=False),
     # The planner that plans within the shield's rule (the rescheduler issue's first item): every search is checked
     # against the rule on the plan's own timeline (sb3_flatland/planning/shield_rule.py).
-    "pp_decisions_admissible": ControllerEntry(
-        _pp_decisions(name="pp_decisions_admissible", shield_rule=True),
+    "pp_decisions_admissible": _pp_decisions_entry(
+        "pp_decisions_admissible",
         "pp_decisions planning only moves the shield admits (with --shield: each search is checked against the "
-        "shield's rule on the plan's timeline and searched again where a move would be masked)",
-        _pp_decisions(_DISPATCH, name="pp_decisions_admissible_dispatcher", shield_rule=True),
-        _pp_decisions(_ROUTING, name="pp_decisions_admissible_router", shield_rule=True), labels=True),
+        "shield's rule on the plan's timeline and searched again where a move would be masked)", shield_rule=True),
     # The planner that tries again, after each arrival, the trains its plan gave up before they departed (the
     # rescheduler issue's second item: a plan made from a state it did not make cancels many).
-    "pp_decisions_retry": ControllerEntry(
-        _pp_decisions(name="pp_decisions_retry", retry_cancelled=True),
+    "pp_decisions_retry": _pp_decisions_entry(
+        "pp_decisions_retry",
         "pp_decisions that fits the trains its plan gave up before they departed again, around the plan, after each "
-        "arrival",
-        _pp_decisions(_DISPATCH, name="pp_decisions_retry_dispatcher", retry_cancelled=True),
-        _pp_decisions(_ROUTING, name="pp_decisions_retry_router", retry_cancelled=True), labels=True),
+        "arrival", retry_cancelled=True),
     "forecast_rule": ControllerEntry(
         ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
         "others (released, moved or held by it; the forecast's timing read by a rule)",

@@ -45,7 +45,7 @@ import warnings
 from pathlib import Path
 
 from sb3_flatland.registry import make_controller
-from sb3_flatland.levels import Level, LevelLike, make_env
+from sb3_flatland.levels import SCALE_LEVELS, LevelLike, make_env
 from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.sim.options import SimOptions
 
@@ -189,7 +189,7 @@ def bench_conflict_graph(level: int, seed: int, decision_set: str) -> tuple[floa
 
 
 #: The larger network of the shield's bench line (the shield issue's: 320 trains, 70 x 70, 20 cities).
-LARGE = Level(n_trains=320, width=70, height=70, n_cities=20, malfunction_interval=7200, name="large")
+LARGE = SCALE_LEVELS["320"]
 
 
 def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str,

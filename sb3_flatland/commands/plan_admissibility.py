@@ -22,19 +22,15 @@ import warnings
 from pathlib import Path
 
 from sb3_flatland.cli import ArgumentParser, command_line, fail, non_negative_int, positive_int, write_outputs
+from sb3_flatland.levels import SCALE_LEVELS, get_level
 from sb3_flatland.registry import make_controller
 
-#: The larger networks, by name (the bench's shield line is the 320-train one).
-SCALE_LEVELS = {"160": dict(n_trains=160, width=50, height=50, n_cities=10, malfunction_interval=7200, name="160"),
-                "320": dict(n_trains=320, width=70, height=70, n_cities=20, malfunction_interval=7200, name="320")}
 FIELDS = ["controller", "level", "seed", "shield", "success_rate", "cancelled_rate", "stuck_rate", "deadlock_rate",
           "planned_moves_masked", "n_shield_holds", "wall_time_s", "git_rev"]
 
 
 def _level(name: str):
-    from sb3_flatland.levels import Level, get_level
-
-    return Level(**SCALE_LEVELS[name]) if name in SCALE_LEVELS else get_level(name)
+    return SCALE_LEVELS[name] if name in SCALE_LEVELS else get_level(name)
 
 
 def play(spec: str, level: str, seed: int, shield: bool) -> dict:

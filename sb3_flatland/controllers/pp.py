@@ -333,8 +333,10 @@ class PrioritisedPlanningController(FlatlandController):
         """Trains the plan gave up before they departed, fitted again around the plan once a train has arrived since
         the last try (an arrival is when room appears that the plan did not have)."""
         arrived = sum(t == _DONE for t in tst)
+        if arrived == self._arrived_at_retry:
+            return
         waiting = {h for h, p in enumerate(self.schedule.paths) if p is None and tst[h] != _DONE and pos[h] < 0}
-        if not waiting or arrived == self._arrived_at_retry:
+        if not waiting:
             return
         self._arrived_at_retry = arrived
         self._repair(sim, waiting, self._free_at(sim, counters))
