@@ -128,3 +128,115 @@ def test_decision_states_are_cached_per_graph_and_read_only(name):
     assert decision_states(sim.graph, name) is states and states.dtype == bool
     with pytest.raises(ValueError):
         states[0] = not states[0]
+
+
+# ------------------------------------------------------------------------------- the shield against its rule
+def _rule(shield, positions, asked, declined) -> list[tuple[bool, bool]]:
+    """The rule of sim/shield.py's docstring checked train by train, as plainly as it reads: every train on the map
+    committed to its stretch (only the edge it faces where it stands at a hold or is asked now); the pending moves
+    in priority order, each masked when it meets the commitment of any other train head-on; a granted move the
+    mover's commitment from then on (a dispatch at a hold: the edge out of its start). No index of routes by edge,
+    no memo, no set of committed edges: what the shield's own bookkeeping must not change."""
+    from sb3_flatland.sim.shield import head_on
+
+    is_hold, start = shield._is_hold, shield.sim._start_list
+    now = {h for h, _, _ in asked}
+    commits = {}
+    for h, s in enumerate(positions):
+        if s >= 0:
+            r = shield.intended(h, s) or shield.route(h, s)
+            commits[h] = [(r, len(r.standing) if (is_hold[s] or h in now) else len(r.stretch))]
+    out: list = [None] * len(asked)
+    for i in sorted(range(len(asked)), key=lambda i: (asked[i][0] in declined, asked[i][1], asked[i][0])):
+        h, dispatch, has_alt = asked[i]
+        s = start[h] if dispatch else positions[h]
+        options = shield._options(h, s, has_alt)
+        ok = [not any(head_on(r, len(r.stretch), theirs, k) for b, mine in commits.items() if b != h
+                      for theirs, k in mine) for r in options]
+        out[i] = (ok[0], len(ok) > 1 and ok[1])
+        granted = [r for r, good in zip(options, ok) if good]
+        if granted:
+            commits[h] = [(r, len(r.standing) if dispatch and is_hold[s] else len(r.stretch)) for r in granted]
+    return out
+
+
+@pytest.mark.parametrize("spec", ["random", "pp_decisions"])
+def test_the_shields_answers_are_its_rule_checked_train_by_train(spec):
+    """On random rails dense with trains (malfunctions, fractional speeds; the planner's intended routes for
+    pp_decisions), every answer of the shield equals the rule checked train by train (:func:`_rule`, asked of a fresh
+    shield each time, so no memory carries over): its index, memos and sets of committed edges change no answer."""
+    import warnings
+
+    from sb3_flatland.evaluation import run_episode
+    from sb3_flatland.levels import Level, make_env
+    from sb3_flatland.registry import make_controller
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.sim.shield import Shield
+    from sb3_flatland.sim.simulator import Simulator
+
+    level = Level(n_trains=20, width=30, height=30, n_cities=3, malfunction_interval=40, malfunction_duration=(3, 8),
+                  max_rails_between_cities=1, max_rail_pairs_in_city=1, speed_profile="fractional")
+    calls, masked = 0, 0
+    for seed in range(2):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the sparse generator warns when it places fewer cities than asked
+            sim = Simulator(make_env(level, seed), options=SimOptions(shield=True))
+        shield, allowed = sim.shield, sim.shield.allowed
+
+        def checked(positions, asked, declined=()):
+            nonlocal calls, masked
+            fresh = Shield(sim)
+            fresh.route_source = shield.route_source
+            want = _rule(fresh, positions, asked, declined)
+            got = allowed(positions, asked, declined)
+            assert [(bool(a), bool(b)) for a, b in got] == want, (sim.elapsed_steps, asked)
+            calls, masked = calls + 1, masked + sum(not a for a, _ in want)
+            return got
+
+        shield.allowed = checked
+        run_episode(make_controller(spec), sim)
+    assert calls > 300 and masked > 300  # the rule was asked often, and masked often
+
+
+def test_routes_are_kept_as_objects():
+    """The shield's memos key routes by ``id``: a route asked again is the same object (a new one could reuse the id
+    of a freed one and inherit its answers)."""
+    from rails import Train, build_env, passing_loop, E
+
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.sim.simulator import Simulator
+
+    sim = Simulator(build_env(passing_loop(), [Train((1, 1), E, (1, 6))], 30), options=SimOptions(shield=True))
+    shield, s = sim.shield, (1 * 8 + 2) * 4 + E  # at S, heading east: a decision point with the siding as Deviate
+    assert shield.route(0, s) is shield.route(0, s) and shield.deviation(0, s) is shield.deviation(0, s)
+    assert shield.deviation(0, s).edges[0] != shield.route(0, s).edges[0]
+    states = [s, s + 4, s + 8]
+    shield.route_source = lambda h, state: (states, states.index(state))
+    assert shield.intended(0, s) is shield.intended(0, s) and shield.intended(0, s + 4) is shield.intended(0, s + 4)
+
+
+def test_the_index_keeps_the_edges_a_looping_route_runs_over_again():
+    """A route that runs over an edge twice (a controller's intended route round a loop) keeps that edge in the index
+    of routes by edge after passing it once: the train runs over it again, and a train against it must find it."""
+    from rails import Train, build_env, passing_loop, E
+
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.sim.shield import Track
+    from sb3_flatland.sim.simulator import Simulator
+
+    shield = Simulator(build_env(passing_loop(), [Train((1, 1), E, (1, 6))], 30), options=SimOptions(shield=True)).shield
+    # Cells 1 -> 2 -> 3 -> 4 -> 1 -> 2 -> 3 -> 5: edges 1->2 and 2->3 twice (twice exactly), 3->4, 4->1 and 3->5 once.
+    track = Track([1, 2, 3, 4, 1, 2, 3, 5], [False] * 8, n_cells=10)
+    assert track.repeated == {12, 23}
+    assert Track([1, 2, 3], [False] * 3, n_cells=10).repeated == frozenset()
+    assert Track([1, 2, 1, 2, 1, 2], [False] * 6, n_cells=10).repeated == {12, 21}  # 1->2 three times, 2->1 twice
+
+    def indexed() -> set[int]:
+        return {e for e, on in shield._owners.items() if 7 in on}
+
+    shield._follow({7: [(track.route(0), 1)]})
+    assert indexed() == set(track.edges)
+    shield._follow({7: [(track.route(3), 1)]})  # on past 1->2 and 2->3 (the first time) and 3->4 ... 4->1 is next
+    assert indexed() == set(track.edges[3:]) == {41, 12, 23, 35}
+    shield._follow({7: [(track.route(6), 1)]})
+    assert indexed() >= {35}

@@ -208,6 +208,35 @@ def test_two_trains_at_one_start_for_one_target_get_one_answer_while_the_oncomin
     assert outcome(sim) == ([9, 17, 18], (3, 0, 16, 0))
 
 
+def test_a_dispatch_at_a_hold_claims_only_the_edge_it_faces_and_answers_are_reused_only_until_the_next_grant():
+    # All four ready at step 1. Train 0 ((1, 1) west, one cell to (1, 0)) is allowed first: a grant. Trains 1 and 3
+    # stand at the hold (0, 6) for (1, 0): their route runs through F and the whole stem. Train 1 is allowed, and
+    # committed only to the edge into F it faces at its start (it is asked again at (0, 6) before it moves on), so
+    # train 2, dispatched at (1, 5) into the lower branch, is allowed too: its stretch runs against train 1's route
+    # on the stem, not against that edge. Train 3 asks train 1's question after two more grants: asked afresh, it is
+    # masked by train 2's claim on (1, 5) -> F. At step 2 train 1 is masked at (0, 6) until train 2 has passed F
+    # (step 3); train 3 follows train 1 from (0, 6).
+    sim = shielded(rails.fork(6), [Train((1, 1), W, (1, 0)), Train((0, 6), W, (1, 0)), Train((1, 5), E, (2, 8)),
+                                   Train((0, 6), W, (1, 0))])
+    assert play(sim) == [(1, [(0, "D", [1, 1]), (1, "D", [1, 1]), (2, "D", [1, 1]), (3, "D", [0, 1])]),
+                         (2, [(1, "R", [0, 0, 1]), (2, "R", [1, 0, 1]), (3, "D", [0, 1])]),
+                         (3, [(1, "R", [1, 0, 1]), (2, "R", [1, 0, 1]), (3, "D", [1, 1])]), (4, [(3, "R", [1, 0, 1])])]
+    assert outcome(sim) == ([3, 10, 6, 11], (4, 0, 3, 0))
+
+
+def test_two_trains_at_one_start_whose_route_turns_back_the_second_waits_for_the_first():
+    # Both start on (1, 3) east for (1, 1): east to the dead end, turned, back west past their start. Train 1 would
+    # follow train 0 in and meet it coming out, so it is masked (its stretch runs back over train 0's start edge)
+    # until train 0 has come back past (1, 3) (step 10). Train 0 is never masked, also where it asks the question
+    # that masked train 1 (its own commitment is left out of its answer); it arrives at 12, train 1 at 21.
+    sim = shielded(rails.passing_loop(), [Train((1, 3), E, (1, 1)), Train((1, 3), E, (1, 1))])
+    log = play(sim)
+    assert log[0] == (1, [(0, "D", [1, 1]), (1, "D", [0, 1])])
+    assert all(mask[0] == 1 for _, asked in log for h, _, mask in asked if h == 0)
+    assert [t for t, asked in log if (1, "D", [0, 1]) in asked] == list(range(1, 10))
+    assert outcome(sim) == ([12, 21], (2, 0, 9, 0))
+
+
 # ----------------------------------------------------------------- both options of a decision point
 def test_both_options_allowed_at_a_decision_point_keep_out_a_train_against_either():
     # Train 0 is asked at S at step 3 with nothing against it: Planned (the main line) and Deviate (the siding) are

@@ -279,15 +279,18 @@ class Shield:
             options = self._options(h, s, has_alt)
             ok = []
             for r in options:
-                # Trains waiting at one start for one target ask the same question: answered once per grant.
-                seen = memo.get(id(r))
-                if seen is not None and seen[0] == n_granted:
-                    ok.append(seen[1])
-                    continue
-                good = not self._meets(h, r, commits, extra, held)
-                if dispatch:  # off the map: the train is committed to nothing, so the answer is its route's alone
-                    memo[id(r)] = (n_granted, good)
-                ok.append(good)
+                if dispatch:
+                    # Off the map a train is committed to nothing, so the answer is its route's alone: trains waiting
+                    # at one start for one target ask the same question, answered once per grant. (On the map the
+                    # answer is the train's own: its commitment is left out of it.)
+                    seen = memo.get(id(r))
+                    if seen is not None and seen[0] == n_granted:
+                        ok.append(seen[1])
+                        continue
+                    good = memo[id(r)] = (n_granted, not self._meets(h, r, commits, extra, held))
+                    ok.append(good[1])
+                else:
+                    ok.append(not self._meets(h, r, commits, extra, held))
             out[i] = (ok[0], len(ok) > 1 and ok[1])
             granted = [r for r, good in zip(options, ok) if good]
             if granted:
@@ -360,7 +363,7 @@ class Shield:
         -> ``(route, edges committed)``) is walked exactly.
         """
         last = self._blocker.get(id(r))
-        if last is not None:
+        if last is not None and last[0] != h:  # h's own commitment never masks it (a route can run back over itself)
             b, theirs, k = last
             if any(c[0] is theirs and c[1] == k for c in commits.get(b, ())):
                 return True
