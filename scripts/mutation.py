@@ -25,6 +25,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from fnmatch import fnmatch
+from functools import lru_cache
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -65,137 +66,203 @@ def pytest_collection_modifyitems(items):
         duration = json.loads(stats.read_text()).get("duration_by_test", {})
         items.sort(key=lambda item: duration.get(item.nodeid, 0.0))
 '''
-#: Survivors that cannot change behaviour, by mutant name: why.
-#: Each was read against the code it mutates; a name that no longer exists (the code changed) is reported.
-EQUIVALENT: dict[str, str] = {
+#: Survivors that cannot change behaviour, by mutant name: (the changed line as the mutant has it, why).
+#: Each was read against the code it mutates. mutmut numbers a function's mutants in order, so a change to the
+#: function renumbers them: an explanation counts only while its mutant still makes that change (else the report
+#: says so), and a name that no longer exists is reported.
+EQUIVALENT: dict[str, tuple[str, str]] = {
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_2':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('last = self._blocker.get(None)',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_3':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('last = self._blocker.get(id(None))',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_110':
-        'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant',
+        ('n_granted -= 1',
+         'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_111':
-        'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant',
+        ('n_granted += 2',
+         'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_112':
-        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+        ('primary = None  # the route it is indexed by',
+         'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_113':
-        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+        ('primary = commits[h][0][0] if (h in commits) and False else None  # the route it is indexed by',
+         'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_116':
-        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+        ('primary = commits[h][0][1] if h in commits else None  # the route it is indexed by',
+         'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_2':
-        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (trains that left the map stay indexed; those on it are indexed again)',
+        ('for h in [h for h in followed if h in commits]:',
+         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (trains that left the map stay indexed; those on it are indexed again)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_7':
-        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)',
+        ('was = None',
+         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)'),
     'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_18':
-        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+        ('if len(self._intended) >= 1 << 12:  # paths replaced by replanning leave entries behind',
+         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
     'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_19':
-        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+        ('if len(self._intended) > 1 >> 12:  # paths replaced by replanning leave entries behind',
+         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
     'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_20':
-        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+        ('if len(self._intended) > 2 << 12:  # paths replaced by replanning leave entries behind',
+         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
     'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_21':
-        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+        ('if len(self._intended) > 1 << 13:  # paths replaced by replanning leave entries behind',
+         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_129':
-        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+        ('if dispatch or j == 0:',
+         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_130':
-        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+        ('if dispatch and j != 0:',
+         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_131':
-        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+        ('if dispatch and j == 1:',
+         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on'),
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_12':
-        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+        ('if len(handles) == len(self._pending) and set(map(type, handles + values)) < {int}:',
+         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_19':
-        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+        ('if min(handles) >= 1 and max(handles) < self.n_trains and min(values) >= 0 and max(values) <= 2:',
+         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_23':
-        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+        ('if min(handles) >= 0 and max(handles) < self.n_trains and min(values) > 0 and max(values) <= 2:',
+         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_24':
-        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+        ('if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 1 and max(values) <= 2:',
+         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
     'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_26':
-        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+        ('if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 0 and max(values) < 2:',
+         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
     'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_3':
-        "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
+        ('r = None',
+         "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object"),
     'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_4':
-        "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
+        ('r = self._routes.get(None)',
+         "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object"),
     'sb3_flatland.sim.shield.xǁShieldǁdeviation__mutmut_3':
-        'the cache key offset - state instead of offset + state: offsets are multiples of the number of states, so (target, state) -> key stays one-to-one',
+        ('key = sim._offset_list[handle] - state',
+         'the cache key offset - state instead of offset + state: offsets are multiples of the number of states, so (target, state) -> key stays one-to-one'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_24':
-        'the route cache looked up under None: `self.route` returns the same cached Route',
+        ('r = (sourced and self.intended(h, s)) or cache.get(None) or self.route(h, s)',
+         'the route cache looked up under None: `self.route` returns the same cached Route'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_45':
-        'grants counted from 1 instead of 0: the count is only compared with itself (the memo)',
+        ('n_granted = 1',
+         'grants counted from 1 instead of 0: the count is only compared with itself (the memo)'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_56':
-        'the tie-break by handle replaced: `asked` comes in handle order (its contract) and `sorted` is stable, so ties keep handle order',
+        ('order = sorted(range(len(asked)), key=lambda i: (asked[i][0] in declined, asked[i][1], asked[i][1]))',
+         'the tie-break by handle replaced: `asked` comes in handle order (its contract) and `sorted` is stable, so ties keep handle order'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_59':
-        'the initial answers: every entry is assigned in the loop (`order` covers all of them)',
+        ('out: list[tuple[bool, bool]] = [(False, True)] * len(asked)',
+         'the initial answers: every entry is assigned in the loop (`order` covers all of them)'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_60':
-        'the initial answers: every entry is assigned in the loop (`order` covers all of them)',
+        ('out: list[tuple[bool, bool]] = [(True, False)] * len(asked)',
+         'the initial answers: every entry is assigned in the loop (`order` covers all of them)'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_73':
-        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+        ('seen = None',
+         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_74':
-        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+        ('seen = memo.get(None)',
+         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_75':
-        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+        ('seen = memo.get(id(None))',
+         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_95':
-        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+        ('memo[id(r)] = None',
+         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_96':
-        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+        ('memo[id(None)] = (n_granted, good)',
+         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
     'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_80':
-        'a memo hit answers None instead of its answer: a hit only ever carries a refusal (an allowed dispatch is a grant, which moves the count past the entry), and None reads as false like it',
+        ('ok.append(None)',
+         'a memo hit answers None instead of its answer: a hit only ever carries a refusal (an allowed dispatch is a grant, which moves the count past the entry), and None reads as false like it'),
     'sb3_flatland.sim.shield.xǁShieldǁ_leave__mutmut_4':
-        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+        ('owners[e].discard(None)',
+         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_17':
-        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+        ('owners[e].discard(None)',
+         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_8':
-        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)',
+        ('was = followed.get(None)',
+         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_13':
-        'a train that has not moved along its track is indexed again (left, then entered on the same route): the same index',
+        ('if track is r.track and start < r.start:',
+         'a train that has not moved along its track is indexed again (left, then entered on the same route): the same index'),
     'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_14':
-        'a train that has not moved along its track drops no edge either way: the same index',
+        ('if start <= r.start:',
+         'a train that has not moved along its track drops no edge either way: the same index'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_1':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('last = None',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_8':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('if any(c[1] is theirs and c[1] == k for c in commits.get(b, ())):',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_12':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('if any(c[0] is theirs and c[1] == k for c in commits.get(None, ())):',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_54':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('self._blocker[id(r)] = None',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_55':
-        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+        ('self._blocker[id(None)] = (b, theirs, k)',
+         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_34':
-        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+        ('if len(memo) >= 1 << 18:',
+         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_35':
-        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+        ('if len(memo) > 1 >> 18:',
+         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_36':
-        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+        ('if len(memo) > 2 << 18:',
+         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_37':
-        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+        ('if len(memo) > 1 << 19:',
+         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_42':
-        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+        ('hit = None',
+         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
     'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_43':
-        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+        ('hit = memo.get(None)',
+         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_31':
-        'every edge of every track counted as repeated: passed edges stay indexed, it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+        ('if (len(self.index) < len(self.edges)) or True else frozenset()',
+         'every edge of every track counted as repeated: passed edges stay indexed, it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_34':
-        'every edge of a track that repeats one counted as repeated: it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+        ('self.repeated = frozenset(e for e, i in self.index.items() if self.edges.count(e) >= 1) \\',
+         'every edge of a track that repeats one counted as repeated: it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_36':
-        'the repeated edges computed for every track, not only those with a repeat: the same (empty) set',
+        ('if len(self.index) <= len(self.edges) else frozenset()',
+         'the repeated edges computed for every track, not only those with a repeat: the same (empty) set'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_40':
-        'the initial `hold_after`: every entry is assigned (the loop, then the last)',
+        ('self.hold_after = [1] * (n + 1)',
+         'the initial `hold_after`: every entry is assigned (the loop, then the last)'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_42':
-        "one more `hold_after` entry, never read (a route starts at most at the track's end)",
+        ('self.hold_after = [0] * (n + 2)',
+         "one more `hold_after` entry, never read (a route starts at most at the track's end)"),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_44':
-        'after the last hold the stretch runs to position n + 1 instead of n - 1: a slice past the end of the edges is the same slice',
+        ('nxt = n + 1',
+         'after the last hold the stretch runs to position n + 1 instead of n - 1: a slice past the end of the edges is the same slice'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_55':
-        'the loop runs once more, for i = -1, writing the last entry, which is assigned after the loop',
+        ('for i in range(n - 1, -2, -1):',
+         'the loop runs once more, for i = -1, writing the last entry, which is assigned after the loop'),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_61':
-        "the stretch from the track's end: edges[n:n + 2] and edges[n:n] are both empty",
+        ('self.hold_after[n] = n + 1',
+         "the stretch from the track's end: edges[n:n + 2] and edges[n:n] are both empty"),
     'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_62':
-        "the stretch from the track's end: edges[n:n - 1] and edges[n:n] are both empty",
+        ('self.hold_after[n] = n - 2',
+         "the stretch from the track's end: edges[n:n - 1] and edges[n:n] are both empty"),
     'sb3_flatland.sim.shield.xǁRouteǁ__init____mutmut_1':
-        'the default of `start`: every caller passes it',
+        ('',
+         'the default of `start`: every caller passes it'),
     'sb3_flatland.sim.deadlocks.x__on_long_cycles__mutmut_16':
-        'len(edges) / 2 instead of // 2: the test comes after `reciprocated`, and a reciprocated set of edges has an even count',
+        ('if not reciprocated or len(edges)',
+         'len(edges) / 2 instead of // 2: the test comes after `reciprocated`, and a reciprocated set of edges has an even count'),
     'sb3_flatland.sim.metrics.x_compute_metrics__mutmut_6':
-        "arrived as arrival_time > 0 instead of >= 0: Flatland's arrival time is -1 or at least 1 (a train enters the map at step 1 at the earliest)",
+        ('arrived = arrival_time > 0',
+         "arrived as arrival_time > 0 instead of >= 0: Flatland's arrival time is -1 or at least 1 (a train enters the map at step 1 at the earliest)"),
     'sb3_flatland.sim.metrics.x_compute_metrics__mutmut_7':
-        "arrived as arrival_time >= 1 instead of >= 0: Flatland's arrival time is -1 or at least 1",
+        ('arrived = arrival_time >= 1',
+         "arrived as arrival_time >= 1 instead of >= 0: Flatland's arrival time is -1 or at least 1"),
 }
 
 
@@ -238,10 +305,16 @@ def _results(work: Path, g: Group) -> dict[str, dict[str, int | None]]:
     return out
 
 
+@lru_cache(maxsize=None)
 def _diff(work: Path, name: str) -> str:
     res = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work, capture_output=True, text=True)
     lines = [ln for ln in res.stdout.splitlines()[1:] if re.match(r"[-+] ", ln) and not ln.startswith(("---", "+++"))]
     return " / ".join(ln.strip() for ln in lines)
+
+
+def _explains(work: Path, name: str) -> bool:
+    """Whether EQUIVALENT explains mutant ``name`` as it is now (its change still the one explained)."""
+    return name in EQUIVALENT and EQUIVALENT[name][0] in _diff(work, name)
 
 
 def report(base: Path, out: Path, command: str) -> bool:
@@ -262,7 +335,7 @@ def report(base: Path, out: Path, command: str) -> bool:
             tried = sum(n for s, n in c.items() if s not in ("not checked", "skipped", "check was interrupted by user"))
             killed = c["killed"] + c["caught by type check"]
             left = [k for k, v in codes.items() if _status(v) in ("survived", "no tests", "suspicious")]
-            explained = sum(k in EQUIVALENT for k in left)
+            explained = sum(_explains(work, k) for k in left)
             # A mutant that makes the tests run for ever is caught too (mutmut's own score counts it so).
             score = (killed + c["timeout"]) / tried if tried else 0.0
             ok &= bool(codes) and tried == len(codes) and score >= 0.85 and explained == len(left)
@@ -305,7 +378,9 @@ def report(base: Path, out: Path, command: str) -> bool:
         text += ["| mutant | status | the change | why it cannot change behaviour |", "|---|---|---|---|"]
         for work, k, s in survivors:
             change = _diff(work, k).replace("|", "\\|").replace("`", "'")
-            why = EQUIVALENT.get(k, "**not explained**").replace("|", "\\|")
+            why = (EQUIVALENT[k][1] if _explains(work, k) else
+                   "**not explained** (the explanation in scripts/mutation.py is of another change)" if k in EQUIVALENT
+                   else "**not explained**").replace("|", "\\|")
             text.append(f"| `{k.replace('sb3_flatland.sim.', '')}` | {s} | `{change}` | {why} |")
     else:
         text.append("None.")

@@ -23,7 +23,8 @@ from sb3_flatland.sim.simulator import Simulator
 
 sys.path.insert(0, os.path.dirname(__file__))
 import rails  # noqa: E402
-from rails import DEAD_END_EAST, DEAD_END_WEST, EMPTY, HORIZONTAL, E, N, S, Train, W, build_env, cell  # noqa: E402
+from rails import (DEAD_END_EAST, DEAD_END_SOUTH, DEAD_END_WEST, EMPTY, HORIZONTAL, VERTICAL, E, N, S, Train,  # noqa: E402
+                   W, build_env, cell)
 
 
 def states(sim_or_graph, mask: np.ndarray) -> set:
@@ -49,6 +50,22 @@ def test_holding_decisions_stand_before_junctions_and_nowhere_else():
     # Not asked: the switches in trailing direction, the cells after them, the dead-end reversals' far side.
     for s in (((1, 2), W), ((1, 2), S), ((1, 5), E), ((1, 1), W), ((1, 6), E), ((0, 2), N)):
         assert not sim.is_decision_state[g.state_id(s)], s
+
+
+def test_holding_states_count_back_from_a_junction_through_the_first_state_of_the_map():
+    # A line up column 0 turns east at the corner (0, 0) into the switch J = (0, 1) (straight on east, or south down
+    # column 1). Heading north on (0, 0) -- state id 0, the first of the map -- is the last cell before J; (1, 0)
+    # and (2, 0) heading north are one and two cells further back.
+    corner, switch = cell((N, E), (W, S)), cell((E, E), (E, S), (W, W), (N, W))
+    grid = np.array([[corner, switch, HORIZONTAL, DEAD_END_EAST], [VERTICAL, VERTICAL, EMPTY, EMPTY],
+                     [DEAD_END_SOUTH, DEAD_END_SOUTH, EMPTY, EMPTY]], dtype=np.uint16)
+    g = Simulator(build_env(grid, [Train((1, 0), N, (0, 3))], 30)).graph
+    assert g.state_id(((0, 0), N)) == 0 and g.is_junction_cell[1]
+    last = {((0, 0), N), ((0, 2), W), ((1, 1), N)}
+    assert states(g, holding_states(g, 1)) == last
+    assert states(g, holding_states(g, 2)) == last | {((1, 0), N), ((0, 3), E), ((2, 1), S)}
+    assert states(g, holding_states(g, 3)) == last | {((1, 0), N), ((0, 3), E), ((2, 1), S), ((2, 0), S),
+                                                      ((0, 2), E), ((1, 1), S)}
 
 
 def test_a_holding_decision_offers_planned_and_stop_only():

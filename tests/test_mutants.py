@@ -240,3 +240,47 @@ def test_the_index_keeps_the_edges_a_looping_route_runs_over_again():
     assert indexed() == set(track.edges[3:]) == {41, 12, 23, 35}
     shield._follow({7: [(track.route(6), 1)]})
     assert indexed() >= {35}
+
+
+# --------------------------------------------------------------------------------- the simulator's mask code
+@pytest.mark.parametrize("entry, answer, code", [
+    ((0, True, False), (True, False), 0), ((0, True, False), (False, False), 3),  # Dispatch / Wait only
+    ((0, False, False), (True, False), 1), ((0, False, False), (False, False), 4),  # Planned / Stop only
+    ((0, False, True), (True, True), 2), ((0, False, True), (True, False), 1),  # both branches / Planned
+    ((0, False, True), (False, True), 5), ((0, False, True), (False, False), 4),  # Deviate / Stop only
+])
+def test_the_shields_answer_becomes_the_decisions_code(entry, answer, code):
+    """Codes of the pending decisions: 0 Dispatch/Wait, 1 Planned/Stop, 2 Planned/Deviate/Stop; the shield's masks
+    3 (Wait only), 4 (Stop only), 5 (Deviate/Stop): each answer of the shield to each kind of decision."""
+    from rails import Train, build_env, passing_loop, E
+
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.sim.simulator import Simulator, _base_codes
+
+    sim = Simulator(build_env(passing_loop(), [Train((1, 1), E, (1, 6))], 30), options=SimOptions(shield=True))
+    sim.shield.allowed = lambda positions, asked, declined=(): [answer]
+    assert sim._shielded_codes(_base_codes([entry]), [entry], [-1], set()) == [code]
+
+
+@pytest.mark.parametrize("shield", [True, False])
+def test_refresh_masks_with_nothing_changed_keeps_every_pending_decision(shield):
+    """Three trains on one line, two of them pending (the third departs later): asking the shield again changes
+    no mask, and the answers are checked against them as before (a masked Dispatch is refused, the others go);
+    without a shield it does nothing."""
+    from rails import Train, build_env, single_track, E, W
+
+    from sb3_flatland.errors import InvalidActionError
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.sim.simulator import Simulator
+
+    trains = [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1)), Train((0, 4), E, (0, 5), earliest_departure=30)]
+    sim = Simulator(build_env(single_track(), trains, 60), options=SimOptions(shield=shield))
+    before = [(d.handle, d.mask.tolist()) for d in sim.pending]
+    assert before == [(0, [True, True]), (1, [not shield, True])]
+    sim.refresh_masks()
+    assert [(d.handle, d.mask.tolist()) for d in sim.pending] == before
+    if shield:
+        with pytest.raises(InvalidActionError, match="masked"):
+            sim.step({0: 0, 1: 0})
+    sim.step({0: 0, 1: 1})  # train 0 dispatched, train 1 waits: train 0 stands on its start cell, train 1 off the map
+    assert sim.positions[0] == ((0 * 10 + 1) * 4 + E) and sim.positions[1] == -1

@@ -16,6 +16,7 @@ shows, sign included.
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from decimal import ROUND_HALF_UP, Decimal
@@ -245,14 +246,19 @@ def _annotation(table: Table) -> dict[str, str]:
     - ``numbers from: PATH [PATH ...]`` (every number stands on its row's line of those files, with its sign: a line
       whose first table cell is the row's key, or its column's, see :func:`_keyed_lines`), optionally with
       ``keys: KEY; KEY; ...`` (one per body row: the first cell of its lines in those files, where the row's own first
-      cell is not).
+      cell is not), or with one ``cites: PATH#KEY & PATH#KEY ...`` line per body row where a row's numbers stand on
+      several lines or files (see :func:`_cited_lines`): every number of the row, its first cell's included, stands
+      on one of the lines it cites, with its sign; ``quotes: COLUMN[; COLUMN]`` names columns that quote another text
+      (the paper), whose numbers are not checked.
     """
     m = re.search(r"<!--(.*?)-->\s*$", table.before, flags=re.S)
     assert m, f"{table.where()}: a table with numbers and no comment above it saying where they come from"
     out = {}
     for part in m.group(1).strip().splitlines():
         key, _, value = part.partition(":")
-        out[key.strip()] = value.strip()
+        key = key.strip()
+        # ``cites:`` is given once per body row, in order: its lines are kept, one per row.
+        out[key] = out[key] + "\n" + value.strip() if key == "cites" and key in out else value.strip()
     return out
 
 
@@ -272,17 +278,6 @@ def _shown_in(number: str, source: set[str]) -> bool:
 #: A number standing alone in a text (not part of a word, a version or a range such as 0-49), with its sign.
 LONE_NUMBER = rf"(?<![\w.]){NUMBER}(?![\w.])"
 
-#: Tables whose ``numbers from:`` note is still checked against the whole of its files (each number somewhere in
-#: them, sign ignored), because the numbers of one row come from several lines or files or are computed from them;
-#: by (page, first header cell). Every other note is checked line by line.
-NUMBERS_ANYWHERE = {
-    ("results.md", "section"): "best, last and test of a section from a curve and an evaluation; last - best computed",
-    ("results.md", "agent"): "widths from config.yml, decisions and wall time from training_time.txt, best from curves",
-    ("results.md", "stage"): "iterations, shares and epochs from the lines of each iteration of a curve",
-    ("results.md", "paper's statement"): "prose comparing numbers of a dozen results files",
-}
-
-
 def _plain(text: str) -> str:
     return re.sub(r"[`*]", "", text).strip()
 
@@ -298,14 +293,41 @@ def _keyed_lines(paths: list[str]) -> dict[str, list[set[str]]]:
     return out
 
 
+def _numbers(text: str) -> list[str]:
+    """The numbers of a text as a hand-written table shows them (20k: 20000; 51,200: 51200), with their signs."""
+    text = re.sub(r"(\d+)k\b", r"\g<1>000", text)
+    text = re.sub(r"(?<=\d),(?=\d{3}\b)", "", text)
+    return re.findall(LONE_NUMBER, text.replace(",", " "))
+
+
+def _cited_lines(cite: str, paths: list[str]) -> list[set[str]]:
+    """The numbers of each line that ``cite`` (``PATH#KEY``) names: PATH one of ``paths`` (or the end of exactly one
+    of them); in a Markdown file the table lines whose first cell is KEY (none: its other lines holding KEY), elsewhere
+    the lines holding KEY (with the YAML list items right under it), or every line of a file of at most three where KEY is empty."""
+    path, _, key = cite.strip().partition("#")
+    named = [p for p in paths if p == path or p.endswith("/" + path)]
+    assert len(named) == 1, f"cite {cite!r}: names {len(named)} of the note's files {paths}"
+    text = (ROOT / named[0]).read_text().splitlines()
+    out = []
+    if named[0].endswith(".md"):
+        assert key, f"cite {cite!r}: a Markdown file is cited by the first cell of its lines"
+        out = [set(_numbers(ln)) for ln in text if ln.startswith("|") and _plain(_cells(ln)[0]) == key] or \
+            [set(_numbers(ln)) for ln in text if not ln.startswith("|") and key in ln]  # else its prose
+    elif not key:
+        assert len(text) <= 3, f"cite {cite!r}: a file of {len(text)} lines is cited by a key"
+        out = [set(_numbers(ln)) for ln in text]
+    else:
+        for i, ln in enumerate(text):
+            if key in ln:
+                block = [ln] + list(itertools.takewhile(lambda x: x.lstrip().startswith("- "), text[i + 1:]))
+                out.append(set(_numbers(" ".join(block))))
+    assert out, f"cite {cite!r}: no line of {named[0]} has that key"
+    return out
+
+
 def _row_numbers(row: list[str]) -> list[list[str]]:
     """The numbers of each cell of a row, as a hand-written table shows them (20k: 20000; 51,200: 51200)."""
-    out = []
-    for cell in row:
-        text = re.sub(r"(\d+)k\b", r"\g<1>000", cell)
-        text = re.sub(r"(?<=\d),(?=\d{3}\b)", "", text)
-        out.append(re.findall(LONE_NUMBER, text.replace(",", " ")))
-    return out
+    return [_numbers(cell) for cell in row]
 
 
 def _check_annotated(table: Table) -> None:
@@ -320,16 +342,18 @@ def _check_annotated(table: Table) -> None:
     if "numbers from" in note:
         paths = note["numbers from"].split()
         missing = []
-        if (table.path.name, table.header[0]) in NUMBERS_ANYWHERE:
-            shown = set()
-            for p in paths:
-                shown |= {n.lstrip("-") for n in re.findall(NUMBER, (ROOT / p).read_text())}
-            for i, row in enumerate(table.rows):
-                for n in (n for cell in _row_numbers(row) for n in cell):
-                    if not _shown_in(n.lstrip("-"), shown):
+        if "cites" in note:
+            cites = note["cites"].splitlines()
+            assert len(cites) == len(table.rows), f"{table.where()}: one cites line per row"
+            # A column that quotes another text (the paper's statements) holds its numbers, not ours.
+            quoted = {table.header.index(q.strip()) for q in note.get("quotes", "").split(";") if q.strip()}
+            for i, (row, cited) in enumerate(zip(table.rows, cites)):
+                lines = [nums for c in cited.split(" & ") for nums in _cited_lines(c, paths)]
+                for n in (n for j, cell in enumerate(_row_numbers(row)) if j not in quoted for n in cell):
+                    if not any(_shown_in(n, nums) for nums in lines):
                         missing.append(f"{table.where(i)}: {n}")
                     table.checked += 1
-            assert missing == [], f"in none of {note['numbers from']}: {missing}"
+            assert missing == [], f"on none of the lines its row cites: {missing}"
             return
         assert "keys" not in note or len(note["keys"].split(";")) == len(table.rows), \
             f"{table.where()}: one key per row"
@@ -419,6 +443,16 @@ def test_a_changed_number_fails_every_kind_of_check():
         _check_annotated(_edited(probe, 0, 3, "0.130", "0.193"))
     with pytest.raises(AssertionError, match=r"on its row's line: \['docs/results.md:\d+: -0.130'\]"):
         _check_annotated(_edited(probe, 0, 3, "0.130", "-0.130"))
+    # A cited row: a number of another row's cited lines (the hierarchical run's wall time on the routing agent's
+    # row), or a computed difference with its sign dropped, fails.
+    agents = next(t for t in DOC_TABLES if t.header[0] == "agent")
+    assert agents.rows[0][5] == "627 s" and agents.rows[1][5] == "580 + 562 s"
+    with pytest.raises(AssertionError, match=r"on none of the lines its row cites: \['docs/results.md:\d+: 580'\]"):
+        _check_annotated(_edited(agents, 0, 5, "627", "580"))
+    sections = next(t for t in DOC_TABLES if t.header[0] == "section")
+    assert sections.rows[0][4] == "-0.01"
+    with pytest.raises(AssertionError, match=r"on none of the lines its row cites: \['docs/results.md:\d+: 0.01'\]"):
+        _check_annotated(_edited(sections, 0, 4, "-0.01", "0.01"))
     # A flipped sign fails a mean and an interval, in a results file and in a table of the docs.
     with pytest.raises(AssertionError, match="dla level 0 success_rate shows -0.80, records give 0.80"):
         check_results_table(_edited(table, 0, 3, "0.80 [", "-0.80 ["), path.read_text())
