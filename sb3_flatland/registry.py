@@ -76,11 +76,11 @@ def register_controller(name: str, entry: ControllerEntry) -> None:
     REGISTRY[name] = entry
 
 
-def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions",
-                  shield_rule: bool = False, retry_cancelled: bool = False) -> Callable[[], Controller]:
+def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions", shield_rule: bool = False,
+                  retry_cancelled: bool = False, tell_shield: bool = False) -> Callable[[], Controller]:
     def build() -> Controller:
         return PPDecisionController(**({} if kinds is None else {"kinds": kinds}), repair=repair, name=name,
-                                    shield_rule=shield_rule, retry_cancelled=retry_cancelled)
+                                    shield_rule=shield_rule, retry_cancelled=retry_cancelled, tell_shield=tell_shield)
 
     return build
 
@@ -145,6 +145,12 @@ for _name, _entry in {
         "pp_decisions_retry",
         "pp_decisions that fits the trains its plan gave up before they departed again, around the plan, after each "
         "arrival", retry_cancelled=True),
+    # The planner that tells the shield what it will do (the rescheduler issue's first item, at scale): which trains
+    # it moves now and that its routes bind, so the Deviates it will not take and the trains it holds claim no track.
+    "pp_decisions_told": _pp_decisions_entry(
+        "pp_decisions_told",
+        "pp_decisions telling the shield which trains it moves at each timestep and which branch each takes (with "
+        "--shield: only the plan's own moves claim track)", tell_shield=True),
     "forecast_rule": ControllerEntry(
         ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
         "others (released, moved or held by it; the forecast's timing read by a rule)",

@@ -29,6 +29,7 @@ import pytest
 
 from sb3_flatland.controllers import RandomController
 from sb3_flatland.evaluation import run_episode
+from sb3_flatland.registry import make_controller
 from sb3_flatland.sim.decisions import DecisionKind, DispatchAction, RoutingAction
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
@@ -82,6 +83,37 @@ def test_trains_on_the_map_are_served_before_trains_waiting_to_depart():
     assert log[3:] == masked(0, "D", range(4, 9)) + [(9, [(0, "D", [1, 1])])] + [
         (13, [(0, "R", [1, 0, 1])]), (14, [(0, "R", [1, 0, 1])]), (15, [(0, "R", [1, 1, 1])])]
     assert outcome(sim) == ([18, 10], (2, 0, 6, 0))
+
+
+def test_a_train_its_controller_will_not_move_is_served_last():
+    # As above at step 3, but the controller says it moves only train 0 now (intent_source): train 1 is served after
+    # train 0's dispatch, which gets the stem, and train 1 is masked at (2, 6).
+    sim = shielded(rails.fork(6), [Train((1, 1), E, (0, 8), earliest_departure=3), Train((2, 7), W, (1, 0))])
+    sim.step(eager(sim))
+    sim.step(eager(sim))
+    assert [(d.handle, d.mask.astype(int).tolist()) for d in sim.pending] == [(0, [0, 1]), (1, [1, 0, 1])]
+    sim.shield.intent_source = lambda: {0}
+    sim.refresh_masks()
+    assert [(d.handle, d.mask.astype(int).tolist()) for d in sim.pending] == [(0, [1, 1]), (1, [0, 0, 1])]
+
+
+def test_a_planner_that_tells_the_shield_its_branch_claims_no_track_with_the_other():
+    # The case of test_both_options_allowed_at_a_decision_point_keep_out_a_train_against_either, played by the planner:
+    # at step 3 train 0 stands at S and its plan takes the main line. Plain pp_decisions is allowed both branches there,
+    # so the siding is claimed too and train 1's dispatch onto it is masked (the plan's move: one masked move); told
+    # the plan binds, the shield allows train 0 only the main line, and train 1 departs at 3 and arrives a step sooner.
+    def played(spec):
+        sim = shielded(rails.passing_loop(), [Train((1, 1), E, (1, 6)), Train((0, 4), W, (0, 2), earliest_departure=3)])
+        controller = make_controller(spec)
+        controller.reset(sim)
+        log = []
+        while not sim.done:
+            log.append((sim.elapsed_steps, [(d.handle, d.kind.name[0], d.mask.astype(int).tolist()) for d in sim.pending]))
+            sim.step(controller.act(sim, sim.pending) if sim.pending else {})
+        return log[2], [a.arrival_time for a in sim.env.agents], controller.masked_moves
+
+    assert played("pp_decisions") == ((3, [(0, "R", [1, 1, 1]), (1, "D", [0, 1])]), [7, 7], 1)
+    assert played("pp_decisions_told") == ((3, [(0, "R", [1, 0, 1]), (1, "D", [1, 1])]), [7, 6], 0)
 
 
 # --------------------------------------------------------------- a train standing at a hold

@@ -201,6 +201,13 @@ class PrioritisedPlanningController(FlatlandController):
         """The current plan: per train its path from its current state (None: arrived, cancelled or parked)."""
         return list(self.schedule.paths) if self.schedule is not None else []
 
+    def moving(self, sim: Simulator) -> set[int]:
+        """The trains the plan moves at this timestep (given up ones too: under the shield they follow their
+        shortest path). The shield's :attr:`~sb3_flatland.sim.shield.Shield.intent_source` while this plan routes
+        the trains."""
+        self.flatland_actions(sim)
+        return set(self._moves_to) | set(self.parked)
+
     def intended_route(self, handle: int, state: int) -> Optional[tuple[list[int], int]]:
         """Train ``handle``'s planned states and the index of ``state`` among them, from its progress on (None: its plan
         does not pass there). The shield's :attr:`~sb3_flatland.sim.shield.Shield.route_source` while this plan

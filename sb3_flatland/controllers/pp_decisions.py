@@ -23,11 +23,16 @@ class PPDecisionController(Controller):
 
     :param kinds: the decision kinds it answers (both by default; one, to serve as a dispatcher or router part).
     :param name: label in result files.
+    :param tell_shield: under a shield, also tell it which trains the plan moves at each timestep and that the plan's
+        routes bind (:attr:`~sb3_flatland.sim.shield.Shield.intent_source`, ``binding``), so that only the moves the
+        plan makes claim track (as a router part alone it tells nothing: another controller dispatches).
     :param planner_kwargs: passed to :class:`PrioritisedPlanningController` (``wait_at_decisions_only`` is True).
     :raises ValueError: for a simulator that does not skip steps (a decision-level controller's simulator).
     """
 
-    def __init__(self, kinds: Optional[Iterable[DecisionKind]] = None, name: str = "pp_decisions", **planner_kwargs) -> None:
+    def __init__(self, kinds: Optional[Iterable[DecisionKind]] = None, name: str = "pp_decisions",
+                 tell_shield: bool = False, **planner_kwargs) -> None:
+        self.tell_shield = tell_shield
         self.planner = PrioritisedPlanningController(wait_at_decisions_only=True, **planner_kwargs)
         self.masked_moves = 0
         if kinds is not None:
@@ -45,6 +50,10 @@ class PPDecisionController(Controller):
         self.planner.reset(sim)
         if sim.shield is not None and DecisionKind.ROUTING in self.kinds:
             sim.shield.route_source = self.planner.intended_route  # the shield checks the routes the plan takes
+            if self.tell_shield and DecisionKind.DISPATCH in self.kinds:
+                # Only the plan's own moves claim track: its Deviates not taken and its trains held claim none first.
+                sim.shield.intent_source = lambda: self.planner.moving(sim)
+                sim.shield.binding = True
             sim.refresh_masks()
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:

@@ -22,6 +22,10 @@ decisions: a move of train ``R`` is masked when some other train ``B`` is commit
 oppose and ``R``'s stretch enters the same run. Where the routes oppose only further on, neither is committed
 there yet, and whoever is first to commit keeps the other out.
 
+A controller may tell the shield more (:attr:`Shield.intent_source`, :attr:`Shield.binding`): which trains it
+will move this timestep (the others are served last, with the trains that declined), and that its intended routes
+bind (at a decision point only the intended move is allowed, so the other branch claims nothing).
+
 The pending moves are served in one priority order: **trains that were allowed a move at their previous decision
 and held anyway go last; before them, trains on the map, then trains waiting to depart; each group in handle
 order**. A move allowed to a train counts as that train's commitment for the trains served after it (both options
@@ -152,6 +156,13 @@ class Shield:
 
     :ivar route_source: optional ``(handle, state) -> IntendedRoute``: the route a controller intends for a
         train (a planner sets it on reset); None, or an answer of None, means the simulator's shortest path.
+    :ivar intent_source: optional ``() -> handles``: the trains the controller will move this timestep if allowed
+        (a planner sets it on reset). The others are served last, with the trains that declined their last move:
+        a move granted to a train that will stand anyway would keep the track from one that moves. None: every
+        train is served as if it will move.
+    :ivar binding: whether the intended routes bind (a planner that follows them sets it): at a decision point
+        with an intended route only its move is allowed (with Stop), so the branch the train will not take claims no
+        track from the trains served after it. False: both moves are allowed where the rule admits them.
     """
 
     def __init__(self, sim: "Simulator") -> None:
@@ -163,6 +174,8 @@ class Shield:
         self._deviations: dict[int, Route] = {}  # the same key -> the route through the alternative exit
         self._intended: dict[int, tuple[Sequence[int], Track]] = {}  # id(states) -> (states, their track)
         self.route_source: Optional[Callable[[int, int], IntendedRoute]] = None
+        self.intent_source: Optional[Callable[[], Collection[int]]] = None
+        self.binding = False
         # (id(mover route), id(committed route), edges committed) -> head_on; routes are immutable and kept in the
         # caches above, so the answer holds while both are cached (cleared with the intended routes).
         self._head_on: dict[tuple[int, int, int], bool] = {}
@@ -271,6 +284,9 @@ class Shield:
         extra: dict[int, list[int]] = {}  # edge -> trains granted a second route (Deviate) in this call
         memo: dict[int, tuple[int, bool]] = {}  # id of a dispatch route -> (grants so far, its answer then)
         n_granted = 0
+        if self.intent_source is not None:
+            moving = self.intent_source()
+            declined = set(declined) | {h for h, _, _ in asked if h not in moving}
         order = sorted(range(len(asked)), key=lambda i: (asked[i][0] in declined, asked[i][1], asked[i][0]))
         out: list[tuple[bool, bool]] = [(True, True)] * len(asked)
         for i in order:
@@ -291,6 +307,11 @@ class Shield:
                     ok.append(good[1])
                 else:
                     ok.append(not self._meets(h, r, commits, extra, held))
+            if self.binding and sourced and len(ok) > 1:
+                # The train runs its intended route: the other branch is not granted, so it claims no track.
+                mine = self.intended(h, s)
+                if any(r is mine for r in options):
+                    ok = [good and r is mine for r, good in zip(options, ok)]
             out[i] = (ok[0], len(ok) > 1 and ok[1])
             granted = [r for r, good in zip(options, ok) if good]
             if granted:
