@@ -66,203 +66,202 @@ def pytest_collection_modifyitems(items):
         duration = json.loads(stats.read_text()).get("duration_by_test", {})
         items.sort(key=lambda item: duration.get(item.nodeid, 0.0))
 '''
-#: Survivors that cannot change behaviour, by mutant name: (the changed line as the mutant has it, why).
-#: Each was read against the code it mutates. mutmut numbers a function's mutants in order, so a change to the
-#: function renumbers them: an explanation counts only while its mutant still makes that change (else the report
-#: says so), and a name that no longer exists is reported.
-EQUIVALENT: dict[str, tuple[str, str]] = {
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_2':
-        ('last = self._blocker.get(None)',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_3':
-        ('last = self._blocker.get(id(None))',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_110':
-        ('n_granted -= 1',
-         'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_111':
-        ('n_granted += 2',
-         'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_112':
-        ('primary = None  # the route it is indexed by',
-         'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_113':
-        ('primary = commits[h][0][0] if (h in commits) and False else None  # the route it is indexed by',
-         'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_116':
-        ('primary = commits[h][0][1] if h in commits else None  # the route it is indexed by',
-         'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_2':
-        ('for h in [h for h in followed if h in commits]:',
-         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (trains that left the map stay indexed; those on it are indexed again)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_7':
-        ('was = None',
-         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)'),
-    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_18':
-        ('if len(self._intended) >= 1 << 12:  # paths replaced by replanning leave entries behind',
-         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
-    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_19':
-        ('if len(self._intended) > 1 >> 12:  # paths replaced by replanning leave entries behind',
-         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
-    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_20':
-        ('if len(self._intended) > 2 << 12:  # paths replaced by replanning leave entries behind',
-         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
-    'sb3_flatland.sim.shield.xǁShieldǁintended__mutmut_21':
-        ('if len(self._intended) > 1 << 13:  # paths replaced by replanning leave entries behind',
-         'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_129':
-        ('if dispatch or j == 0:',
-         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_130':
-        ('if dispatch and j != 0:',
-         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_131':
-        ('if dispatch and j == 1:',
-         'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on'),
-    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_12':
-        ('if len(handles) == len(self._pending) and set(map(type, handles + values)) < {int}:',
-         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
-    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_19':
-        ('if min(handles) >= 1 and max(handles) < self.n_trains and min(values) >= 0 and max(values) <= 2:',
-         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
-    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_23':
-        ('if min(handles) >= 0 and max(handles) < self.n_trains and min(values) > 0 and max(values) <= 2:',
-         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
-    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_24':
-        ('if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 1 and max(values) <= 2:',
-         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
-    'sb3_flatland.sim.simulator.xǁSimulatorǁ_translate__mutmut_26':
-        ('if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 0 and max(values) < 2:',
-         'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too'),
-    'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_3':
-        ('r = None',
-         "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object"),
-    'sb3_flatland.sim.shield.xǁShieldǁroute__mutmut_4':
-        ('r = self._routes.get(None)',
-         "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object"),
-    'sb3_flatland.sim.shield.xǁShieldǁdeviation__mutmut_3':
-        ('key = sim._offset_list[handle] - state',
-         'the cache key offset - state instead of offset + state: offsets are multiples of the number of states, so (target, state) -> key stays one-to-one'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_24':
-        ('r = (sourced and self.intended(h, s)) or cache.get(None) or self.route(h, s)',
-         'the route cache looked up under None: `self.route` returns the same cached Route'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_45':
-        ('n_granted = 1',
-         'grants counted from 1 instead of 0: the count is only compared with itself (the memo)'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_56':
-        ('order = sorted(range(len(asked)), key=lambda i: (asked[i][0] in declined, asked[i][1], asked[i][1]))',
-         'the tie-break by handle replaced: `asked` comes in handle order (its contract) and `sorted` is stable, so ties keep handle order'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_59':
-        ('out: list[tuple[bool, bool]] = [(False, True)] * len(asked)',
-         'the initial answers: every entry is assigned in the loop (`order` covers all of them)'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_60':
-        ('out: list[tuple[bool, bool]] = [(True, False)] * len(asked)',
-         'the initial answers: every entry is assigned in the loop (`order` covers all of them)'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_73':
-        ('seen = None',
-         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_74':
-        ('seen = memo.get(None)',
-         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_75':
-        ('seen = memo.get(id(None))',
-         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_95':
-        ('memo[id(r)] = None',
-         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_96':
-        ('memo[id(None)] = (n_granted, good)',
-         'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same'),
-    'sb3_flatland.sim.shield.xǁShieldǁallowed__mutmut_80':
-        ('ok.append(None)',
-         'a memo hit answers None instead of its answer: a hit only ever carries a refusal (an allowed dispatch is a grant, which moves the count past the entry), and None reads as false like it'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_leave__mutmut_4':
-        ('owners[e].discard(None)',
-         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_17':
-        ('owners[e].discard(None)',
-         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_8':
-        ('was = followed.get(None)',
-         'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (every train is indexed again without its old edges being dropped)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_13':
-        ('if track is r.track and start < r.start:',
-         'a train that has not moved along its track is indexed again (left, then entered on the same route): the same index'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_follow__mutmut_14':
-        ('if start <= r.start:',
-         'a train that has not moved along its track drops no edge either way: the same index'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_1':
-        ('last = None',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_8':
-        ('if any(c[1] is theirs and c[1] == k for c in commits.get(b, ())):',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_12':
-        ('if any(c[0] is theirs and c[1] == k for c in commits.get(None, ())):',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_54':
-        ('self._blocker[id(r)] = None',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_55':
-        ('self._blocker[id(None)] = (b, theirs, k)',
-         'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_34':
-        ('if len(memo) >= 1 << 18:',
-         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_35':
-        ('if len(memo) > 1 >> 18:',
-         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_36':
-        ('if len(memo) > 2 << 18:',
-         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_37':
-        ('if len(memo) > 1 << 19:',
-         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_42':
-        ('hit = None',
-         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
-    'sb3_flatland.sim.shield.xǁShieldǁ_meets__mutmut_43':
-        ('hit = memo.get(None)',
-         'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_31':
-        ('if (len(self.index) < len(self.edges)) or True else frozenset()',
-         'every edge of every track counted as repeated: passed edges stay indexed, it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_34':
-        ('self.repeated = frozenset(e for e, i in self.index.items() if self.edges.count(e) >= 1) \\',
-         'every edge of a track that repeats one counted as repeated: it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_36':
-        ('if len(self.index) <= len(self.edges) else frozenset()',
-         'the repeated edges computed for every track, not only those with a repeat: the same (empty) set'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_40':
-        ('self.hold_after = [1] * (n + 1)',
-         'the initial `hold_after`: every entry is assigned (the loop, then the last)'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_42':
-        ('self.hold_after = [0] * (n + 2)',
-         "one more `hold_after` entry, never read (a route starts at most at the track's end)"),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_44':
-        ('nxt = n + 1',
-         'after the last hold the stretch runs to position n + 1 instead of n - 1: a slice past the end of the edges is the same slice'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_55':
-        ('for i in range(n - 1, -2, -1):',
-         'the loop runs once more, for i = -1, writing the last entry, which is assigned after the loop'),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_61':
-        ('self.hold_after[n] = n + 1',
-         "the stretch from the track's end: edges[n:n + 2] and edges[n:n] are both empty"),
-    'sb3_flatland.sim.shield.xǁTrackǁ__init____mutmut_62':
-        ('self.hold_after[n] = n - 2',
-         "the stretch from the track's end: edges[n:n - 1] and edges[n:n] are both empty"),
-    'sb3_flatland.sim.shield.xǁRouteǁ__init____mutmut_1':
-        ('',
-         'the default of `start`: every caller passes it'),
-    'sb3_flatland.sim.deadlocks.x__on_long_cycles__mutmut_16':
-        ('if not reciprocated or len(edges)',
-         'len(edges) / 2 instead of // 2: the test comes after `reciprocated`, and a reciprocated set of edges has an even count'),
-    'sb3_flatland.sim.metrics.x_compute_metrics__mutmut_6':
-        ('arrived = arrival_time > 0',
-         "arrived as arrival_time > 0 instead of >= 0: Flatland's arrival time is -1 or at least 1 (a train enters the map at step 1 at the earliest)"),
-    'sb3_flatland.sim.metrics.x_compute_metrics__mutmut_7':
-        ('arrived = arrival_time >= 1',
-         "arrived as arrival_time >= 1 instead of >= 0: Flatland's arrival time is -1 or at least 1"),
+#: Survivors that cannot change behaviour, by (mutated function, the changed line as the mutant has it): why.
+#: Each was read against the code it mutates. Keyed by the change, not by mutmut's number (a change to a function
+#: renumbers its mutants); an explanation that no surviving mutant makes is reported (the code changed).
+EQUIVALENT: dict[tuple[str, str], str] = {
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'last = self._blocker.get(None)'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'last = self._blocker.get(id(None))'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'n_granted -= 1'):
+        'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'n_granted += 2'):
+        'the grant count steps by -1 or 2 instead of 1: it is only compared for equality, and it still changes at every grant',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'primary = None  # the route it is indexed by'):
+        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'primary = commits[h][0][0] if (h in commits) and False else None  # the route it is indexed by'):
+        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'primary = commits[h][0][1] if h in commits else None  # the route it is indexed by'):
+        'the primary route not recognised: its edges also go to `extra`, the second routes of this call, which only adds candidates (it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_follow',
+     'for h in [h for h in followed if h in commits]:'):
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer (trains that left the map stay indexed; those on it are indexed again)',
+    ('sb3_flatland.sim.shield.xǁShieldǁintended',
+     'if len(self._intended) >= 1 << 12:  # paths replaced by replanning leave entries behind'):
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    ('sb3_flatland.sim.shield.xǁShieldǁintended',
+     'if len(self._intended) > 1 >> 12:  # paths replaced by replanning leave entries behind'):
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    ('sb3_flatland.sim.shield.xǁShieldǁintended',
+     'if len(self._intended) > 2 << 12:  # paths replaced by replanning leave entries behind'):
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    ('sb3_flatland.sim.shield.xǁShieldǁintended',
+     'if len(self._intended) > 1 << 13:  # paths replaced by replanning leave entries behind'):
+        'the bound at which the intended routes are forgotten (with the memos keyed by their ids, cleared together): every entry is checked against the path it was made for, and the memos never outlive the objects they name',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'if dispatch or j == 0:'):
+        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'if dispatch and j != 0:'):
+        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'if dispatch and j == 1:'):
+        'which granted route is entered into the index of routes by edge during the call: a route not entered goes to `extra` instead (a dispatch has no primary route), which proposes the same candidate for the trains served after it; an extra entry only adds candidates; from the next timestep `_follow` indexes the train by the route it is on',
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if len(handles) == len(self._pending) and set(map(type, handles + values)) < {int}:'):
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if min(handles) >= 1 and max(handles) < self.n_trains and min(values) >= 0 and max(values) <= 2:'):
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if min(handles) >= 0 and max(handles) < self.n_trains and min(values) > 0 and max(values) <= 2:'):
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 1 and max(values) <= 2:'):
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if min(handles) >= 0 and max(handles) < self.n_trains and min(values) >= 0 and max(values) < 2:'):
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    ('sb3_flatland.sim.shield.xǁShieldǁroute',
+     'r = None'):
+        "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
+    ('sb3_flatland.sim.shield.xǁShieldǁroute',
+     'r = self._routes.get(None)'):
+        "the route cache skipped: `_on_track` and the track's own cache of its suffixes give the same Route object",
+    ('sb3_flatland.sim.shield.xǁShieldǁdeviation',
+     'key = sim._offset_list[handle] - state'):
+        'the cache key offset - state instead of offset + state: offsets are multiples of the number of states, so (target, state) -> key stays one-to-one',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'r = (sourced and self.intended(h, s)) or cache.get(None) or self.route(h, s)'):
+        'the route cache looked up under None: `self.route` returns the same cached Route',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'n_granted = 1'):
+        'grants counted from 1 instead of 0: the count is only compared with itself (the memo)',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'order = sorted(range(len(asked)), key=lambda i: (asked[i][0] in declined, asked[i][1], asked[i][1]))'):
+        'the tie-break by handle replaced: `asked` comes in handle order (its contract) and `sorted` is stable, so ties keep handle order',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'out: list[tuple[bool, bool]] = [(False, True)] * len(asked)'):
+        'the initial answers: every entry is assigned in the loop (`order` covers all of them)',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'out: list[tuple[bool, bool]] = [(True, False)] * len(asked)'):
+        'the initial answers: every entry is assigned in the loop (`order` covers all of them)',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'seen = None'):
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'seen = memo.get(None)'):
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'seen = memo.get(id(None))'):
+        'the memo of dispatch answers never hits: every answer is computed afresh, and a hit is only ever taken where no grant came since, when the fresh answer is the same',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'ok.append(None)'):
+        'a memo hit answers None instead of its answer: a hit only ever carries a refusal (an allowed dispatch is a grant, which moves the count past the entry), and None reads as false like it',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_leave',
+     'owners[e].discard(None)'):
+        'the index of routes by edge keeps edges a train has passed (a superset): it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_follow',
+     'if track is r.track and start < r.start:'):
+        'a train that has not moved along its track is indexed again (left, then entered on the same route): the same index',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_follow',
+     'if start <= r.start:'):
+        'a train that has not moved along its track drops no edge either way: the same index',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'last = None'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'if any(c[1] is theirs and c[1] == k for c in commits.get(b, ())):'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'if any(c[0] is theirs and c[1] == k for c in commits.get(None, ())):'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'self._blocker[id(r)] = None'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'self._blocker[id(None)] = (b, theirs, k)'):
+        'the fast path of `_meets` (the blocker found last time, if its commitment still stands) is off: the full check finds that blocker as well (it is committed, indexed by its route, and walked exactly)',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'if len(memo) >= 1 << 18:'):
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'if len(memo) > 1 >> 18:'):
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'if len(memo) > 2 << 18:'):
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'if len(memo) > 1 << 19:'):
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'hit = None'):
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    ('sb3_flatland.sim.shield.xǁShieldǁ_meets',
+     'hit = memo.get(None)'):
+        'the memo of `head_on` walks is off or cleared more or less often: each walk is recomputed, the same answer',
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'if (len(self.index) < len(self.edges)) or True else frozenset()'):
+        'every edge of every track counted as repeated: passed edges stay indexed, it only proposes candidates, which are then checked against their commitments exactly, so an extra candidate changes no answer',
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'if len(self.index) <= len(self.edges) else frozenset()'):
+        'the repeated edges computed for every track, not only those with a repeat: the same (empty) set',
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'self.hold_after = [1] * (n + 1)'):
+        'the initial `hold_after`: every entry is assigned (the loop, then the last)',
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'self.hold_after = [0] * (n + 2)'):
+        "one more `hold_after` entry, never read (a route starts at most at the track's end)",
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'nxt = n + 1'):
+        'after the last hold the stretch runs to position n + 1 instead of n - 1: a slice past the end of the edges is the same slice',
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'for i in range(n - 1, -2, -1):'):
+        'the loop runs once more, for i = -1, writing the last entry, which is assigned after the loop',
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'self.hold_after[n] = n + 1'):
+        "the stretch from the track's end: edges[n:n + 2] and edges[n:n] are both empty",
+    ('sb3_flatland.sim.shield.xǁTrackǁ__init__',
+     'self.hold_after[n] = n - 2'):
+        "the stretch from the track's end: edges[n:n - 1] and edges[n:n] are both empty",
+    ('sb3_flatland.sim.shield.xǁRouteǁ__init__',
+     'def __init__(self, track: Track, start: int = 1) -> None:'):
+        'the default of `start`: every caller passes it',
+    ('sb3_flatland.sim.deadlocks.x__on_long_cycles',
+     'if not reciprocated or len(edges)'):
+        'len(edges) / 2 instead of // 2: the test comes after `reciprocated`, and a reciprocated set of edges has an even count',
+    ('sb3_flatland.sim.metrics.x_compute_metrics',
+     'arrived = arrival_time > 0'):
+        "arrived as arrival_time > 0 instead of >= 0: Flatland's arrival time is -1 or at least 1 (a train enters the map at step 1 at the earliest)",
+    ('sb3_flatland.sim.metrics.x_compute_metrics',
+     'arrived = arrival_time >= 1'):
+        "arrived as arrival_time >= 1 instead of >= 0: Flatland's arrival time is -1 or at least 1",
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'break'):
+        "a memo hit is a dispatch's, and a dispatch has one option (the simulator asks dispatches without Deviate): leaving the loop after it ends the loop as `continue` does",
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'good = memo[id(None)] = (n_granted, not self._meets(h, r, commits, extra, held))'):
+        'the dispatch memo stored under the id of None, which no route has: it never hits, every answer is computed afresh',
+    ('sb3_flatland.sim.shield.xǁShieldǁallowed',
+     'good = memo[id(r)] = (n_granted, not self._meets(None, r, commits, extra, held))'):
+        'a dispatching train left out of its own check by None instead of its handle: off the map it is in no commitment, not in the index of routes by edge (`_follow` drops trains off the map) and never a recorded blocker, so there is nothing of it to leave out',
+    ('sb3_flatland.sim.decision_sets.x_decision_states',
+     'out.flags.writeable = None'):
+        "numpy sets the flag from the value's truth: None makes the array read-only, as False does",
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if min(handles) > 0 and max(handles) < self.n_trains and min(values) >= 0 and max(values) <= 2:'):
+        'the fast path of `_translate` (plain ints, every pending train answered) taken for fewer answers: the others go the long way, which gives the same Flatland actions for a valid answer and raises for an invalid one, which the fast path hands to it too',
+    ('sb3_flatland.sim.simulator.xǁSimulatorǁ_translate',
+     'if type(None) is int:'):
+        'the shortcut for a plain int skipped: `int(a)` of an int is the same int, which then passes the same checks',
 }
 
 
@@ -308,13 +307,14 @@ def _results(work: Path, g: Group) -> dict[str, dict[str, int | None]]:
 @lru_cache(maxsize=None)
 def _diff(work: Path, name: str) -> str:
     res = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work, capture_output=True, text=True)
-    lines = [ln for ln in res.stdout.splitlines()[1:] if re.match(r"[-+] ", ln) and not ln.startswith(("---", "+++"))]
+    lines = [ln for ln in res.stdout.splitlines()[1:] if ln[:1] in "-+" and ln and not ln.startswith(("---", "+++"))]
     return " / ".join(ln.strip() for ln in lines)
 
 
-def _explains(work: Path, name: str) -> bool:
-    """Whether EQUIVALENT explains mutant ``name`` as it is now (its change still the one explained)."""
-    return name in EQUIVALENT and EQUIVALENT[name][0] in _diff(work, name)
+def _change(work: Path, name: str) -> tuple[str, str]:
+    """EQUIVALENT's key of mutant ``name``: its function and its changed line (the first line it adds)."""
+    added = [ln[1:].strip() for ln in _diff(work, name).split(" / ") if ln.startswith("+")]
+    return name.rpartition("__mutmut_")[0], added[0] if added else ""
 
 
 def report(base: Path, out: Path, command: str) -> bool:
@@ -335,7 +335,7 @@ def report(base: Path, out: Path, command: str) -> bool:
             tried = sum(n for s, n in c.items() if s not in ("not checked", "skipped", "check was interrupted by user"))
             killed = c["killed"] + c["caught by type check"]
             left = [k for k, v in codes.items() if _status(v) in ("survived", "no tests", "suspicious")]
-            explained = sum(_explains(work, k) for k in left)
+            explained = sum(_change(work, k) in EQUIVALENT for k in left)
             # A mutant that makes the tests run for ever is caught too (mutmut's own score counts it so).
             score = (killed + c["timeout"]) / tried if tried else 0.0
             ok &= bool(codes) and tried == len(codes) and score >= 0.85 and explained == len(left)
@@ -368,19 +368,17 @@ def report(base: Path, out: Path, command: str) -> bool:
         "## Survivors",
         "",
     ]
-    every = {k for g in GROUPS for codes in _results(base / g.name, g).values() for k in codes}
-    stale = sorted(k for k in EQUIVALENT if k not in every)
+    made = {_change(work, k) for work, k, _ in survivors}
+    stale = sorted(k for k in EQUIVALENT if k not in made)
     ok &= not stale
     if stale:
-        text += ["Explanations in `scripts/mutation.py` of mutants that no longer exist (the code changed): "
-                 + ", ".join(f"`{k}`" for k in stale), ""]
+        text += ["Explanations in `scripts/mutation.py` of changes no surviving mutant makes (the code or the tests "
+                 "changed): " + ", ".join(f"`{f.replace('sb3_flatland.sim.', '')}`: `{c}`" for f, c in stale), ""]
     if survivors:
         text += ["| mutant | status | the change | why it cannot change behaviour |", "|---|---|---|---|"]
         for work, k, s in survivors:
             change = _diff(work, k).replace("|", "\\|").replace("`", "'")
-            why = (EQUIVALENT[k][1] if _explains(work, k) else
-                   "**not explained** (the explanation in scripts/mutation.py is of another change)" if k in EQUIVALENT
-                   else "**not explained**").replace("|", "\\|")
+            why = EQUIVALENT.get(_change(work, k), "**not explained**").replace("|", "\\|")
             text.append(f"| `{k.replace('sb3_flatland.sim.', '')}` | {s} | `{change}` | {why} |")
     else:
         text.append("None.")

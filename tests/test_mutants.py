@@ -135,12 +135,16 @@ def _rule(shield, positions, asked, declined) -> list[tuple[bool, bool]]:
     """The rule of sim/shield.py's docstring checked train by train, as plainly as it reads: every train on the map
     committed to its stretch (only the edge it faces where it stands at a hold or is asked now); the pending moves
     in priority order, each masked when it meets the commitment of any other train head-on; a granted move the
-    mover's commitment from then on (a dispatch at a hold: the edge out of its start). No index of routes by edge,
+    mover's commitment from then on (a dispatch at a hold: the edge out of its start); what the controller tells
+    the shield (the trains it moves now, served first; intended routes that bind). No index of routes by edge,
     no memo, no set of committed edges: what the shield's own bookkeeping must not change."""
     from sb3_flatland.sim.shield import head_on
 
     is_hold, start = shield._is_hold, shield.sim._start_list
     now = {h for h, _, _ in asked}
+    if shield.intent_source is not None:  # the trains the controller will not move go last
+        moving = shield.intent_source()
+        declined = set(declined) | {h for h in now if h not in moving}
     commits = {}
     for h, s in enumerate(positions):
         if s >= 0:
@@ -153,6 +157,9 @@ def _rule(shield, positions, asked, declined) -> list[tuple[bool, bool]]:
         options = shield._options(h, s, has_alt)
         ok = [not any(head_on(r, len(r.stretch), theirs, k) for b, mine in commits.items() if b != h
                       for theirs, k in mine) for r in options]
+        intended = shield.intended(h, s)
+        if shield.binding and len(options) > 1 and intended in options:  # only the intended branch, where it binds
+            ok = [good and r is intended for r, good in zip(options, ok)]
         out[i] = (ok[0], len(ok) > 1 and ok[1])
         granted = [r for r, good in zip(options, ok) if good]
         if granted:
@@ -160,10 +167,10 @@ def _rule(shield, positions, asked, declined) -> list[tuple[bool, bool]]:
     return out
 
 
-@pytest.mark.parametrize("spec", ["random", "pp_decisions"])
+@pytest.mark.parametrize("spec", ["random", "pp_decisions", "pp_decisions_told"])
 def test_the_shields_answers_are_its_rule_checked_train_by_train(spec):
     """On random rails dense with trains (malfunctions, fractional speeds; the planner's intended routes for
-    pp_decisions), every answer of the shield equals the rule checked train by train (:func:`_rule`, asked of a fresh
+    pp_decisions, and what it tells the shield for pp_decisions_told), every answer of the shield equals the rule checked train by train (:func:`_rule`, asked of a fresh
     shield each time, so no memory carries over): its index, memos and sets of committed edges change no answer."""
     import warnings
 
@@ -186,7 +193,8 @@ def test_the_shields_answers_are_its_rule_checked_train_by_train(spec):
         def checked(positions, asked, declined=()):
             nonlocal calls, masked
             fresh = Shield(sim)
-            fresh.route_source = shield.route_source
+            fresh.route_source, fresh.intent_source, fresh.binding = shield.route_source, shield.intent_source, \
+                shield.binding
             want = _rule(fresh, positions, asked, declined)
             got = allowed(positions, asked, declined)
             assert [(bool(a), bool(b)) for a, b in got] == want, (sim.elapsed_steps, asked)
