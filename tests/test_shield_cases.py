@@ -116,6 +116,22 @@ def test_a_planner_that_tells_the_shield_its_branch_claims_no_track_with_the_oth
     assert played("pp_decisions_told") == ((3, [(0, "R", [1, 0, 1]), (1, "D", [1, 1])]), [7, 6], 0)
 
 
+def test_binding_routes_leave_a_train_without_one_both_branches():
+    # Train 0 stands at S at step 2 (both branches free). Binding on, a route source that names the main line binds
+    # it to the main line; one that names no route for it (a train the plan has given up) leaves it both branches.
+    sim = shielded(rails.passing_loop(), [Train((1, 1), E, (1, 6))])
+    sim.step(eager(sim))
+    sim.step(eager(sim))
+    assert [(d.handle, d.mask.astype(int).tolist()) for d in sim.pending] == [(0, [1, 1, 1])]
+    s = int(sim.positions[0])
+    main = [s + 4 * k for k in range(5)]  # S = (1, 2) east to (1, 6) along row 1
+    sim.shield.binding = True
+    for source, mask in ((lambda h, state: (main, main.index(state))), [1, 0, 1]), ((lambda h, state: None), [1, 1, 1]):
+        sim.shield.route_source = source
+        sim.refresh_masks()
+        assert [(d.handle, d.mask.astype(int).tolist()) for d in sim.pending] == [(0, mask)]
+
+
 # --------------------------------------------------------------- a train standing at a hold
 def test_a_broken_down_train_at_a_hold_is_committed_only_to_the_edge_it_faces():
     # Train 0 enters the lower branch at step 1 and stands on its hold (2, 6) at step 3, where it is let go; it breaks
