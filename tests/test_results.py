@@ -52,6 +52,7 @@ NOT_RECORDS = {
     "judge_tuning/*/episodes.csv": "the judge's tuning grid: episodes per threshold and margin, no controller column",
     "information_probe_heldout.csv": "the information probe's held-out accuracy per variant and layer",
     "plan_admissibility.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
+    "told_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
 }
 #: Records files that this module does not re-play (glob patterns relative to results/: why).
 NOT_REPLAYED_FILES = {
