@@ -19,7 +19,9 @@ On one level-4 instance (80 trains):
 3c. the shield (``Simulator(options=SimOptions(shield=True))``, sim/shield.py): its time per simulated timestep (every call of its rule
    in a shielded greedy episode, route caches filled as met) against a raw step replaying the same Flatland actions,
    at level 4 (target <= 0.2) and on a larger network of 320 trains, 70 x 70 cells, 20 cities (target <= 0.5); and
-   the same with ``pp_decisions`` driving (its intended routes in the shield; targets <= 0.3 and <= 1.0).
+   the same with ``pp_decisions`` driving (its intended routes in the shield; targets <= 0.3 and <= 1.0), and with
+   ``pp_decisions_told`` (which also tells the shield its movers and binds its branches; the planner's own work
+   done inside the rule for that is not counted).
 8. MCTS: simulations per second at level 2 and the cost of one simulated timestep inside the search (policy
    inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
    the shipped priors). The search replays timesteps it has already simulated (``MCTSConfig.reuse``); the same
@@ -213,16 +215,27 @@ def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str,
 
         sim.shield.allowed = timed
         controller.reset(sim)
+        told, planner = sim.shield.intent_source, [0.0]
+        if told is not None:
+            # The planner's own work for the timestep (its moves, which it computes once and then answers from) runs
+            # inside the rule when it tells the shield its movers: it is the planner's cost, not the shield's.
+            def moving(told=told, planner=planner):
+                t0 = time.perf_counter()
+                out = told()
+                planner[0] += time.perf_counter() - t0
+                return out
+
+            sim.shield.intent_source = moving
         while not sim.done:
             sim.step(controller.act(sim, sim.pending))
-        shield_times.append(spent[0] / sim.elapsed_steps)
+        shield_times.append((spent[0] - planner[0]) / sim.elapsed_steps)
         raw_times.append(raw_step_time(level, seed, sim.sent))
     return min(shield_times), min(raw_times)
 
 
 #: The shield's lines: (controller, network, target ratio); the planner's targets are the rescheduler issue's.
 SHIELD_LINES = (("greedy", "level", 0.2), ("greedy", "large", 0.5), ("pp_decisions", "level", 0.3),
-                ("pp_decisions", "large", 1.0))
+                ("pp_decisions", "large", 1.0), ("pp_decisions_told", "level", 0.3), ("pp_decisions_told", "large", 1.0))
 
 
 def print_shield(level: int, seed: int, repeats: int, ds: str) -> None:
