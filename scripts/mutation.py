@@ -331,7 +331,7 @@ def report(base: Path, out: Path, command: str) -> bool:
     modules = [m for g in GROUPS for m in g.modules]
     changed = subprocess.run(["git", "log", "-1", "--format=%h", "--", *modules], cwd=ROOT, capture_output=True,
                              text=True).stdout.strip()
-    rows, survivors, runs, ok = [], [], [], True
+    rows, survivors, timed_out, runs, ok = [], [], [], [], True
     for g in GROUPS:
         work = base / g.name
         runs.append(f"- `{g.name}` (`{work.relative_to(ROOT) if work.is_relative_to(ROOT) else work}/`): "
@@ -345,13 +345,14 @@ def report(base: Path, out: Path, command: str) -> bool:
             explained = sum(_change(work, k) in EQUIVALENT for k in left)
             # A mutant that makes the tests run for ever is caught too (mutmut's own score counts it so).
             score = (killed + c["timeout"]) / tried if tried else 0.0
-            ok &= bool(codes) and tried == len(codes) and score >= 0.85 and explained == len(left)
+            ok &= bool(codes) and tried == len(codes) and killed / tried >= 0.85 and explained == len(left)
             label = f"`{m}`" + (" (mask code)" if g.functions and m.endswith("simulator.py") else "")
             rows.append(f"| {label} | {len(codes)} | {tried} | {killed} | {c['survived']} | {c['timeout']} "
                         f"| {c['no tests']} | {killed / tried if tried else 0.0:.1%} | {score:.1%} "
                         f"| {(killed + c['timeout']) / (tried - explained) if tried > explained else 0.0:.1%} "
                         f"| {explained} of {len(left)} |")
             survivors += [(work, k, _status(codes[k])) for k in sorted(left, key=_order)]
+            timed_out += [(work, k) for k in sorted((k for k, v in codes.items() if _status(v) == "timeout"), key=_order)]
     text = [
         "# Mutation testing: the shield, the deadlock finder, the metrics, the decision sets and the masks",
         "",
@@ -375,7 +376,9 @@ def report(base: Path, out: Path, command: str) -> bool:
         "## Survivors",
         "",
     ]
-    made = {_change(work, k) for work, k, _ in survivors}
+    # An explanation of a mutant that timed out this time (a slower equivalent one, on a loaded machine) still has
+    # its mutant.
+    made = {_change(work, k) for work, k, _ in survivors} | {_change(work, k) for work, k in timed_out}
     stale = sorted(k for k in EQUIVALENT if k not in made)
     ok &= not stale
     if stale:
@@ -389,6 +392,10 @@ def report(base: Path, out: Path, command: str) -> bool:
             text.append(f"| `{k.replace('sb3_flatland.sim.', '')}` | {s} | `{change}` | {why} |")
     else:
         text.append("None.")
+    if timed_out:
+        text += ["", "## Timed out (caught)", "", "| mutant | the change |", "|---|---|"]
+        text += [f"| `{k.replace('sb3_flatland.sim.', '')}` | `{_diff(work, k).replace('|', chr(92) + '|').replace('`', chr(39))}` |"
+                 for work, k in timed_out]
     out.write_text("\n".join(text) + "\n")
     return ok
 
