@@ -182,7 +182,8 @@ def _level_of(header: str) -> str | None:
 # ----------------------------------------------------------------------------------------- results/*.md
 def check_results_table(table: Table, text: str) -> None:
     """A table of ``results/*.md`` by its layout: evaluate.py's (level, controller, episodes, metrics), the pivot of
-    compare.py / ablation.py (controller x levels under a metric heading) or expert_robustness.py's."""
+    compare.py / ablation.py (controller x levels under a metric heading), compare.py's paired differences or
+    expert_robustness.py's."""
     records = _records_named(text, table.path)
     assert records, f"{table.where()}: no records file named and no {table.path.with_suffix('.csv').name}"
     seeds = _seeds(text.split("\n", 1)[0] + "\n" + table.before)
@@ -212,6 +213,27 @@ def check_results_table(table: Table, text: str) -> None:
             assert int(row[4]) == len(episodes), f"{table.where(i)}: episodes"
             for col, cell in zip(h[5:], row[5:]):
                 _check_cell(table, i, cell, episodes, [LABEL_TO_METRIC[col]], f"{spec} level {level}")
+    elif h[0] == "difference" and all(_level_of(c) for c in h[1:]):
+        # compare.py --paired: "A − B" per level as "mean ± standard error (seeds)", recomputed here by seed.
+        metric = LABEL_TO_METRIC[table.heading.split(": ", 1)[1]]
+        names = _names(text)
+        for i, row in enumerate(table.rows):
+            a, b = (names.get(x, x) for x in row[0].split(" − "))
+            for col, cell in zip(h[1:], row[1:]):
+                if cell == "–":
+                    continue
+                level = _level_of(col)
+                shown = re.fullmatch(r"([+-]\d+\.\d+) ± (\d+\.\d+|nan) \((\d+)\)", cell)
+                assert shown, f"{table.where(i)}: cell {cell!r} is not 'mean ± se (n)'"
+                mine, theirs = ({r["seed"]: float(r[metric]) for r in _episodes(records, c, level, seeds)} for c in (a, b))
+                d = np.array([mine[k] - theirs[k] for k in sorted(mine.keys() & theirs.keys())])
+                assert int(shown.group(3)) == len(d) > 0, f"{table.where(i)}: {cell}: {len(d)} seeds paired"
+                mean, se = float(d.mean()), float(np.std(d, ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.nan
+                assert _same(shown.group(1).lstrip("+"), mean), f"{table.where(i)}: {a} − {b} level {level} shows " \
+                    f"{shown.group(1)}, records give {mean:+.4f}"
+                assert shown.group(2) == "nan" if math.isnan(se) else _same(shown.group(2), se), \
+                    f"{table.where(i)}: {a} − {b} level {level} standard error {shown.group(2)}, records give {se:.4f}"
+                table.checked += 1
     else:
         pytest.fail(f"{table.where()}: a results table of no known layout: {h}")
 
@@ -461,6 +483,14 @@ def test_a_changed_number_fails_every_kind_of_check():
         check_results_table(_edited(table, 0, 3, "[0.73", "[-0.73"), path.read_text())
     with pytest.raises(AssertionError, match="greedy level 0 success_rate shows -0.49, records give 0.4857"):
         _check_annotated(_edited(headline, 0, 2, "0.49", "-0.49"))
+    # A paired difference with its sign flipped, or its standard error changed, fails.
+    compared = RESULTS / "told_compare.md"
+    paired = next(t for t in md_tables(compared) if t.header[0] == "difference")
+    assert paired.rows[0][4] == "-0.012 ± 0.010 (50)"
+    with pytest.raises(AssertionError, match=r"level 3 shows \+0.012, records give -0.0124"):
+        check_results_table(_edited(paired, 0, 4, "-0.012", "+0.012"), compared.read_text())
+    with pytest.raises(AssertionError, match="level 3 standard error 0.011"):
+        check_results_table(_edited(paired, 0, 4, "0.010", "0.011"), compared.read_text())
     with pytest.raises(AssertionError, match="no comment above it"):
         _check_annotated(Table(headline.path, headline.line, headline.header, headline.rows, "text without a note"))
 
