@@ -480,12 +480,11 @@ def check_takeover(first: ControllerSpec, fractions: Sequence[float], thens: Seq
 
 
 def _release_routes(sim: Simulator) -> None:
-    """Forget the routes the shield was told the trains take (:attr:`~sb3_flatland.sim.shield.Shield.route_source`)
-    and ask it again about the pending decisions: they were the routes of the controller that drove until now, which
-    no longer drives; the next one tells its own on reset (``pp_decisions``) or the shortest paths hold. The routes are
-    not in a snapshot, so a restore alone would leave the previous THEN's in place."""
-    if sim.shield is not None and sim.shield.route_source is not None:
-        sim.shield.route_source = None
+    """Forget what the shield was told by the controller that drove until now (its routes, movers and binding,
+    :meth:`~sb3_flatland.sim.shield.Shield.release`) and ask it again about the pending decisions: that controller no
+    longer drives; the next one tells its own on reset (``pp_decisions``) or the shortest paths hold. None of it is in
+    a snapshot, so a restore alone would leave the previous THEN's in place."""
+    if sim.shield is not None and sim.shield.release():
         sim.refresh_masks()
 
 

@@ -131,6 +131,16 @@ def test_every_then_gets_the_same_state_and_replays_alone():
     assert both[2].metrics == evaluate_episode("greedy", level, seed, SHIELD).metrics
 
 
+def test_what_a_then_told_the_shield_is_forgotten_before_the_next():
+    # pp_decisions_told tells the shield its movers and binds its branches; greedy after it in the same run must
+    # play as greedy alone does (on this episode it did not, while the told planner's movers stayed with the shield).
+    level, seed = 3, 0
+    after = takeover_episodes("greedy", 0.25, ["pp_decisions_told", "greedy"], level, seed, SHIELD)
+    alone = takeover_episodes("greedy", 0.25, ["greedy", "pp_decisions_told"], level, seed, SHIELD)
+    assert {r.controller: r.metrics for r in after} == {r.controller: r.metrics for r in alone}
+    assert after[1].metrics == evaluate_episode("greedy", level, seed, SHIELD).metrics
+
+
 def test_an_episode_over_before_the_hand_over_is_first_s():
     # Two trains that arrive long before half of T_max: at the hand-over there is nothing left to decide.
     env = build_env(_loop_rail(), [Train((1, 3), E, (1, 12)), Train((1, 2), E, (1, 11))], 60)

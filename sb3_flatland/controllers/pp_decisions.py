@@ -50,10 +50,10 @@ class PPDecisionController(Controller):
         self.planner.reset(sim)
         if sim.shield is not None and DecisionKind.ROUTING in self.kinds:
             sim.shield.route_source = self.planner.intended_route  # the shield checks the routes the plan takes
-            if self.tell_shield and DecisionKind.DISPATCH in self.kinds:
-                # Only the plan's own moves claim track: its Deviates not taken and its trains held claim none first.
-                sim.shield.intent_source = lambda: self.planner.moving(sim)
-                sim.shield.binding = True
+            # Told, only the plan's own moves claim track: its Deviates not taken and its trains held claim none first.
+            told = self.tell_shield and DecisionKind.DISPATCH in self.kinds
+            sim.shield.intent_source = (lambda: self.planner.moving(sim)) if told else None
+            sim.shield.binding = told
             sim.refresh_masks()
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:

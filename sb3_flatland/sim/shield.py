@@ -187,6 +187,13 @@ class Shield:
         self._owners: dict[int, set[int]] = {}
         self._followed: dict[int, tuple[Track, int]] = {}
 
+    def release(self) -> bool:
+        """Forget what the controller that drove told the shield (:attr:`route_source`, :attr:`intent_source`,
+        :attr:`binding`), when another takes over; whether it had told anything."""
+        told = self.route_source is not None or self.intent_source is not None or self.binding
+        self.route_source, self.intent_source, self.binding = None, None, False
+        return told
+
     # ---------------------------------------------------------------- routes
     def _track(self, states: Sequence[int]) -> Track:
         return Track([s >> 2 for s in states], [self._is_hold[s] for s in states], self.n_cells)
