@@ -292,3 +292,21 @@ def test_refresh_masks_with_nothing_changed_keeps_every_pending_decision(shield)
             sim.step({0: 0, 1: 0})
     sim.step({0: 0, 1: 1})  # train 0 dispatched, train 1 waits: train 0 stands on its start cell, train 1 off the map
     assert sim.positions[0] == ((0 * 10 + 1) * 4 + E) and sim.positions[1] == -1
+
+
+def test_release_forgets_all_a_controller_told_the_shield():
+    """Handing over (take-over), the shield forgets the routes, movers and binding it was told, and says whether it
+    had been told anything."""
+    from rails import Train, build_env, passing_loop, E
+
+    from sb3_flatland.sim.options import SimOptions
+    from sb3_flatland.sim.simulator import Simulator
+
+    shield = Simulator(build_env(passing_loop(), [Train((1, 1), E, (1, 6))], 30), options=SimOptions(shield=True)).shield
+    assert shield.release() is False
+    for told in ({"route_source": lambda h, s: None}, {"intent_source": lambda: {0}}, {"binding": True}):
+        for k, v in told.items():
+            setattr(shield, k, v)
+        assert shield.release() is True
+        assert (shield.route_source, shield.intent_source, shield.binding) == (None, None, False)
+    assert shield.release() is False
