@@ -70,9 +70,6 @@ def pytest_collection_modifyitems(items):
 #: Each was read against the code it mutates. Keyed by the change, not by mutmut's number (a change to a function
 #: renumbers its mutants); an explanation that no surviving mutant makes is reported (the code changed).
 EQUIVALENT: dict[tuple[str, str], str] = {
-    ('sb3_flatland.sim.shield.xǁShieldǁ__init__',
-     'self.binding = None'):
-        'binding off as None instead of False: it is only tested for truth (`if self.binding`)',
     ('sb3_flatland.sim.shield.xǁShieldǁallowed',
      'if self.binding and sourced and len(ok) >= 1:'):
         'the binding applied to a decision with one option too: that option is the intended route (nothing changes) '
