@@ -36,6 +36,7 @@ from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
 from sb3_flatland.models import model_path
+from sb3_flatland.planning.problem import Rescheduling
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.specs import GUARD_PREFIX, JUDGE_SUFFIX, SHIPPED_JUDGE, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
 
@@ -77,10 +78,12 @@ def register_controller(name: str, entry: ControllerEntry) -> None:
 
 
 def _pp_decisions(kinds=None, repair: bool = True, name: str = "pp_decisions", shield_rule: bool = False,
-                  retry_cancelled: bool = False, tell_shield: bool = False) -> Callable[[], Controller]:
+                  retry_cancelled: bool = False, tell_shield: bool = False,
+                  rescheduling: Optional[Rescheduling] = None) -> Callable[[], Controller]:
     def build() -> Controller:
         return PPDecisionController(**({} if kinds is None else {"kinds": kinds}), repair=repair, name=name,
-                                    shield_rule=shield_rule, retry_cancelled=retry_cancelled, tell_shield=tell_shield)
+                                    shield_rule=shield_rule, retry_cancelled=retry_cancelled, tell_shield=tell_shield,
+                                    rescheduling=rescheduling)
 
     return build
 
@@ -151,6 +154,15 @@ for _name, _entry in {
         "pp_decisions_told",
         "pp_decisions telling the shield which trains it moves at each timestep and which branch each takes (with "
         "--shield: only the plan's own moves claim track)", tell_shield=True),
+    # The rescheduler (the rescheduler issue's second item): pp_decisions_told that plans the trains on the map from
+    # any state leaders first, lets a train without a path hold its cell only for a while against them, and fits the
+    # trains it gave up again after arrivals.
+    "rescheduler": _pp_decisions_entry(
+        "rescheduler",
+        "pp_decisions_told planning from any state: the trains on the map leaders first (a train standing on "
+        "another's route ahead before it), one without a path holding its cell only for a while against them, and "
+        "the trains given up fitted again after each arrival", tell_shield=True, retry_cancelled=True,
+        rescheduling=Rescheduling()),
     "forecast_rule": ControllerEntry(
         ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
         "others (released, moved or held by it; the forecast's timing read by a rule)",

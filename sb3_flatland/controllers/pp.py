@@ -43,7 +43,7 @@ from sb3_flatland.planning.mcp import DeadlockError, MCPSchedule, project
 from sb3_flatland.planning.orderings import check_ordering, priority_order
 from sb3_flatland.planning.paths import INF_TIME, TimedPath, plan_score
 from sb3_flatland.planning.prioritised import plan_with_search
-from sb3_flatland.planning.problem import PlanningProblem
+from sb3_flatland.planning.problem import PlanningProblem, Rescheduling
 from sb3_flatland.planning.repair import best_repair
 from sb3_flatland.planning.replanning import ReplanResult, replan_after_malfunction, replan_from_state
 from sb3_flatland.planning.sipp import MAX_EXPANSIONS
@@ -89,6 +89,9 @@ class PrioritisedPlanningController(FlatlandController):
     :param retry_cancelled: after each arrival, fit the trains the plan gave up before they departed again around
         the plan (:meth:`_repair`; an arrival is where room appears that a plan made from a dense state, e.g. on
         taking over mid-episode, did not have). False: a train given up stays cancelled.
+    :param rescheduling: how the trains on the map are planned from a state the plan did not make (on taking over,
+        in repairs; :class:`~sb3_flatland.planning.problem.Rescheduling`: leaders first, a train without a path holding
+        its cell only for a while against them). None: in rank order, a train without a path holding its cell for ever.
     :raises ValueError: for an unknown ordering, a negative ``n_random_orders`` or ``lns_iterations``, or a
         non-positive budget.
 
@@ -116,6 +119,7 @@ class PrioritisedPlanningController(FlatlandController):
         repair: bool = True,
         shield_rule: bool = False,
         retry_cancelled: bool = False,
+        rescheduling: Optional[Rescheduling] = None,
     ) -> None:
         self.ordering = check_ordering(ordering)
         if n_random_orders < 0:
@@ -133,6 +137,7 @@ class PrioritisedPlanningController(FlatlandController):
         self.repair = bool(repair)
         self.shield_rule = bool(shield_rule)
         self.retry_cancelled = bool(retry_cancelled)
+        self.rescheduling = rescheduling
         self.decision_level = False  # resolved per episode in reset()
         self.n_random_orders = int(n_random_orders)
         self.replan = bool(replan)
@@ -147,7 +152,9 @@ class PrioritisedPlanningController(FlatlandController):
     def __repr__(self) -> str:
         return (f"PrioritisedPlanningController(ordering={self.ordering!r}, n_random_orders={self.n_random_orders}, "
                 f"replan={self.replan}, lns_iterations={self.lns_iterations}, time_budget_s={self.time_budget_s}, "
-                f"lns_time_s={self.lns_time_s}, repair={self.repair})")
+                f"lns_time_s={self.lns_time_s}, repair={self.repair}"
+                + (", retry_cancelled=True" if self.retry_cancelled else "")
+                + (f", rescheduling={self.rescheduling!r}" if self.rescheduling is not None else "") + ")")
 
     # ------------------------------------------------------------------ episode
     def reset(self, sim: Simulator) -> None:
@@ -155,7 +162,7 @@ class PrioritisedPlanningController(FlatlandController):
         self._sim = sim
         self.decision_level = sim.skip_steps if self.wait_at_decisions_only is None else bool(self.wait_at_decisions_only)
         self.problem = PlanningProblem.from_simulator(sim, wait_at_decisions_only=self.decision_level,
-                                                      shield_rule=self.shield_rule)
+                                                      shield_rule=self.shield_rule, rescheduling=self.rescheduling)
         n = sim.n_trains
         self.parked: dict[int, int] = {}  # on-map trains without a path -> the cell they hold forever
         self.stats = {"planning_time_s": 0.0, "orders_tried": 0, "budget_exceeded": 0, "malfunction_events": 0,

@@ -36,6 +36,32 @@ def successor_lists(graph: RailGraph) -> list[list[int]]:
     return out
 
 
+@dataclass(frozen=True)
+class Rescheduling:
+    """How the trains standing on the map are planned from a state the plan did not make (the rescheduler).
+
+    Prioritised planning from a dense state plans the trains in an order, and a train left without a path holds its
+    cell for ever. Planned by rank, a train queued behind another is often planned first, runs "through" it, and the
+    one ahead finds no path; held for ever, each failed train blocks the trains behind it, those the trains behind
+    them, and one unplanned departure can leave the whole map without a path. The rescheduler instead
+    (:func:`~sb3_flatland.planning.replanning.plan_on_map`):
+
+    - plans a train standing on another's shortest route ahead before that one (:func:`~sb3_flatland.planning.
+      replanning.leaders_first`; the rank among the others);
+    - lets a train left without a path hold its cell for ``hold_steps`` timesteps against the other trains on the
+      map (for ever against the trains still to depart), and replans only the trains whose paths cross it then.
+
+    :param hold_steps: timesteps (> 0) a train without a path is expected to stand where it is.
+    :raises ValueError: for ``hold_steps`` < 1.
+    """
+
+    hold_steps: int = 20
+
+    def __post_init__(self) -> None:
+        if int(self.hold_steps) < 1:
+            raise ValueError(f"hold_steps={self.hold_steps!r} must be >= 1")
+
+
 @dataclass
 class PlanningProblem:
     """Everything the planners need to know about an episode, independent of the current time.
@@ -53,6 +79,8 @@ class PlanningProblem:
         For a decision-level simulator only its decision states (see :meth:`from_simulator`).
     :ivar shield_rule: where the simulator runs shielded, the shield's rule every search is checked against
         (:mod:`~sb3_flatland.planning.shield_rule`: the plan's moves are ones the shield admits); None: not checked.
+    :ivar rescheduling: how the trains on the map are planned from a state the plan did not make
+        (:class:`Rescheduling`); None: in rank order, a train without a path holding its cell for ever.
     """
 
     graph: RailGraph
@@ -64,6 +92,7 @@ class PlanningProblem:
     deadline: int
     can_wait: Optional[list[bool]] = None
     shield_rule: Optional[ShieldRule] = None
+    rescheduling: Optional[Rescheduling] = None
 
     @property
     def n_trains(self) -> int:
@@ -99,7 +128,7 @@ class PlanningProblem:
 
     @classmethod
     def from_simulator(cls, sim: Simulator, wait_at_decisions_only: bool = False,
-                       shield_rule: bool = True) -> "PlanningProblem":
+                       shield_rule: bool = True, rescheduling: Optional[Rescheduling] = None) -> "PlanningProblem":
         """The planning instance of ``sim``'s episode.
 
         :param wait_at_decisions_only: plan waits only in the simulator's decision states (its decision set) and
@@ -107,6 +136,7 @@ class PlanningProblem:
             (queueing behind a train ahead is still planned anywhere: Flatland enforces it).
         :param shield_rule: with ``wait_at_decisions_only`` on a shielded simulator, check every search against the
             shield's rule (:attr:`shield_rule`); False: plan by the cells alone.
+        :param rescheduling: see :attr:`rescheduling`.
         """
         graph = sim.graph
         tables: dict[int, list[int]] = {}
@@ -129,4 +159,5 @@ class PlanningProblem:
             deadline=int(sim.max_episode_steps),
             can_wait=sim.is_decision_state.tolist() if wait_at_decisions_only else None,
             shield_rule=ShieldRule(sim.shield) if (shield_rule and wait_at_decisions_only and sim.shield is not None) else None,
+            rescheduling=rescheduling,
         )

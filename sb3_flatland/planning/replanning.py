@@ -22,15 +22,19 @@ So MCP stays deadlock-free whatever the outcome, and the plan is never worse tha
 the repair of :mod:`sb3_flatland.planning.repair` cannot fit them back in (or is turned off): every
 train is planned from where it stands, on-map trains first (failed ones moved to the front and the round
 repeated); a train on the map for which no path exists (e.g. deadlocked) keeps its cell forever and the others
-plan around it.
+plan around it. With the problem's :class:`~sb3_flatland.planning.problem.Rescheduling` (the rescheduler) the trains
+on the map are planned leaders first and a train without a path holds its cell only for a while against them
+(:func:`plan_on_map`).
 """
 
 from __future__ import annotations
 
+import heapq
 import time
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
+from sb3_flatland.planning.lns import route_from
 from sb3_flatland.planning.paths import INF_TIME, TimedPath, find_conflicts, plan_score
 from sb3_flatland.planning.prioritised import off_map_start
 from sb3_flatland.planning.problem import PlanningProblem
@@ -160,7 +164,12 @@ def plan_on_map(
     before it crosses that cell, so otherwise the round is repeated with the failed trains first. After
     ``rounds`` rounds the fallback holds every unplanned train's cell forever and retries the failed trains until a
     pass plans nobody new (always consistent, but trains queued behind an unplanned one may be left too).
+
+    With ``problem.rescheduling`` (:class:`~sb3_flatland.planning.problem.Rescheduling`) the rescheduler's way instead
+    (:func:`_plan_on_map_rescheduling`).
     """
+    if problem.rescheduling is not None:
+        return _plan_on_map_rescheduling(problem, trains, current, free_at, now, max_expansions, rounds, base)
     order = list(trains)
 
     def fresh() -> ReservationTable:
@@ -208,6 +217,123 @@ def plan_on_map(
                 progress = True
         waiting = still
     return res, planned, waiting
+
+
+def leaders_first(problem: PlanningProblem, trains: Sequence[int], current: Sequence[int]) -> list[int]:
+    """``trains`` (standing on the map) ordered so that a train standing on another's shortest route ahead comes
+    before it; otherwise in the given order (a cycle of trains each ahead of the next, on a loop, is broken at the
+    first of them in the given order).
+
+    :param current: state each train stands in (all of ``trains`` on the map).
+    """
+    trains = [int(h) for h in trains]
+    position = {h: i for i, h in enumerate(trains)}
+    standing: dict[int, list[int]] = {}
+    for h in trains:
+        standing.setdefault(current[h] >> 2, []).append(h)
+    behind: dict[int, set[int]] = {h: set() for h in trains}  # leader -> the trains it stands ahead of
+    ahead = dict.fromkeys(trains, 0)  # train -> how many of the others stand on its route ahead
+    for h in trains:
+        for s in route_from(problem, h, current[h])[1:]:
+            for g in standing.get(s >> 2, ()):
+                if g != h and h not in behind[g]:
+                    behind[g].add(h)
+                    ahead[h] += 1
+    ready = [(position[h], h) for h in trains if ahead[h] == 0]
+    heapq.heapify(ready)
+    out: list[int] = []
+    done: set[int] = set()
+    while len(out) < len(trains):
+        if not ready:
+            h = next(x for x in trains if x not in done)
+            ready.append((position[h], h))
+        _, h = heapq.heappop(ready)
+        if h in done:
+            continue
+        done.add(h)
+        out.append(h)
+        for g in behind[h]:
+            ahead[g] -= 1
+            if ahead[g] == 0 and g not in done:
+                heapq.heappush(ready, (position[g], g))
+    return out
+
+
+def _holds_during(path: TimedPath, cells: set[int], start: int, end: int) -> bool:
+    """Whether ``path`` stands in one of ``cells`` at some time in ``[start, end)``."""
+    return any(c in cells and t_out > start and t_in < end for c, t_in, t_out, _ in path.occupancy())
+
+
+def _plan_round(
+    problem: PlanningProblem, order: Sequence[int], current: Sequence[int], free_at: Sequence[int], now: int,
+    max_expansions: int, base: Optional[ReservationTable], until: int,
+    kept: Optional[dict[int, TimedPath]] = None, held: Sequence[int] = (),
+) -> tuple[dict[int, TimedPath], list[int]]:
+    """One pass of the rescheduler: ``order``'s trains searched in turn around ``base``, the ``kept`` paths and the cells
+    of the ``held`` trains (until ``until``); a train not searched yet holds its cell at ``now``, one without a path
+    until ``until``. Returns the paths found and the trains left without one."""
+    res = base.copy() if base is not None else ReservationTable()
+    for h in held:
+        res.add(h, current[h] >> 2, now, until)
+    for h, p in (kept or {}).items():
+        res.add_path(h, p)
+    for h in order:
+        res.add(h, current[h] >> 2, now, now + 1)
+    planned: dict[int, TimedPath] = {}
+    failed: list[int] = []
+    for h in order:
+        res.remove(h)
+        path = search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
+        if path is None:
+            failed.append(h)
+            res.add(h, current[h] >> 2, now, until)
+        else:
+            planned[h] = path
+            res.add_path(h, path)
+    return planned, failed
+
+
+def _plan_on_map_rescheduling(
+    problem: PlanningProblem, trains: Sequence[int], current: Sequence[int], free_at: Sequence[int], now: int,
+    max_expansions: int, rounds: int, base: Optional[ReservationTable],
+) -> tuple[ReservationTable, dict[int, TimedPath], list[int]]:
+    """:func:`plan_on_map` of the rescheduler (:class:`~sb3_flatland.planning.problem.Rescheduling`).
+
+    The trains are planned leaders first (:func:`leaders_first`). A train without a path holds its cell for
+    ``hold_steps`` against the others; while a path found crosses such a cell in that time, the round is repeated
+    with the failed trains first (up to ``rounds``). Then, from the round with fewest failures, only the trains whose
+    paths cross a failed train's cell in that time are searched again around the others, until none does. The table
+    returned holds the failed trains' cells for ever, so the trains planned after these (those still to depart)
+    keep out of them.
+    """
+    until = now + problem.rescheduling.hold_steps
+    order = leaders_first(problem, trains, current)
+    fewest: Optional[tuple[dict[int, TimedPath], list[int]]] = None
+    for _ in range(rounds):
+        planned, failed = _plan_round(problem, order, current, free_at, now, max_expansions, base, until)
+        cells = {current[h] >> 2 for h in failed}
+        if not any(_holds_during(p, cells, now, until) for p in planned.values()):
+            fewest = (planned, failed)
+            break
+        if fewest is None or len(failed) < len(fewest[1]):
+            fewest = (planned, failed)
+        order = failed + [h for h in order if h not in failed]
+    planned, failed = fewest
+    while True:
+        cells = {current[h] >> 2 for h in failed}
+        again = [h for h in order if h in planned and _holds_during(planned[h], cells, now, until)]
+        if not again:
+            break
+        kept = {h: p for h, p in planned.items() if h not in again}
+        found, more = _plan_round(problem, again, current, free_at, now, max_expansions, base, until, kept, failed)
+        planned = {**kept, **found}
+        failed = failed + more
+    res = base.copy() if base is not None else ReservationTable()
+    for h in failed:
+        res.add(h, current[h] >> 2, now)
+    for h, p in planned.items():
+        res.add_path(h, p)
+    return res, planned, failed
 
 
 def replan_from_state(
