@@ -1,6 +1,7 @@
 """The information probe: does the student lack *information* (who will be where, when) or capacity and data?
 
-The expert (``pp_decisions``, shielded) drives both layers; at every decision with a choice the probe records
+The expert (``pp_decisions`` by default, or another planner of its family, e.g. ``rescheduler``; shielded) drives both
+layers; at every decision with a choice the probe records
 what each candidate input would show the student, and the expert's answer. One MLP per layer (levels pooled) is
 fitted per *variant*, a set of inputs, and measured twice: held-out accuracy on episodes of seeds it did not see
 (the expert's states, as behavioural cloning sees them), and roll-out success when it drives both layers itself
@@ -67,6 +68,8 @@ LAYERS = {"dispatch": DecisionKind.DISPATCH, "routing": DecisionKind.ROUTING}
 WAIT_NORM = 32.0
 #: The simulator options of every probe episode: the shield, the default decision set.
 PROBE_OPTIONS = SimOptions(shield=True)
+#: The expert unless another is named (:func:`check_expert`).
+EXPERT = "pp_decisions"
 
 
 class InformationProbeError(Sb3FlatlandError, ValueError):
@@ -82,6 +85,38 @@ def check_variants(names: Sequence[str]) -> list[str]:
     if bad:
         raise InformationProbeError(f"unknown probe variant(s) {', '.join(map(repr, bad))}; known: {', '.join(VARIANTS)}")
     return list(names)
+
+
+def make_expert(name: str = EXPERT) -> PPDecisionController:
+    """The expert ``name`` (a registry name): a planner of the ``pp_decisions`` family answering both layers.
+
+    :raises InformationProbeError: for another kind of controller (the oracle inputs read a plan).
+    :raises UnknownNameError: for an unknown name.
+    """
+    from sb3_flatland.registry import make_controller
+
+    expert = make_controller(name)
+    if not isinstance(expert, PPDecisionController) or set(expert.kinds) != set(LAYERS.values()):
+        raise InformationProbeError(f"the probe's expert must be a planner answering both layers (pp_decisions, "
+                                    f"pp_decisions_told, rescheduler, ...), not {name!r}")
+    return expert
+
+
+def check_expert(folder: Path | str, name: str) -> str:
+    """``name`` if it is an expert (:func:`make_expert`) and the probe folder ``folder`` holds no other expert's
+    episodes; records it there (``expert.txt``).
+
+    :raises InformationProbeError: for a folder made with another expert, or a name that is not an expert.
+    """
+    make_expert(name)
+    folder = Path(folder)
+    marker = folder / "expert.txt"
+    held = marker.read_text().strip() if marker.is_file() else (EXPERT if (folder / "episodes").is_dir() else None)
+    if held is not None and held != name:
+        raise InformationProbeError(f"{folder} holds the probe of expert {held!r}, not {name!r}: give it another --work")
+    folder.mkdir(parents=True, exist_ok=True)
+    marker.write_text(name + "\n")
+    return name
 
 
 # ------------------------------------------------------------------- inputs
@@ -174,8 +209,9 @@ def episode_path(folder: Path, level: LevelLike, seed: int) -> Path:
     return Path(folder) / f"L{get_level(level).name}_s{int(seed)}.npz"
 
 
-def collect_episode(level: LevelLike, seed: int, folder: Path | str) -> Path:
-    """Play one shielded expert episode and store every input, mask and label of its informative decisions.
+def collect_episode(level: LevelLike, seed: int, folder: Path | str, expert: str = EXPERT) -> Path:
+    """Play one shielded episode of ``expert`` (:func:`make_expert`) and store every input, mask and label of its
+    informative decisions.
 
     Keys ``{layer}__{input}`` (float32 ``[n, F]``), ``{layer}__mask`` (bool ``[n, A]``), ``{layer}__label``
     (int64 ``[n]``) for both layers, and ``meta`` (JSON: level, seed, the episode's metrics). Written atomically; a
@@ -188,7 +224,7 @@ def collect_episode(level: LevelLike, seed: int, folder: Path | str) -> Path:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = Simulator(make_env(lvl, seed), options=PROBE_OPTIONS)
-        expert = PPDecisionController()
+        expert = make_expert(expert)
         expert.reset(sim)
         inputs = DecisionInputs(sim, planner=expert)
         rows: dict[str, dict[str, list]] = {layer: {k: [] for k in (*INPUTS, "mask", "label")} for layer in LAYERS}
@@ -217,7 +253,8 @@ def collect_episode(level: LevelLike, seed: int, folder: Path | str) -> Path:
             if chunks:
                 arrays[f"{layer}__{key}"] = np.concatenate(chunks)
     metrics = sim.metrics().as_dict()
-    arrays["meta"] = np.array(json.dumps({"level": lvl.name, "seed": int(seed), "metrics": metrics}))
+    arrays["meta"] = np.array(json.dumps({"level": lvl.name, "seed": int(seed), "expert": expert.name,
+                                          "metrics": metrics}))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, **arrays)
@@ -383,9 +420,11 @@ class ProbeStudent(Controller):
 
     :param models: ``{"dispatch": path, "routing": path}`` of :class:`FittedStudent` files.
     :param name: label in result files.
+    :param expert: the expert run beside it for the oracle inputs (:func:`make_expert`).
     """
 
-    def __init__(self, models: dict[str, Path | str], name: str) -> None:
+    def __init__(self, models: dict[str, Path | str], name: str, expert: str = EXPERT) -> None:
+        self.expert = expert
         self.students = {layer: FittedStudent.load(models[layer]) for layer in LAYERS}
         self._nets = {layer: s.net() for layer, s in self.students.items()}
         self.name = name
@@ -396,7 +435,7 @@ class ProbeStudent(Controller):
     def reset(self, sim: Simulator) -> None:
         self.planner = None
         if self.needs_planner:
-            self.planner = PPDecisionController()
+            self.planner = make_expert(self.expert)
             self.planner.reset(sim)
         self.inputs = DecisionInputs(sim, planner=self.planner)
 
@@ -424,12 +463,13 @@ class StudentFactory:
     """A picklable factory of :class:`ProbeStudent` for :func:`~sb3_flatland.evaluation.evaluate`'s workers; its
     ``__name__`` is the records' controller name (``probe:VARIANT``)."""
 
-    def __init__(self, folder: Path | str, variant: str) -> None:
+    def __init__(self, folder: Path | str, variant: str, expert: str = EXPERT) -> None:
         self.models = {layer: str(model_path(Path(folder), variant, layer)) for layer in LAYERS}
+        self.expert = expert
         self.__name__ = f"probe:{variant}"
 
     def __call__(self) -> ProbeStudent:
-        return ProbeStudent(self.models, self.__name__)
+        return ProbeStudent(self.models, self.__name__, self.expert)
 
 
 def model_path(folder: Path, variant: str, layer: str) -> Path:
@@ -472,12 +512,16 @@ def fit_variants(folder: Path, variants: Sequence[str], train: Sequence[Path], t
 
 
 def collect(folder: Path, levels: Sequence[LevelLike], seeds: Sequence[int], workers: int = 1,
-            progress: bool = False) -> list[Path]:
-    """Every (level, seed) expert episode in ``folder/episodes`` (finished ones kept), in parallel."""
+            progress: bool = False, expert: str = EXPERT) -> list[Path]:
+    """Every (level, seed) episode of ``expert`` in ``folder/episodes`` (finished ones kept), in parallel.
+
+    :raises InformationProbeError: for a folder of another expert's episodes (:func:`check_expert`).
+    """
     from sb3_flatland.parallel import init_worker, run_tasks
 
+    check_expert(folder, expert)
     episodes = Path(folder) / "episodes"
-    tasks = [(lv, s, episodes) for lv in levels for s in seeds
+    tasks = [(lv, s, episodes, expert) for lv in levels for s in seeds
              if not (episode_path(episodes, lv, s).is_file() and _has_every_input(episode_path(episodes, lv, s)))]
     results = run_tasks(_collect_task, tasks, workers, initializer=init_worker, order=lambda t: -get_level(t[0]).n_trains)
     if progress:

@@ -26,7 +26,8 @@ from sb3_flatland.cli import (
 )
 
 #: The rows the variants are measured against, all shielded.
-BASELINES = ("pp_decisions", "conflict_aware", "greedy")
+#: The heuristics the variants are compared with; the expert's row joins them.
+HEURISTICS = ("conflict_aware", "greedy")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-seeds", type=positive_int, default=20, help="held-out expert episodes per level (default 20)")
     parser.add_argument("--rollout-seeds", type=positive_int, default=20, help="roll-out episodes per level and row (default 20)")
     parser.add_argument("--epochs", type=positive_int, default=20, help="training epochs per MLP (default 20)")
+    parser.add_argument("--expert", default="pp_decisions",
+                        help="the expert: pp_decisions (default) or another planner answering both layers, e.g. "
+                             "rescheduler; give each expert its own --work")
     parser.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
     parser.add_argument("--work", default="logs/information_probe", help="working folder: episodes, models (resumed)")
     parser.add_argument("--out", default="results/information_probe", help="output prefix: OUT.md, OUT.csv, OUT.png")
@@ -51,7 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.reporting import pivot_report, pivot_table, plot_summary, provenance, summarize
 
     levels = level_option(parser.prog, args.levels)
+    baselines = (args.expert, *HEURISTICS)
     try:
+        probe.make_expert(args.expert)
         variants = probe.check_variants(args.variants or list(probe.VARIANTS))
         seeds = validation_seeds(args.train_seeds + args.test_seeds + args.rollout_seeds)
     except Sb3FlatlandError as exc:
@@ -74,16 +80,16 @@ def main(argv: list[str] | None = None) -> int:
         if rows is None:
             return 130
         shutil.copyfile(work / "heldout.csv", heldout_csv)
-    wanted = {f"probe:{v}@shield" for v in variants} | {f"{b}@shield" for b in BASELINES}
+    wanted = {f"probe:{v}@shield" for v in variants} | {f"{b}@shield" for b in baselines}
     rows = [r for r in rows if r["controller"] in wanted and int(r["seed"]) in set(rollout)
             and str(r["level"]) in {str(lv) for lv in levels}]
     summary = summarize(rows)
     gaps = ["| variant | " + " | ".join(f"level {lv}" for lv in levels) + " |", "|---|" + "---|" * len(levels)]
     for v in variants:
-        cells = [probe.gap_closed(summary, f"probe:{v}@shield", "probe:paper@shield", "pp_decisions@shield", str(lv))
+        cells = [probe.gap_closed(summary, f"probe:{v}@shield", "probe:paper@shield", f"{args.expert}@shield", str(lv))
                  for lv in levels]
         gaps.append(f"| {v} | " + " | ".join("" if c is None else f"{c:.2f}" for c in cells) + " |")
-    intro = ("The shielded expert (`pp_decisions`) drives both layers on validation seeds; one MLP per layer (2 x 256, "
+    intro = (f"The shielded expert (`{args.expert}`) drives both layers on validation seeds; one MLP per layer (2 x 256, "
              f"{args.epochs} epochs, levels {', '.join(map(str, levels))} pooled) is fitted per variant on its informative "
              f"decisions ({args.train_seeds} episodes per level, seeds {train[0]}-{train[-1]}), scored on held-out expert "
              f"episodes (seeds {test[0]}-{test[-1]}), then drives both layers under the shield on seeds "
@@ -94,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         "Actions: dispatch 0 Dispatch, 1 Wait; routing 0 Planned, 1 Deviate, 2 Stop. Balanced accuracy: the mean "
         "recall over the actions that occur.\n\n"
         "## Share of the expert's lead over the paper's observation that each variant closes\n\n"
-        "(variant - paper) / (pp_decisions - paper), mean roll-out success per level (the roll-outs: "
+        f"(variant - paper) / ({args.expert} - paper), mean roll-out success per level (the roll-outs: "
         f"`{out.with_suffix('.md')}`):\n\n" + "\n".join(gaps) + "\n\n"
         f"Records: `{out.parent / (out.name + '_heldout.csv')}` (held-out), `{out.with_suffix('.csv')}` (roll-outs).\n\n"
         f"{provenance(command_line(__file__, argv), [r.get('git_rev', '') for r in rows])}\n")
@@ -120,10 +126,10 @@ def _measure(prog, args, probe, variants, levels, train, test, rollout, work: Pa
 
     say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr))
     try:
-        train_paths = probe.collect(work, levels, train, args.workers, progress=not args.no_progress)
-        test_paths = probe.collect(work, levels, test, args.workers, progress=not args.no_progress)
+        train_paths = probe.collect(work, levels, train, args.workers, progress=not args.no_progress, expert=args.expert)
+        test_paths = probe.collect(work, levels, test, args.workers, progress=not args.no_progress, expert=args.expert)
         held = probe.fit_variants(work, variants, train_paths, test_paths, epochs=args.epochs, progress=say)
-        specs = [probe.StudentFactory(work, v) for v in variants] + list(BASELINES)
+        specs = [probe.StudentFactory(work, v, args.expert) for v in variants] + [args.expert, *HEURISTICS]
         rows = evaluate(specs, levels, rollout, out.with_suffix(".csv"), workers=args.workers,
                         progress=not args.no_progress, options=probe.PROBE_OPTIONS)
     except Sb3FlatlandError as exc:
