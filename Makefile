@@ -92,6 +92,30 @@ tables: $(STAMP)
 	  --out results/expert_behind_dispatchers_shield --no-progress
 	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --shield --levels 1-4 --seeds 8 \
 	  --seed-start 900 --workers 2 --out results/guard_expert_shield --no-progress
+	# The rescheduler issue: the planner telling the shield what it will do, and the rescheduler (test seeds unless
+	# said): unperturbed with and without the shield, taking over after shielded greedy, under foreign answers, at
+	# fractional speeds, and on 10 validation seeds of level 4 and the bench's two large networks.
+	$(PY) scripts/evaluate.py --controller pp_decisions_told --levels 0-4 --seeds 50 --shield --workers 2 --out results/told --no-progress
+	$(PY) scripts/evaluate.py --controller rescheduler --levels 0-4 --seeds 50 --shield --workers 2 --out results/rescheduler --no-progress
+	$(PY) scripts/evaluate.py --controller rescheduler --levels 0-4 --seeds 50 --workers 2 --out results/rescheduler_unshielded --no-progress
+	$(PY) scripts/takeover.py --first greedy --at 0.1 0.25 --then pp_decisions_told --levels 3 4 --seeds 50 --shield --workers 2 \
+	  --out results/takeover_told --no-progress
+	$(PY) scripts/takeover.py --first greedy --at 0.1 0.25 --then rescheduler --levels 3 4 --seeds 50 --shield --workers 2 \
+	  --out results/takeover_rescheduler --no-progress
+	for c in pp_decisions_told rescheduler; do \
+	  $(PY) scripts/expert_robustness.py --controller $$c --shield --levels 2-4 --epsilons 0 0.02 0.05 --by-kind-at 0.02 \
+	    --seeds 50 --workers 2 --out results/expert_robustness_$${c#pp_decisions_} --no-progress || exit 1; \
+	done
+	$(PY) scripts/evaluate.py --controller pp_decisions_told --levels 0-4 --seeds 50 --shield --speed-profile fractional --workers 2 \
+	  --out results/fractional_told --no-progress
+	$(PY) scripts/evaluate.py --controller rescheduler --levels 0-4 --seeds 50 --shield --speed-profile fractional --workers 2 \
+	  --out results/fractional_rescheduler --no-progress
+	$(PY) scripts/evaluate.py --controller rescheduler --levels 0-4 --seeds 50 --speed-profile fractional --workers 2 \
+	  --out results/fractional_rescheduler_unshielded --no-progress
+	$(PY) scripts/plan_admissibility.py --controller pp_decisions_told pp_decisions --levels 4 160 320 --seeds 10 --seed-start 900 \
+	  --unshielded --out results/told_scale
+	$(PY) scripts/plan_admissibility.py --controller rescheduler --levels 4 160 320 --seeds 10 --seed-start 900 --unshielded \
+	  --workers 2 --out results/rescheduler_scale
 	# Why the guard is off while collecting, and the two MAPF layouts compared (validation seeds 900+).
 	$(PY) scripts/evaluate.py --controller guarded:pp_decisions+pp_decisions pp_decisions --levels 1-4 --seeds 8 --seed-start 900 \
 	  --workers 2 --out results/guard_expert --no-progress

@@ -53,6 +53,7 @@ NOT_RECORDS = {
     "information_probe_heldout.csv": "the information probe's held-out accuracy per variant and layer",
     "plan_admissibility.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
     "told_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
+    "rescheduler_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
 }
 #: Records files that this module does not re-play (glob patterns relative to results/: why).
 NOT_REPLAYED_FILES = {

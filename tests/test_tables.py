@@ -47,6 +47,7 @@ NOT_FROM_RECORDS = {
     "mutation.md": "scripts/mutation.py: mutmut's counts of killed and surviving mutants per module",
     "plan_admissibility.md": "scripts/plan_admissibility.py: means of a planner's masked moves per episode",
     "told_scale.md": "scripts/plan_admissibility.py: means of a planner's masked moves per episode",
+    "rescheduler_scale.md": "scripts/plan_admissibility.py: means of a planner's masked moves per episode",
     "joint_probe.md": "scripts/joint_probe.py: label accuracy and the probe runs' own validation",
     "sections.md": "scripts/plot_sections.py: the section model of one map",
     "speed_impact.md": "scripts/speed_analysis.py: timetables of the speed profiles",

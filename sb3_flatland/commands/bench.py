@@ -235,7 +235,8 @@ def bench_shield(level: LevelLike, seed: int, repeats: int, decision_set: str,
 
 #: The shield's lines: (controller, network, target ratio); the planner's targets are the rescheduler issue's.
 SHIELD_LINES = (("greedy", "level", 0.2), ("greedy", "large", 0.5), ("pp_decisions", "level", 0.3),
-                ("pp_decisions", "large", 1.0), ("pp_decisions_told", "level", 0.3), ("pp_decisions_told", "large", 1.0))
+                ("pp_decisions", "large", 1.0), ("pp_decisions_told", "level", 0.3), ("pp_decisions_told", "large", 1.0),
+                ("rescheduler", "level", 0.3), ("rescheduler", "large", 1.0))
 
 
 def print_shield(level: int, seed: int, repeats: int, ds: str) -> None:

@@ -309,7 +309,7 @@ def _plan_on_map_rescheduling(
     until = now + problem.rescheduling.hold_steps
     order = leaders_first(problem, trains, current)
     fewest: Optional[tuple[dict[int, TimedPath], list[int]]] = None
-    for _ in range(rounds):
+    for _ in range(max(rounds, 1)):
         planned, failed = _plan_round(problem, order, current, free_at, now, max_expansions, base, until)
         cells = {current[h] >> 2 for h in failed}
         if not any(_holds_during(p, cells, now, until) for p in planned.values()):
