@@ -89,3 +89,10 @@ def test_an_episode_records_its_expert_and_the_experts_own_answers(tmp_path):
     # The labels are the expert's answers: its episode delivers what the rescheduler delivers alone.
     alone = evaluate_episode("rescheduler", 0, 900, options=PROBE_OPTIONS).metrics
     assert meta["metrics"]["success_rate"] == alone.success_rate and len(labels) > 0
+
+
+def test_a_bad_final_level_is_one_line_and_exit_code_2(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        command.main(["--final-levels", "nine", "--report-only", "--out", str(tmp_path / "nothing")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "nine" in err[0], err

@@ -51,6 +51,7 @@ NOT_RECORDS = {
     "optuna/*_trials.csv": "Optuna's trials",
     "judge_tuning/*/episodes.csv": "the judge's tuning grid: episodes per threshold and margin, no controller column",
     "information_probe_heldout.csv": "the information probe's held-out accuracy per variant and layer",
+    "information_probe_rescheduler_heldout.csv": "the information probe's held-out accuracy per variant and layer",
     "plan_admissibility.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
     "told_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
     "rescheduler_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
@@ -69,6 +70,9 @@ NOT_REPLAYED = {  # a controller may be a glob pattern
     ("information_probe.csv", "probe:*"): "a student of the information probe: built by "
                                           "sb3_flatland.commands.information_probe from its model in "
                                           "logs/information_probe/ (not committed), not by the registry",
+    ("information_probe_rescheduler.csv", "probe:*"): "a student of the information probe: built by "
+                                          "sb3_flatland.commands.information_probe from its model in "
+                                          "logs/information_probe_rescheduler/ (not committed), not by the registry",
     ("monolithic_level1/evaluation.csv", "/tmp/run3/logs/maskable_ppo/monolithic_1/best_model.zip"): FIRST_SESSION,
     ("tree_lstm_level1/evaluation.csv", "/tmp/run3/logs/maskable_ppo/monolithic_2/best_model.zip"): FIRST_SESSION,
     ("no_collapse/dispatch/evaluation.csv", "/tmp/exp/nc/maskable_ppo/dispatch_1/best_model.zip+greedy"): TRAINED_ELSEWHERE,

@@ -43,6 +43,9 @@ NOT_FROM_RECORDS = {
     "action_distribution.md": "scripts/action_distribution.py: decision counts of one policy",
     "information_probe_heldout.md": "scripts/information_probe.py: held-out label accuracy of the probe's MLPs, and "
                                     "the share of a gap between roll-out means (information_probe.md, checked)",
+    "information_probe_rescheduler_heldout.md": "scripts/information_probe.py: held-out label accuracy of the probe's "
+                                                "MLPs, and the share of a gap between roll-out means "
+                                                "(information_probe_rescheduler.md, checked)",
     "flatland_runner.md": "scripts/flatland_check.py: our evaluation against Flatland's PolicyRunner, episode by episode",
     "mutation.md": "scripts/mutation.py: mutmut's counts of killed and surviving mutants per module",
     "plan_admissibility.md": "scripts/plan_admissibility.py: means of a planner's masked moves per episode",

@@ -11,7 +11,10 @@ held-out, then roll-out seeds, disjoint), one MLP per layer and variant, held-ou
 variant driving both layers under the shield beside the expert and the heuristics. Writes ``OUT.md`` (the roll-outs:
 success, deadlock, cancelled and stuck rates with 95% CIs), ``OUT_heldout.md`` (held-out accuracy, and the share of
 the expert's lead over the paper's observation that each variant closes), both with the command and revision,
-``OUT.csv`` (the roll-out records), ``OUT_heldout.csv`` and ``OUT.png``.
+``OUT.csv`` (the roll-out records), ``OUT_heldout.csv`` and ``OUT.png``. With ``--final-levels`` the variants, the
+students are also rolled out on the test seeds of those levels (``OUT_test.csv``, ``OUT_test.md``): measured where
+every controller of the project is, so ``scripts/compare.py`` pairs them by seed with the committed records of the
+others.
 """
 
 from __future__ import annotations
@@ -25,8 +28,7 @@ from sb3_flatland.cli import (
     ArgumentParser, command_line, fail, level_option, positive_int, write_outputs,
 )
 
-#: The rows the variants are measured against, all shielded.
-#: The heuristics the variants are compared with; the expert's row joins them.
+#: The heuristics the variants are measured against (all shielded); the expert's row joins them.
 HEURISTICS = ("conflict_aware", "greedy")
 
 
@@ -41,6 +43,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--expert", default="pp_decisions",
                         help="the expert: pp_decisions (default) or another planner answering both layers, e.g. "
                              "rescheduler; give each expert its own --work")
+    parser.add_argument("--final-levels", nargs="+", default=None, metavar="LEVEL",
+                        help="also roll the students out on the test seeds of these levels (OUT_test.csv, OUT_test.md)")
+    parser.add_argument("--final-seeds", type=positive_int, default=50,
+                        help="test seeds per level of --final-levels (0..N-1, default 50)")
     parser.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
     parser.add_argument("--work", default="logs/information_probe", help="working folder: episodes, models (resumed)")
     parser.add_argument("--out", default="results/information_probe", help="output prefix: OUT.md, OUT.csv, OUT.png")
@@ -55,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.reporting import pivot_report, pivot_table, plot_summary, provenance, summarize
 
     levels = level_option(parser.prog, args.levels)
+    final_levels = level_option(parser.prog, args.final_levels) if args.final_levels else []
     baselines = (args.expert, *HEURISTICS)
     try:
         probe.make_expert(args.expert)
@@ -80,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         if rows is None:
             return 130
         shutil.copyfile(work / "heldout.csv", heldout_csv)
+        if final_levels and _final(parser.prog, args, probe, variants, final_levels, work, out, argv) is None:
+            return 130
     wanted = {f"probe:{v}@shield" for v in variants} | {f"{b}@shield" for b in baselines}
     rows = [r for r in rows if r["controller"] in wanted and int(r["seed"]) in set(rollout)
             and str(r["level"]) in {str(lv) for lv in levels}]
@@ -116,6 +125,36 @@ def main(argv: list[str] | None = None) -> int:
         out.parent / f"{out.name}_heldout.md": heldout_md, out.with_suffix(".md"): markdown},
         shown=pivot_table(summary, "success_rate"))
     return 0
+
+
+def _final(prog, args, probe, variants, levels, work: Path, out: Path, argv):
+    """Roll the fitted variants out on the test seeds of ``levels`` (resumed from ``OUT_test.csv``) and write
+    ``OUT_test.md``; None when interrupted."""
+    from sb3_flatland.errors import Sb3FlatlandError
+    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.reporting import pivot_report, pivot_table, summarize
+
+    final_csv = out.parent / f"{out.name}_test.csv"
+    seeds = list(range(args.final_seeds))
+    specs = [probe.StudentFactory(work, v, args.expert) for v in variants]
+    try:
+        rows = evaluate(specs, levels, seeds, final_csv, workers=args.workers, progress=not args.no_progress,
+                        options=probe.PROBE_OPTIONS)
+    except Sb3FlatlandError as exc:
+        fail(prog, str(exc))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; what finished is kept in {final_csv}", file=sys.stderr)
+        return None
+    summary = summarize(rows)
+    markdown = (
+        f"# The information probe's students on the test seeds 0-{seeds[-1]}, shielded\n\n"
+        f"The variants fitted to the shielded expert (`{args.expert}`) on validation seeds (`{out.with_suffix('.md')}`) "
+        "drive both layers under the shield (`scripts/compare.py` pairs them by seed with the other controllers' "
+        f"records). Mean over episodes with 95% bootstrap CI. Records: `{final_csv}`.\n\n"
+        + pivot_report(summary, ("success_rate", "deadlock_rate", "cancelled_rate", "stuck_rate"), [],
+                       command_line(__file__, argv), [r.get("git_rev", "") for r in rows]))
+    write_outputs({out.parent / f"{out.name}_test.md": markdown}, shown=pivot_table(summary, "success_rate"))
+    return rows
 
 
 def _measure(prog, args, probe, variants, levels, train, test, rollout, work: Path, out: Path):
