@@ -59,6 +59,9 @@ NOT_RECORDS = {
 #: Records files that this module does not re-play (glob patterns relative to results/: why).
 NOT_REPLAYED_FILES = {
     "behaviour_check/*.csv": "tests/test_behaviour_check.py re-plays a sample of its episodes",
+    "information_probe_rescheduler_test.csv": "only students of the information probe (probe:*), built from their models "
+                                              "in logs/information_probe_rescheduler/ (not committed), not by the "
+                                              "registry",
     "mcts_gate_before/records.csv": "MCTS before 6c80120 (a search that saw no difference took Dispatch), kept to show "
                                     "the change: the code no longer plays these episodes (its README.md)",
 }

@@ -219,20 +219,23 @@ def answers_of(sim: Simulator, controller) -> list[tuple[int, dict]]:
     return out
 
 
-@pytest.mark.parametrize("rail, trains", [
+@pytest.mark.parametrize("spec", ["pp_decisions", "pp_decisions_told", "rescheduler"])
+@pytest.mark.parametrize("rail, trains, expected", [
     # Opposing trains on the passing loop: the shortest routes both take the main line, the plan sends one through the
     # siding; the shield checks the plan's route and lets both pass.
-    (rails.passing_loop, [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1))]),
-    (rails.single_track, [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))]),
-    (lambda: rails.fork(4), [Train((1, 1), E, (0, 6)), Train((2, 5), W, (1, 0))]),
+    (rails.passing_loop, [Train((1, 1), E, (1, 6)), Train((1, 6), W, (1, 1))], [7, 9]),
+    # One single track: the plan holds the westbound train off the map until the eastbound one has arrived.
+    (rails.single_track, [Train((0, 1), E, (0, 8)), Train((0, 8), W, (0, 1))], [9, 17]),
+    (lambda: rails.fork(4), [Train((1, 1), E, (0, 6)), Train((2, 5), W, (1, 0))], [8, 10]),
 ])
-def test_the_planners_plan_is_never_masked(rail, trains):
-    # The shielded episode is the unshielded one, answer for answer, and every train arrives.
+def test_the_planners_plan_is_never_masked(rail, trains, expected, spec):
+    # The shielded episode is the unshielded one, answer for answer, and every train arrives when planned.
     runs = [Simulator(build_env(rail(), trains, 40), options=SimOptions(shield=shield)) for shield in (True, False)]
-    shielded, bare = (answers_of(sim, make_controller("pp_decisions")) for sim in runs)
+    planners = [make_controller(spec) for _ in runs]
+    shielded, bare = (answers_of(sim, planner) for sim, planner in zip(runs, planners))
     assert shielded == bare
-    assert arrivals(runs[0]) == arrivals(runs[1]) and None not in arrivals(runs[0])
-    assert runs[0].shield.route_source is not None
+    assert arrivals(runs[0]) == arrivals(runs[1]) == expected
+    assert planners[0].masked_moves == 0 and runs[0].shield.route_source is not None
 
 
 def test_the_shield_checks_the_route_its_source_gives():
