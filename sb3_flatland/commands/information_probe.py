@@ -11,8 +11,8 @@ held-out, then roll-out seeds, disjoint), one MLP per layer and variant, held-ou
 variant driving both layers under the shield beside the expert and the heuristics. Writes ``OUT.md`` (the roll-outs:
 success, deadlock, cancelled and stuck rates with 95% CIs), ``OUT_heldout.md`` (held-out accuracy, and the share of
 the expert's lead over the paper's observation that each variant closes), both with the command and revision,
-``OUT.csv`` (the roll-out records), ``OUT_heldout.csv`` and ``OUT.png``. With ``--final-levels`` the variants, the
-students are also rolled out on the test seeds of those levels (``OUT_test.csv``, ``OUT_test.md``): measured where
+``OUT.csv`` (the roll-out records), ``OUT_heldout.csv`` and ``OUT.png``. With ``--final-levels`` the students are
+also rolled out on the test seeds of those levels (``OUT_test.csv``, ``OUT_test.md``): measured where
 every controller of the project is, so ``scripts/compare.py`` pairs them by seed with the committed records of the
 others.
 """
