@@ -47,6 +47,7 @@ from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.levels import LevelLike, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
 from sb3_flatland.planning.forecast_wait import ForecastWait
+from sb3_flatland.registry import make_controller
 from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind
 from sb3_flatland.sim.forecast import Forecast
 from sb3_flatland.sim.options import SimOptions
@@ -93,8 +94,6 @@ def make_expert(name: str = EXPERT) -> PPDecisionController:
     :raises InformationProbeError: for another kind of controller (the oracle inputs read a plan).
     :raises UnknownNameError: for an unknown name.
     """
-    from sb3_flatland.registry import make_controller
-
     expert = make_controller(name)
     if not isinstance(expert, PPDecisionController) or set(expert.kinds) != set(LAYERS.values()):
         raise InformationProbeError(f"the probe's expert must be a planner answering both layers (pp_decisions, "
