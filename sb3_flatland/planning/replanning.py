@@ -176,20 +176,7 @@ def plan_on_map(
         return base.copy() if base is not None else ReservationTable()
 
     for _ in range(rounds):
-        res = fresh()
-        for h in order:
-            res.add(h, current[h] >> 2, now, now + 1)
-        planned: dict[int, TimedPath] = {}
-        failed: list[int] = []
-        for h in order:
-            res.remove(h)
-            path = search_on_map(problem, h, current[h], now, free_at[h], res, max_expansions)
-            if path is None:
-                failed.append(h)
-                res.add(h, current[h] >> 2, now)
-            else:
-                planned[h] = path
-                res.add_path(h, path)
+        res, planned, failed = _plan_round(problem, order, current, free_at, now, max_expansions, base, INF_TIME)
         if not failed:
             return res, planned, []
         blocked = [(current[h] >> 2, now, INF_TIME) for h in failed]
@@ -268,10 +255,11 @@ def _plan_round(
     problem: PlanningProblem, order: Sequence[int], current: Sequence[int], free_at: Sequence[int], now: int,
     max_expansions: int, base: Optional[ReservationTable], until: int,
     kept: Optional[dict[int, TimedPath]] = None, held: Sequence[int] = (),
-) -> tuple[dict[int, TimedPath], list[int]]:
-    """One pass of the rescheduler: ``order``'s trains searched in turn around ``base``, the ``kept`` paths and the cells
-    of the ``held`` trains (until ``until``); a train not searched yet holds its cell at ``now``, one without a path
-    until ``until``. Returns the paths found and the trains left without one."""
+) -> tuple[ReservationTable, dict[int, TimedPath], list[int]]:
+    """One pass of :func:`plan_on_map`: ``order``'s trains searched in turn around ``base`` (not modified), the
+    ``kept`` paths and the cells of the ``held`` trains (until ``until``); a train not searched yet holds its cell at
+    ``now``, one without a path until ``until`` (INF_TIME: for ever, the planner before the rescheduler). Returns the
+    table with everything, the paths found and the trains left without one."""
     res = base.copy() if base is not None else ReservationTable()
     for h in held:
         res.add(h, current[h] >> 2, now, until)
@@ -290,7 +278,7 @@ def _plan_round(
         else:
             planned[h] = path
             res.add_path(h, path)
-    return planned, failed
+    return res, planned, failed
 
 
 def _plan_on_map_rescheduling(
@@ -310,7 +298,7 @@ def _plan_on_map_rescheduling(
     order = leaders_first(problem, trains, current)
     fewest: Optional[tuple[dict[int, TimedPath], list[int]]] = None
     for _ in range(max(rounds, 1)):
-        planned, failed = _plan_round(problem, order, current, free_at, now, max_expansions, base, until)
+        _, planned, failed = _plan_round(problem, order, current, free_at, now, max_expansions, base, until)
         cells = {current[h] >> 2 for h in failed}
         if not any(_holds_during(p, cells, now, until) for p in planned.values()):
             fewest = (planned, failed)
@@ -325,7 +313,7 @@ def _plan_on_map_rescheduling(
         if not again:
             break
         kept = {h: p for h, p in planned.items() if h not in again}
-        found, more = _plan_round(problem, again, current, free_at, now, max_expansions, base, until, kept, failed)
+        _, found, more = _plan_round(problem, again, current, free_at, now, max_expansions, base, until, kept, failed)
         planned = {**kept, **found}
         failed = failed + more
     res = base.copy() if base is not None else ReservationTable()
