@@ -40,6 +40,11 @@ class PartnerModelError(Sb3FlatlandError, ValueError):
     """A saved model that is missing, not an SB3 model, or trained on another view."""
 
 
+class StudentModelError(Sb3FlatlandError, ValueError):
+    """A plan-reading student's model (:mod:`sb3_flatland.nets.student`) that cannot answer a layer: a file that is
+    not one, a model of the other layer or of other inputs, or inputs it names that do not exist."""
+
+
 class InvalidNetConfigError(Sb3FlatlandError, ValueError):
     """A network hyperparameter or observation space that a feature extractor cannot be built from."""
 

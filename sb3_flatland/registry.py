@@ -27,10 +27,11 @@ from sb3_flatland.controllers.forecast_rule import ForecastRuleController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
 from sb3_flatland.controllers.guarded import GuardedDispatcher
 from sb3_flatland.controllers.judge import JudgeDispatcher
-from sb3_flatland.controllers.maze import maze_controller
+from sb3_flatland.controllers.maze_paper import maze_paper_controller
 from sb3_flatland.controllers.mcts import DEFAULT_CONFIDENT, DEFAULT_DEPTH, DEFAULT_SIMULATIONS, MCTSController
 from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSConfigError
 from sb3_flatland.controllers.perturbed import KINDS, PerturbedController
+from sb3_flatland.controllers.plan_reading import PlanReadingController
 from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
@@ -106,6 +107,17 @@ def _shipped_judge() -> Controller:
     return JudgeDispatcher.load(model_path("judge_dispatch"), name="judge_dispatch")
 
 
+#: The rescheduler's options of ``pp_decisions`` (its registry entry, and the planner the shipped ``maze`` reads).
+_RESCHEDULER = dict(tell_shield=True, retry_cancelled=True, rescheduling=Rescheduling())
+
+
+def _maze() -> Controller:
+    """The shipped plan-reading agent: its students of both layers, the rescheduler beside them."""
+    return PlanReadingController({layer: model_path(f"maze_{layer}") for layer in ("dispatch", "routing")},
+                                 planner=functools.partial(PPDecisionController, name="rescheduler", **_RESCHEDULER),
+                                 name="maze")
+
+
 def _pair(dispatcher: Callable[[], Controller], router: Callable[[], Controller], name: str) -> Callable[[], Controller]:
     def build() -> Controller:
         return HierarchicalController(dispatcher(), router(), name=name)
@@ -161,16 +173,20 @@ for _name, _entry in {
         "rescheduler",
         "pp_decisions_told planning from any state: the trains on the map leaders first (a train standing on "
         "another's route ahead before it), one without a path holding its cell only for a while against them, and "
-        "the trains given up fitted again after each arrival", tell_shield=True, retry_cancelled=True,
-        rescheduling=Rescheduling()),
+        "the trains given up fitted again after each arrival", **_RESCHEDULER),
     "forecast_rule": ControllerEntry(
         ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
         "others (released, moved or held by it; the forecast's timing read by a rule)",
         functools.partial(ForecastRuleController, _DISPATCH, name="forecast_rule_dispatcher"),
         functools.partial(ForecastRuleController, _ROUTING, name="forecast_rule_router"), labels=True),
-    "maze": ControllerEntry(maze_controller,
-                            "the shipped Maze-Flatland agent: learned MADS dispatcher + learned MAPF router "
-                            "(sb3_flatland/models/, behavioural cloning + DAgger of pp_decisions)"),
+    "maze": ControllerEntry(_maze,
+                            "the shipped learned agent: an MLP per layer reading the paper's observation and the "
+                            "rescheduler's plan (run beside it) decides each move, fitted to the rescheduler "
+                            "(sb3_flatland/models/, make maze): run it with --shield"),
+    "maze_paper": ControllerEntry(maze_paper_controller,
+                                  "the paper's Maze-Flatland agent: learned MADS dispatcher + learned MAPF router on "
+                                  "the paper's observations (sb3_flatland/models/, behavioural cloning + DAgger of "
+                                  "pp_decisions; make maze_paper)"),
     SHIPPED_JUDGE: ControllerEntry(
         _pair(_shipped_judge, GreedyRouter, SHIPPED_JUDGE),
         "the shipped learned dispatcher (a judge of whether a release pays, trained and tuned per train count on "

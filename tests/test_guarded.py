@@ -81,7 +81,7 @@ def test_guarded_specs_and_errors():
 
 def test_maze_runs_a_guard_trained_dispatcher_within_the_guard(tmp_path):
     from sb3_flatland.controllers.guarded import DISPATCH_GUARD_ATTR
-    from sb3_flatland.controllers.maze import maze_controller
+    from sb3_flatland.controllers.maze_paper import maze_paper_controller
     from sb3_flatland.training.bc import new_model, save_model
 
     tiny = {"features_extractor": "mads", "features_extractor_kwargs": {"embed_dim": 8, "net_arch": [8]}, "net_arch": [8]}
@@ -90,5 +90,5 @@ def test_maze_runs_a_guard_trained_dispatcher_within_the_guard(tmp_path):
     setattr(plain, DISPATCH_GUARD_ATTR, True)
     save_model(plain, tmp_path / "guarded.zip")
     router = save_model(new_model("routing", "MlpPolicy", {"net_arch": [8]}), tmp_path / "routing.zip")
-    assert not isinstance(maze_controller(tmp_path / "plain.zip", router).dispatcher, GuardedDispatcher)
-    assert isinstance(maze_controller(tmp_path / "guarded.zip", router).dispatcher, GuardedDispatcher)
+    assert not isinstance(maze_paper_controller(tmp_path / "plain.zip", router).dispatcher, GuardedDispatcher)
+    assert isinstance(maze_paper_controller(tmp_path / "guarded.zip", router).dispatcher, GuardedDispatcher)

@@ -30,6 +30,7 @@ def test_an_unknown_name_raises_and_names_the_known_ones():
 def test_every_shipped_model_is_a_package_file_of_its_view(name):
     from sb3_flatland.controllers.policy import PolicyController
     from sb3_flatland.nets.judge import JudgeNet, load_judge
+    from sb3_flatland.nets.student import FittedStudent
     from sb3_flatland.training.sb3 import checkpoint_decision_set
 
     entry = SHIPPED_MODELS[name]
@@ -37,10 +38,12 @@ def test_every_shipped_model_is_a_package_file_of_its_view(name):
     path = model_path(name)
     assert path == MODELS_DIR / entry.file and path.is_file()
     assert path.parent == PACKAGE / "models"  # package data, never results/
-    assert entry.format in ("sb3", "judge")
+    assert entry.format in ("sb3", "judge", "student")
     if entry.format == "sb3":
         PolicyController.load(path, view=entry.view)  # a model of the view the entry says
         assert checkpoint_decision_set(path) == "signals"
+    elif entry.format == "student":  # a student of the layer the entry says
+        FittedStudent.load(path, layer=entry.view)
     else:  # a judge answers dispatch decisions only
         assert entry.view == "dispatch" and isinstance(load_judge(path)[0], JudgeNet)
     with pytest.raises(AttributeError):
@@ -53,7 +56,11 @@ def test_provenance_is_the_training_reports(name):
     assert entry.revision and entry.recipe.startswith("make ")
     reports = sorted(ROOT.glob(entry.reports))
     assert reports, entry.reports
-    if entry.format == "sb3":
+    if entry.format == "student":
+        # The probe's reports record the command that fitted the students (the held-out table and the roll-outs).
+        commands = {line for p in reports for line in p.read_text().splitlines() if line.startswith("- command:")}
+        assert commands == {f"- command: `{entry.command}`"}
+    elif entry.format == "sb3":
         # The stage's command as its run recorded it (export copies it next to the curve).
         (command,) = [p for p in reports if p.name.endswith("_command.txt")]
         assert command.read_text().strip() == entry.command
@@ -64,7 +71,7 @@ def test_provenance_is_the_training_reports(name):
         assert tuned.read_bytes() == entry.path.read_bytes()
 
 
-def test_the_maze_controller_loads_the_shipped_models(monkeypatch):
+def test_the_maze_paper_controller_loads_the_shipped_models(monkeypatch):
     from sb3_flatland.registry import make_controller
     from sb3_flatland.controllers.policy import PolicyController
 
@@ -76,8 +83,24 @@ def test_the_maze_controller_loads_the_shipped_models(monkeypatch):
         return original(cls, path, *args, **kwargs)
 
     monkeypatch.setattr(PolicyController, "load", classmethod(load))
-    make_controller("maze")
-    assert loaded == [model_path("maze_dispatch"), model_path("maze_routing")]
+    make_controller("maze_paper")
+    assert loaded == [model_path("maze_paper_dispatch"), model_path("maze_paper_routing")]
+
+
+def test_the_maze_controller_reads_the_shipped_students_and_the_reschedulers_plan():
+    from sb3_flatland.controllers.plan_reading import PlanReadingController
+    from sb3_flatland.nets.student import FittedStudent
+    from sb3_flatland.registry import make_controller
+
+    c = make_controller("maze")
+    assert isinstance(c, PlanReadingController) and c.name == "maze" and c.needs_planner
+    for layer in ("dispatch", "routing"):
+        shipped = FittedStudent.load(model_path(f"maze_{layer}"))
+        assert c.students[layer].inputs == shipped.inputs == ("paper", "oracle_wait")
+        assert all((c.students[layer].state[k] == v).all() for k, v in shipped.state.items())
+    # The planner beside it is the rescheduler, option for option.
+    assert repr(c.make_planner().planner) == repr(make_controller("rescheduler").planner)
+    assert c.make_planner().tell_shield
 
 
 def test_the_judge_controller_is_the_shipped_judge_behind_greedy_routing():

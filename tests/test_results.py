@@ -365,15 +365,15 @@ def test_replayed_rows_reproduce(name, reproduced):
     assert found == []
 
 
-def test_the_shipped_maze_agent_carries_its_training_settings():
+def test_the_papers_maze_agent_carries_its_training_settings():
     from sb3_flatland.registry import make_controller
     from sb3_flatland.controllers.guarded import GuardedDispatcher
     from sb3_flatland.models import model_path
     from sb3_flatland.training.sb3 import checkpoint_decision_set
 
-    maze = make_controller("maze")
+    maze = make_controller("maze_paper")
     assert isinstance(maze.dispatcher, GuardedDispatcher)  # validated, and so shipped, within the dispatch guard
     assert maze.router.mapf_layout == "look_through"
     for layer in ("dispatch", "routing"):
-        assert checkpoint_decision_set(model_path(f"maze_{layer}")) == "signals"
+        assert checkpoint_decision_set(model_path(f"maze_paper_{layer}")) == "signals"
         assert (RESULTS / "maze" / f"{layer}_command.txt").exists() and (RESULTS / "maze" / f"{layer}_curve.md").exists()

@@ -7,17 +7,9 @@ fitted per *variant*, a set of inputs, and measured twice: held-out accuracy on 
 (the expert's states, as behavioural cloning sees them), and roll-out success when it drives both layers itself
 under the shield (its own states).
 
-The inputs (:data:`INPUTS`), per decision:
-
-- ``paper``: the paper's observation, flattened: MADS (float32 ``[565]`` at 80 slots: global 5, conflicts
-  80 x 2 x 3, active mask 80) or MAPF (``paper`` layout, float32 ``[159]`` = 3 x 53);
-- ``forecast``: :class:`~sb3_flatland.sim.forecast.Forecast` along the decision's move options, float32 ``[66]``;
-- ``forecast_wait``: :class:`~sb3_flatland.planning.forecast_wait.ForecastWait`, the train's earliest conflict-free
-  path around the forecast of the others (its wait before its next move, found, arrival slack), float32 ``[3]``;
-- ``oracle_wait``: the expert's plan: timesteps until it moves this train next (/ 32, clipped to 1) and whether it
-  has a plan for it, float32 ``[2]``;
-- ``oracle_action``: the expert's answer itself, one-hot float32 ``[3]`` (the probe's ceiling: a student that
-  copies it is the expert, so this row checks the pipeline, not the question).
+The inputs (:data:`~sb3_flatland.observations.student_inputs.INPUTS`: ``paper``, ``forecast``, ``forecast_wait``,
+``oracle_wait``, ``oracle_action``) are described in :mod:`sb3_flatland.observations.student_inputs`; the MLPs are
+:mod:`sb3_flatland.nets.student`'s.
 
 A variant with an oracle input runs the expert beside it in its roll-outs (the plan follows the student's states:
 ``pp_decisions`` repairs and replans when trains leave it), so the oracle rows are what the student would reach if
@@ -32,29 +24,28 @@ Layout of ``OUT/`` (every stage resumes: finished episodes, fitted models and ro
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import os
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 
-from sb3_flatland.controllers.base import Controller
+from sb3_flatland.controllers.plan_reading import PlanReadingController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import Sb3FlatlandError
 from sb3_flatland.levels import LevelLike, get_level, make_env
-from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
-from sb3_flatland.planning.forecast_wait import ForecastWait
+from sb3_flatland.nets.student import FittedStudent, fit, predict
+from sb3_flatland.observations.student_inputs import (
+    INPUTS, LAYERS, DecisionInputs, informative, padded_mask,
+)
 from sb3_flatland.registry import make_controller
 from sb3_flatland.sim.decisions import N_ACTIONS, Decision, DecisionKind
-from sb3_flatland.sim.forecast import Forecast
 from sb3_flatland.sim.options import SimOptions
 from sb3_flatland.sim.simulator import Simulator
 
-#: The inputs a variant draws on (module docstring).
-INPUTS = ("paper", "forecast", "forecast_wait", "oracle_wait", "oracle_action")
 #: The variants: name -> inputs. ``paper`` is the student today.
 VARIANTS: dict[str, tuple[str, ...]] = {
     "paper": ("paper",),
@@ -64,9 +55,6 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "paper+forecast+oracle_wait": ("paper", "forecast", "oracle_wait"),
     "paper+oracle_action": ("paper", "oracle_action"),
 }
-LAYERS = {"dispatch": DecisionKind.DISPATCH, "routing": DecisionKind.ROUTING}
-#: Timesteps of planned wait that read as 1 (longer waits are clipped).
-WAIT_NORM = 32.0
 #: The simulator options of every probe episode: the shield, the default decision set.
 PROBE_OPTIONS = SimOptions(shield=True)
 #: The expert unless another is named (:func:`check_expert`).
@@ -118,91 +106,6 @@ def check_expert(folder: Path | str, name: str) -> str:
     return name
 
 
-# ------------------------------------------------------------------- inputs
-class DecisionInputs:
-    """Builds every probe input for the decisions of one simulator.
-
-    :param sim: the simulator.
-    :param planner: the expert whose plan the oracle inputs read (None: no oracle inputs can be built). It must
-        already have answered (or been asked about) the decisions of the current timestep, so its plan follows
-        ``sim``.
-    """
-
-    def __init__(self, sim: Simulator, planner: Optional[PPDecisionController] = None) -> None:
-        self.sim = sim
-        self.planner = planner
-        self.dispatch_obs = DispatchObservation(sim)
-        self.routing_obs = RoutingObservation(sim, layout="paper")
-        self.forecast = Forecast(sim)
-        self._forecast_wait: Optional[ForecastWait] = None  # built on first use: it plans, the others only read
-
-    @property
-    def forecast_wait(self) -> ForecastWait:
-        if self._forecast_wait is None:
-            self._forecast_wait = ForecastWait(self.sim)
-        return self._forecast_wait
-
-    def paper(self, kind: DecisionKind, decisions: Sequence[Decision]) -> np.ndarray:
-        """float32 ``[m, 565]`` (dispatch) or ``[m, 159]`` (routing): the paper's observations, flattened."""
-        m = len(decisions)
-        if kind == DecisionKind.DISPATCH:
-            b = self.dispatch_obs.batch(decisions)
-            return np.concatenate([b["global"].reshape(m, -1), b["conflicts"].reshape(m, -1),
-                                   b["active_mask"].reshape(m, -1)], axis=1).astype(np.float32)
-        return self.routing_obs.batch(decisions).reshape(m, -1).astype(np.float32)
-
-    def oracle(self, decisions: Sequence[Decision], answers: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """(float32 ``[m, 2]`` planned wait and has-plan, float32 ``[m, 3]`` the expert's answer one-hot).
-
-        :param answers: the expert's answers to ``decisions`` at this timestep.
-        :raises InformationProbeError: without a planner.
-        """
-        if self.planner is None:
-            raise InformationProbeError("the oracle inputs need the expert's planner")
-        sched = self.planner.planner.schedule
-        now = self.sim.elapsed_steps
-        wait = np.zeros((len(decisions), 2), dtype=np.float32)
-        action = np.zeros((len(decisions), 3), dtype=np.float32)
-        for i, d in enumerate(decisions):
-            action[i, answers[d.handle]] = 1.0
-            p = sched.paths[d.handle] if sched is not None else None
-            if p is None:
-                wait[i] = (1.0, 0.0)
-                continue
-            k = sched.progress[d.handle] + 1  # the next planned state (0: entering the map)
-            if k >= len(p.times):
-                wait[i] = (1.0, 0.0)
-                continue
-            # The plan enters the next state at times[k]; moving now would enter it at now + 1.
-            wait[i] = (min(max(p.times[k] - now - 1, 0) / WAIT_NORM, 1.0), 1.0)
-        return wait, action
-
-    def build(self, kind: DecisionKind, decisions: Sequence[Decision], inputs: Sequence[str],
-              answers: Optional[dict[int, int]] = None) -> np.ndarray:
-        """float32 ``[m, F]``: the named inputs of ``decisions`` side by side, in the order given."""
-        parts = []
-        oracle = None
-        for name in inputs:
-            if name == "paper":
-                parts.append(self.paper(kind, decisions))
-            elif name == "forecast":
-                parts.append(self.forecast.batch(decisions))
-            elif name == "forecast_wait":
-                parts.append(np.stack([self.forecast_wait.features(d.handle) for d in decisions]))
-            elif name in ("oracle_wait", "oracle_action"):
-                if oracle is None:
-                    oracle = self.oracle(decisions, answers if answers is not None else {})
-                parts.append(oracle[0] if name == "oracle_wait" else oracle[1])
-            else:
-                raise InformationProbeError(f"unknown probe input {name!r}; known: {', '.join(INPUTS)}")
-        return np.concatenate(parts, axis=1)
-
-
-def informative(decisions: Sequence[Decision]) -> list[Decision]:
-    """The decisions with more than one allowed action (the others teach and test nothing)."""
-    return [d for d in decisions if int(d.mask.sum()) > 1]
-
-
 # -------------------------------------------------------------- collection
 def episode_path(folder: Path, level: LevelLike, seed: int) -> Path:
     return Path(folder) / f"L{get_level(level).name}_s{int(seed)}.npz"
@@ -243,7 +146,7 @@ def collect_episode(level: LevelLike, seed: int, folder: Path | str, expert: str
                 for name, w in zip(INPUTS, widths):
                     rows[layer][name].append(x[:, lo: lo + w])
                     lo += w
-                rows[layer]["mask"].append(np.stack([_padded_mask(d) for d in ds]))
+                rows[layer]["mask"].append(np.stack([padded_mask(d) for d in ds]))
                 rows[layer]["label"].append(np.array([answers[d.handle] for d in ds], dtype=np.int64))
             sim.step(answers)
     arrays: dict[str, np.ndarray] = {}
@@ -271,13 +174,6 @@ def _widths(inputs: DecisionInputs, kind: DecisionKind, ds: Sequence[Decision], 
     return [inputs.build(kind, ds, (name,), answers).shape[1] for name in INPUTS]
 
 
-def _padded_mask(d: Decision) -> np.ndarray:
-    """bool ``[3]``: the decision's mask, padded with False (dispatch decisions have two actions)."""
-    out = np.zeros(3, dtype=bool)
-    out[: len(d.mask)] = d.mask
-    return out
-
-
 def _collect_task(task: tuple) -> str:
     return str(collect_episode(*task))
 
@@ -298,103 +194,6 @@ def load_layer(paths: Sequence[Path], layer: str, inputs: Sequence[str]) -> tupl
     return np.concatenate(xs), np.concatenate(masks), np.concatenate(labels)
 
 
-# -------------------------------------------------------------------- fits
-@dataclass
-class FittedStudent:
-    """One layer's MLP: weights and the input standardisation it was fitted with.
-
-    :param inputs: the input names, in order.
-    :param mean: float32 ``[F]``; :param scale: float32 ``[F]`` (standard deviation, 1 where constant).
-    :param state: the torch ``state_dict`` of :func:`make_mlp`'s network.
-    :param hidden: the hidden widths.
-    """
-
-    inputs: tuple[str, ...]
-    mean: np.ndarray
-    scale: np.ndarray
-    state: dict
-    hidden: tuple[int, ...]
-
-    def net(self):
-        net = make_mlp(len(self.mean), self.hidden)
-        net.load_state_dict(self.state)
-        net.eval()
-        return net
-
-    def save(self, path: Path) -> None:
-        import torch
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save({"inputs": list(self.inputs), "mean": self.mean, "scale": self.scale, "state": self.state,
-                    "hidden": list(self.hidden)}, tmp)
-        os.replace(tmp, path)
-
-    @classmethod
-    def load(cls, path: Path | str) -> "FittedStudent":
-        import torch
-
-        d = torch.load(path, weights_only=False)
-        return cls(tuple(d["inputs"]), d["mean"], d["scale"], d["state"], tuple(d["hidden"]))
-
-
-def make_mlp(n_in: int, hidden: Sequence[int] = (256, 256)):
-    """A ReLU MLP from ``n_in`` inputs to 3 logits (dispatch uses the first two)."""
-    import torch.nn as nn
-
-    layers: list = []
-    for w in hidden:
-        layers += [nn.Linear(n_in, w), nn.ReLU()]
-        n_in = w
-    layers.append(nn.Linear(n_in, 3))
-    return nn.Sequential(*layers)
-
-
-def masked_argmax(logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """int64 ``[n]``: the best allowed action per row."""
-    return np.argmax(np.where(mask, logits, -np.inf), axis=1)
-
-
-def fit(x: np.ndarray, mask: np.ndarray, label: np.ndarray, inputs: Sequence[str], epochs: int = 20,
-        hidden: Sequence[int] = (256, 256), seed: int = 0, batch_size: int = 512, lr: float = 1e-3) -> FittedStudent:
-    """Fit one layer's MLP by cross-entropy over the allowed actions (Adam, fixed epochs, seeded)."""
-    import torch
-
-    torch.set_num_threads(1)  # small nets: threads only contend with the roll-out workers beside them
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    mean = x.mean(axis=0).astype(np.float32)
-    scale = x.std(axis=0).astype(np.float32)
-    scale[scale < 1e-6] = 1.0
-    xt = torch.as_tensor((x - mean) / scale, dtype=torch.float32)
-    mt = torch.as_tensor(mask)
-    yt = torch.as_tensor(label)
-    net = make_mlp(x.shape[1], hidden)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    n = len(label)
-    for _ in range(epochs):
-        order = torch.as_tensor(rng.permutation(n))
-        for lo in range(0, n, batch_size):
-            idx = order[lo: lo + batch_size]
-            logits = net(xt[idx]).masked_fill(~mt[idx], -1e9)
-            loss = torch.nn.functional.cross_entropy(logits, yt[idx])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-    state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-    return FittedStudent(tuple(inputs), mean, scale, state, tuple(hidden))
-
-
-def predict(student: FittedStudent, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """int64 ``[n]``: the student's deterministic answers."""
-    import torch
-
-    net = student.net()
-    with torch.no_grad():
-        logits = net(torch.as_tensor((x - student.mean) / student.scale, dtype=torch.float32)).numpy()
-    return masked_argmax(logits, mask)
-
-
 def scores(answer: np.ndarray, label: np.ndarray, n_actions: int) -> dict[str, float]:
     """Accuracy, balanced accuracy (mean recall over the actions that occur) and recall / precision per action."""
     out: dict[str, float] = {"n": float(len(label)), "accuracy": float(np.mean(answer == label)) if len(label) else float("nan")}
@@ -412,10 +211,9 @@ def scores(answer: np.ndarray, label: np.ndarray, n_actions: int) -> dict[str, f
 
 
 # ---------------------------------------------------------------- roll-outs
-class ProbeStudent(Controller):
-    """A fitted variant driving both layers: its MLPs answer the decisions with a choice (the others take their one
-    allowed action). With oracle inputs it runs the expert beside it, whose plan follows the student's states and
-    whose intended routes the shield checks, as they are ``pp_decisions``'.
+class ProbeStudent(PlanReadingController):
+    """A fitted variant driving both layers (:class:`~sb3_flatland.controllers.plan_reading.PlanReadingController`),
+    the expert beside it where its inputs read the plan.
 
     :param models: ``{"dispatch": path, "routing": path}`` of :class:`FittedStudent` files.
     :param name: label in result files.
@@ -424,38 +222,7 @@ class ProbeStudent(Controller):
 
     def __init__(self, models: dict[str, Path | str], name: str, expert: str = EXPERT) -> None:
         self.expert = expert
-        self.students = {layer: FittedStudent.load(models[layer]) for layer in LAYERS}
-        self._nets = {layer: s.net() for layer, s in self.students.items()}
-        self.name = name
-        self.needs_planner = any(n.startswith("oracle") for s in self.students.values() for n in s.inputs)
-        self.planner: Optional[PPDecisionController] = None
-        self.inputs: Optional[DecisionInputs] = None
-
-    def reset(self, sim: Simulator) -> None:
-        self.planner = None
-        if self.needs_planner:
-            self.planner = make_expert(self.expert)
-            self.planner.reset(sim)
-        self.inputs = DecisionInputs(sim, planner=self.planner)
-
-    def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        import torch
-
-        if self.inputs is None or self.inputs.sim is not sim:
-            self.reset(sim)
-        answers = {d.handle: d.allowed()[0] for d in decisions}
-        expert = self.planner.act(sim, decisions) if self.planner is not None else None
-        for layer, kind in LAYERS.items():
-            ds = informative([d for d in decisions if d.kind == kind])
-            if not ds:
-                continue
-            s = self.students[layer]
-            x = self.inputs.build(kind, ds, s.inputs, expert)
-            with torch.no_grad():
-                logits = self._nets[layer](torch.as_tensor((x - s.mean) / s.scale, dtype=torch.float32)).numpy()
-            chosen = masked_argmax(logits, np.stack([_padded_mask(d) for d in ds]))
-            answers.update({d.handle: int(a) for d, a in zip(ds, chosen.tolist())})
-        return answers
+        super().__init__(models, planner=functools.partial(make_expert, expert), name=name)
 
 
 class StudentFactory:

@@ -62,9 +62,9 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = ArgumentParser(prog="ablation.py",
                             description="Evaluate {learned MADS, conflict-aware, greedy} dispatching x {learned MAPF, greedy} routing.")
-    parser.add_argument("--dispatch", default=_shown(model_path("maze_dispatch")), metavar="MODEL",
+    parser.add_argument("--dispatch", default=_shown(model_path("maze_paper_dispatch")), metavar="MODEL",
                         help="the learned MADS dispatcher (default: the shipped sb3_flatland/models/maze_dispatch.zip)")
-    parser.add_argument("--routing", default=_shown(model_path("maze_routing")), metavar="MODEL",
+    parser.add_argument("--routing", default=_shown(model_path("maze_paper_routing")), metavar="MODEL",
                         help="the learned MAPF router (default: the shipped sb3_flatland/models/maze_routing.zip)")
     parser.add_argument("--levels", nargs="+", default=["0-4"], help="level ids: 0-4, 0,2 or 0 3 (default 0-4)")
     parser.add_argument("--seeds", type=positive_int, default=50, help="seeds 0..N-1 per level (default 50)")

@@ -24,6 +24,7 @@ import re
 from pathlib import Path
 
 from sb3_flatland.cli import ArgumentParser, command_line, fail
+from sb3_flatland.registry import controller_names
 
 #: The report lines a script wrote from its records.
 REPORT_LINE = re.compile(r"^(\||# Evaluation:|Names:|Combinations:|- command:)")
@@ -76,7 +77,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log", default="results/RENAMES.md", help="the log of renames (default results/RENAMES.md)")
     args = parser.parse_args(argv)
 
-    from sb3_flatland.registry import controller_names
     from sb3_flatland.reporting import git_revision
 
     if args.new not in controller_names():

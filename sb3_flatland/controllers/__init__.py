@@ -6,7 +6,7 @@ from sb3_flatland.controllers.base import Controller, FlatlandController, Hierar
 from sb3_flatland.controllers.conflict_aware import ConflictAwareDispatcher
 from sb3_flatland.controllers.deadlock_avoidance import DeadlockAvoidanceController
 from sb3_flatland.controllers.greedy import GreedyDispatcher, GreedyRouter
-from sb3_flatland.controllers.maze import maze_controller
+from sb3_flatland.controllers.maze_paper import maze_paper_controller
 from sb3_flatland.controllers.policy import PolicyController, load_model
 from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
@@ -24,5 +24,5 @@ __all__ = [
     "PrioritisedPlanningController",
     "RandomController",
     "load_model",
-    "maze_controller",
+    "maze_paper_controller",
 ]

@@ -31,7 +31,8 @@ class ShippedModel:
     :param selected: which of the stage's models was shipped, and why.
     :param reports: where the stage's training reports are, in the repository.
     :param format: ``sb3``: an SB3 checkpoint (:class:`~sb3_flatland.controllers.policy.PolicyController`);
-        ``judge``: a saved judge (:func:`~sb3_flatland.nets.judge.load_judge`).
+        ``judge``: a saved judge (:func:`~sb3_flatland.nets.judge.load_judge`); ``student``: a fitted student of a
+        planner (:class:`~sb3_flatland.nets.student.FittedStudent`).
     """
 
     name: str
@@ -49,25 +50,38 @@ class ShippedModel:
         return MODELS_DIR / self.file
 
 
-_MAZE_RECIPE = "make maze: DAgger + behavioural cloning of pp_decisions (scripts/train_bc.py, zoo_configs/bc.yml section {})"
+_MAZE_PAPER_RECIPE = "make maze_paper: DAgger + behavioural cloning of pp_decisions (scripts/train_bc.py, zoo_configs/bc.yml section {})"
 _JOINT = "; the joint stage that followed (both layers learned) beat neither, so its starting models were kept"
+
+_PROBE_COMMAND = ("python scripts/information_probe.py --expert rescheduler --variants paper paper+oracle_wait --levels 2-4 "
+                  "--train-seeds 60 --test-seeds 20 --rollout-seeds 20 --epochs 20 --final-levels 0-4 --final-seeds 50 "
+                  "--workers 2 --work logs/information_probe_rescheduler --out results/information_probe_rescheduler "
+                  "--no-progress")
 
 #: Every shipped checkpoint by name.
 SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
     ShippedModel(
-        name="maze_routing", file="maze_routing.zip", view="routing",
-        recipe=_MAZE_RECIPE.format("routing"),
+        name="maze_paper_routing", file="maze_routing.zip", view="routing",
+        recipe=_MAZE_PAPER_RECIPE.format("routing"),
         command="python scripts/train_bc.py --view routing --log-root logs/maze --export results/maze --no-progress",
         revision="40cfb2d", selected="iteration 3 of its DAgger iterations 0-5, the best on the validation seeds" + _JOINT,
         reports="results/maze/routing_*"),
     ShippedModel(
-        name="maze_dispatch", file="maze_dispatch.zip", view="dispatch",
-        recipe=_MAZE_RECIPE.format("dispatch"),
+        name="maze_paper_dispatch", file="maze_dispatch.zip", view="dispatch",
+        recipe=_MAZE_PAPER_RECIPE.format("dispatch"),
         command="python scripts/train_bc.py --view dispatch --driver routing=results/maze/routing.zip "
                 "--log-root logs/maze --export results/maze --no-progress",
         revision="40cfb2d", selected="iteration 2 of its DAgger iterations 0-2, the best on the validation seeds "
                                      "(validated within the dispatch guard)" + _JOINT,
         reports="results/maze/dispatch_*"),
+    *(ShippedModel(
+        name=f"maze_{layer}", file=f"maze_{layer}.student", view=layer, format="student",
+        recipe="make maze: the information probe with the rescheduler as expert (scripts/information_probe.py); "
+               "its paper+oracle_wait models",
+        command=_PROBE_COMMAND, revision="7931c08",
+        selected="the probe's variant paper+oracle_wait (the paper's observation and the plan's wait before the "
+                 "train's next move), the best of its variants on the roll-out seeds 980-999",
+        reports="results/information_probe_rescheduler*.md") for layer in ("dispatch", "routing")),
     ShippedModel(
         name="judge_dispatch", file="judge_dispatch.judge", view="dispatch", format="judge",
         recipe="make judge: the judge of release advantages, trained on its own shielded roll-outs behind greedy "

@@ -34,7 +34,7 @@ EXPERT_NAME = "pp_decisions"
 #: Who drives the layer a target does not train, while collecting its dataset and while scoring a trial.
 #: ``dispatch`` trials route with the shipped MAPF (:mod:`sb3_flatland.models`), ``routing`` trials follow the expert's
 #: dispatching.
-PARTNER = {"dispatch": str(model_path("maze_routing")), "routing": EXPERT_NAME}
+PARTNER = {"dispatch": str(model_path("maze_paper_routing")), "routing": EXPERT_NAME}
 
 
 def finite_parameters(model: Any) -> bool:
