@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test test-fast mutation setup clean bench baselines tables maze judge mcts joint_probe rllib
+.PHONY: run test test-fast mutation setup clean bench baselines tables maze maze_paper judge mcts joint_probe rllib
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,7 +40,7 @@ LEARNED := results/routing_level1/best_model.zip
 REFINED := guarded:results/maze_mcts/dispatch.zip+results/maze_mcts/routing.zip
 REFINED_L13 := guarded:results/maze_mcts_l13/dispatch.zip+results/maze_mcts_l13/routing.zip
 RECIPE := results/paper_recipe/dispatch.zip+results/paper_recipe/routing.zip
-MCTS_ONLINE := "mcts(2,10,0.9):maze" "mcts(4,10,0.9):maze"
+MCTS_ONLINE := "mcts(2,10,0.9):maze_paper" "mcts(4,10,0.9):maze_paper"
 DISPATCHER := results/hierarchical_level1/best_model.zip
 tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller greedy conflict_aware dla --levels 0-4 --seeds 50 --workers 2 --out results/baselines --no-progress
@@ -74,9 +74,9 @@ tables: $(STAMP)
 	    results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
 	    --decision-set $$set --levels 0-4 --seeds 50 --workers 2 --out results/learned_baselines --no-progress || exit 1; \
 	done
-	# The Maze-Flatland agent (make maze) and its parts measured one by one: without the dispatch guard, and the
+	# The paper's Maze-Flatland agent (make maze_paper) and its parts measured one by one: without the dispatch guard, and the
 	# learned router behind the expert's own dispatching within the guard; then the paper's ablation matrix.
-	$(PY) scripts/evaluate.py --controller maze $(MODELS)/maze_dispatch.zip+$(MODELS)/maze_routing.zip guarded:pp_decisions+$(MODELS)/maze_routing.zip \
+	$(PY) scripts/evaluate.py --controller maze_paper $(MODELS)/maze_dispatch.zip+$(MODELS)/maze_routing.zip guarded:pp_decisions+$(MODELS)/maze_routing.zip \
 	  guarded:pp_decisions+greedy --levels 0-4 --seeds 50 --workers 2 --out results/maze_agent --no-progress
 	$(PY) scripts/ablation.py --workers 2 --out results/ablation --no-progress
 	# How the expert survives answers not its own: the repaired expert, the one before the repair, the heuristic.
@@ -128,18 +128,18 @@ tables: $(STAMP)
 	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 0-2 --seeds 50 --workers 2 --out results/mcts_online --no-progress
 	$(PY) scripts/evaluate.py --controller $(MCTS_ONLINE) --levels 3-4 --seeds 50 --workers 2 --out results/mcts_online_L34 --no-progress
 	$(PY) scripts/compare.py --records results/maze_agent.csv results/pp_decisions.csv results/baselines.csv results/mcts_agents.csv \
-	  results/mcts_online.csv results/mcts_online_L34.csv --controllers pp_decisions conflict_aware maze $(REFINED) $(REFINED_L13) $(RECIPE) $(MCTS_ONLINE) \
+	  results/mcts_online.csv results/mcts_online_L34.csv --controllers pp_decisions conflict_aware maze_paper $(REFINED) $(REFINED_L13) $(RECIPE) $(MCTS_ONLINE) \
 	  --label "pp_decisions=pp through decisions (the expert)" --label "conflict_aware=conflict-aware + greedy" \
-	  --label "maze=imitation only (maze)" --label "$(REFINED)=imitation + MCTS/BC refinement" \
+	  --label "maze_paper=imitation only (maze_paper)" --label "$(REFINED)=imitation + MCTS/BC refinement" \
 	  --label "$(REFINED_L13)=imitation + MCTS/BC refinement, levels 1-3, 4 iterations" \
-	  --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "mcts(2,10,0.9):maze=MCTS online, 2 simulations x depth 10" \
-	  --label "mcts(4,10,0.9):maze=MCTS online, 4 simulations x depth 10" --out results/mcts
+	  --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "mcts(2,10,0.9):maze_paper=MCTS online, 2 simulations x depth 10" \
+	  --label "mcts(4,10,0.9):maze_paper=MCTS online, 4 simulations x depth 10" --out results/mcts
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
 	  results/maze_agent.csv results/mcts_agents.csv \
-	  --controllers greedy conflict_aware dla pp pp_decisions maze $(REFINED) $(RECIPE) greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
+	  --controllers greedy conflict_aware dla pp pp_decisions maze_paper $(REFINED) $(RECIPE) greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
 	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
-	  --label "pp_decisions=pp through decisions" --label "maze=Maze-Flatland agent (imitation)" \
-	  --label "$(REFINED)=maze + MCTS/BC refinement" --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
+	  --label "pp_decisions=pp through decisions" --label "maze_paper=Maze-Flatland agent (imitation)" \
+	  --label "$(REFINED)=maze_paper + MCTS/BC refinement" --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \
 	  --label "results/monolithic_level1/best_model.zip=monolithic MaskablePPO" \
 	  --label "results/tree_lstm_level1/best_model.zip=TreeLSTM" --out results/comparison
@@ -154,15 +154,29 @@ tables: $(STAMP)
 	  --run "monolithic, per-train credit (the section now)=results/no_collapse/monolithic_train" \
 	  --title "validation success, the shipped sections trained 3x as long" --out results/training_curves_success.png
 
-# The Maze-Flatland agent by imitation: DAgger + behavioural cloning of pp_decisions, MAPF first (pp dispatching),
-# then MADS (the frozen MAPF routing), then a joint round with both learned layers driving (zoo_configs/bc.yml;
-# about 40 minutes on 2 cores). Each stage's run lives in logs/maze/bc/{view}_N/ (resume an interrupted one with
-# scripts/train_bc.py --resume RUN_DIR, then rerun the later stages). Each stage's reports are exported to
-# results/maze/, its models moved into the package (sb3_flatland/models/maze_LAYER.zip; update their provenance in
+# The shipped agent (`--controller maze`): the information probe with the rescheduler as its expert (levels 2-4,
+# validation seeds 900-999: its episodes, then one MLP per layer and input variant, held-out accuracy and roll-outs
+# beside the heuristics; the students on the test seeds of levels 0-4), its paper+oracle_wait students copied into the
+# package (update their provenance in sb3_flatland/models/__init__.py). Every stage resumes from logs/; about 40
+# minutes on 2 cores. The fit is seeded: from the same episodes it gives the same weights.
+PROBE_MAZE := logs/information_probe_rescheduler
+maze: $(STAMP)
+	$(PY) scripts/information_probe.py --expert rescheduler --variants paper paper+oracle_wait --levels 2-4 --train-seeds 60 \
+	  --test-seeds 20 --rollout-seeds 20 --epochs 20 --final-levels 0-4 --final-seeds 50 --workers 2 --work $(PROBE_MAZE) \
+	  --out results/information_probe_rescheduler --no-progress
+	for layer in dispatch routing; do cp $(PROBE_MAZE)/models/paper+oracle_wait__$$layer.pt $(MODELS)/maze_$$layer.student || exit 1; done
+	$(PY) scripts/evaluate.py --controller maze --levels 0-4 --seeds 50 --shield --workers 2 --out results/maze_plan_reading --no-progress
+
+# The paper's Maze-Flatland agent (`--controller maze_paper`) by imitation: DAgger + behavioural cloning of
+# pp_decisions on the paper's observations, MAPF first (pp dispatching), then MADS (the frozen MAPF routing), then a
+# joint round with both learned layers driving (zoo_configs/bc.yml; about 40 minutes on 2 cores). Each stage's run
+# lives in logs/maze/bc/{view}_N/ (resume an interrupted one with scripts/train_bc.py --resume RUN_DIR, then rerun the
+# later stages). Each stage's reports are exported to results/maze/, its models moved into the package
+# (sb3_flatland/models/maze_LAYER.zip, the shipped maze_paper_LAYER; update their provenance in
 # sb3_flatland/models/__init__.py).
 MAZE := results/maze
 MODELS := sb3_flatland/models
-maze: $(STAMP)
+maze_paper: $(STAMP)
 	$(PY) scripts/train_bc.py --view routing --log-root logs/maze --export $(MAZE) --no-progress
 	mv $(MAZE)/routing.zip $(MODELS)/maze_routing.zip
 	$(PY) scripts/train_bc.py --view dispatch --driver routing=$(MODELS)/maze_routing.zip --log-root logs/maze --export $(MAZE) --no-progress
@@ -211,7 +225,7 @@ joint_probe: $(STAMP)
 	  --arm "(a) per-train, recovering, 9x data, clone only=$(PROBE)/per_train_recovering_x9_1" \
 	  --arm "(c) joint edges, recovering, 9x data, clone only=$(PROBE)/joint_edges_recovering_x9_1" --workers 2 --out results/joint_probe --no-progress
 	# The joint dispatcher within the dispatch guard, against maze's (validation seeds 900-919 of levels 2-3).
-	$(PY) scripts/evaluate.py --controller "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+$(MODELS)/maze_routing.zip" maze \
+	$(PY) scripts/evaluate.py --controller "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+$(MODELS)/maze_routing.zip" maze_paper \
 	  "guarded:$(PROBE)/joint_edges_recovering_1/timestep.zip+greedy" "guarded:$(MODELS)/maze_dispatch.zip+greedy" --levels 2 3 \
 	  --seeds 20 --seed-start 900 --workers 2 --out results/joint_guarded_dispatch --no-progress
 	# RL after imitation: MaskablePPO from arm (c)'s clone (zoo_configs/maskable_ppo.yml, section timestep), the clone and

@@ -1,6 +1,6 @@
-"""The refactor of issue 26 (one definition per concept) changed no behaviour: the records of ``maze``, ``pp_decisions``
-and ``conflict_aware`` (and greedy and maze under the paper's decision set) on 5 levels x 10 test seeds, made by
-``scripts/evaluate.py`` at revision e650975 (before) and after the refactor, agree on every metric of every episode;
+"""The refactor of issue 26 (one definition per concept) changed no behaviour: the records of ``maze_paper`` (named
+``maze`` then), ``pp_decisions`` and ``conflict_aware`` (and greedy and it under the paper's decision set) on 5 levels
+x 10 test seeds, made by ``scripts/evaluate.py`` at revision e650975 (before) and after the refactor, agree on every metric of every episode;
 and the code as it is now plays them again: a sample of the episodes (every controller's cheapest, plus ``SAMPLE``
 drawn per controller by a generator seeded with its run and name) is re-played and compared on every metric field.
 

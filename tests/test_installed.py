@@ -1,6 +1,6 @@
 """The package works installed outside the checkout: a non-editable install (no deps, no build isolation) into a
 temporary folder, imported from there in a fresh interpreter whose working directory is outside the checkout,
-finds its shipped models and plays ``maze`` on level 0, seed 0 exactly as the committed record says."""
+finds its shipped models and plays ``maze`` (shielded) on level 0, seed 0 exactly as the committed record says."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from test_results import _same
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The committed record of the shipped agent on the test seeds.
-RECORDS = ROOT / "results" / "maze_agent.csv"
+RECORDS = ROOT / "results" / "maze_plan_reading.csv"
 #: What the install needs from the checkout (setup.cfg reads README.md as the long description).
 SOURCES = ("pyproject.toml", "setup.cfg", "README.md", "sb3_flatland")
 
@@ -29,11 +29,12 @@ from pathlib import Path
 import sb3_flatland
 from sb3_flatland.evaluation import evaluate_episode
 from sb3_flatland.models import SHIPPED_MODELS, model_path
+from sb3_flatland.sim.options import SimOptions
 site = Path(sys.argv[1]).resolve()
 assert Path(sb3_flatland.__file__).resolve().is_relative_to(site), sb3_flatland.__file__
 models = {name: str(model_path(name)) for name in SHIPPED_MODELS}
 print(json.dumps({"package": sb3_flatland.__file__, "models": models,
-                  "metrics": evaluate_episode("maze", 0, 0).metrics.as_dict()}))
+                  "metrics": evaluate_episode("maze", 0, 0, SimOptions(shield=True)).metrics.as_dict()}))
 """
 
 
@@ -63,7 +64,7 @@ def test_the_installed_package_plays_maze_as_its_record(installed, tmp_path):
     for name, path in out["models"].items():
         assert Path(path).resolve().is_relative_to(installed.resolve()) and Path(path).is_file(), name
 
-    (row,) = [r for r in read_records(RECORDS) if r["controller"] == "maze" and r["level"] == "0" and r["seed"] == 0]
+    (row,) = [r for r in read_records(RECORDS) if r["controller"] == "maze@shield" and r["level"] == "0" and r["seed"] == 0]
     # Every metric the record holds: ``n_shield_holds`` postdates it (empty, read as NaN, in its rows).
     predates = {k for k in EpisodeMetrics.field_names() if row[k] != row[k]}
     assert predates <= {"n_shield_holds"}, predates

@@ -26,8 +26,8 @@ On one level-4 instance (80 trains):
    inference, snapshot/restore and reward included) against a raw step. Target: <= 2.5x (16 simulations x depth 20,
    the shipped priors). The search replays timesteps it has already simulated (``MCTSConfig.reuse``); the same
    search simulating every timestep is printed beside it. And one level-2
-   episode of MCTS online (``mcts(4,10,0.9):maze``): decisions searched and skipped as confident, wall time, and its
-   wall time against ``maze`` alone on the same episode.
+   episode of MCTS online (``mcts(4,10,0.9):maze_paper``): decisions searched and skipped as confident, wall time, and its
+   wall time against ``maze_paper`` alone on the same episode.
 
 Ratios, not seconds, are the result: these machines are noisy, and both sides run in the same process
 one after the other.
@@ -362,12 +362,12 @@ def bench_bc(seeds: range, decision_set: str, epochs: int = 3) -> tuple[float, i
 def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, depth: int = 20,
                reuse: bool = True) -> tuple[float, float, int]:
     """(simulations per second, seconds per simulated timestep, timesteps simulated) of MCTS searching the first
-    routing decisions with a choice of a ``maze``-driven episode, the shipped policies as priors and roll-out policy
+    routing decisions with a choice of a ``maze_paper``-driven episode, the shipped policies as priors and roll-out policy
     (their inference included); ``reuse``: replay the timesteps a search has already simulated (the default)."""
     from sb3_flatland.sim.decisions import DecisionKind
     from sb3_flatland.controllers.mcts_planner import MCTSConfig, MCTSPlanner
 
-    base = make_controller("maze")
+    base = make_controller("maze_paper")
     sim = Simulator(make_env(level, seed), options=SimOptions(decision_set))
     base.reset(sim)
     planner = MCTSPlanner(base, MCTSConfig(n_simulations=simulations, depth=depth, reuse=reuse))
@@ -385,7 +385,7 @@ def bench_mcts(level: int, seed: int, decision_set: str, simulations: int = 16, 
     return searched * simulations / total, total / max(steps, 1), steps
 
 
-def bench_mcts_online(level: int, seed: int, decision_set: str, spec: str = "mcts(4,10,0.9):maze") -> tuple[int, int, float, float]:
+def bench_mcts_online(level: int, seed: int, decision_set: str, spec: str = "mcts(4,10,0.9):maze_paper") -> tuple[int, int, float, float]:
     """(decisions searched, decisions with a choice skipped as confident, seconds, success rate) of one episode of
     the controller ``spec`` (validation seed ``seed``); a controller that does not search reports 0 and 0."""
     from sb3_flatland.evaluation import make_simulator, run_episode
@@ -404,16 +404,16 @@ def print_mcts(seed: int, ds: str) -> None:
     sims_s, per_t, n_t = bench_mcts(2, seed, ds)
     every_s, every_t, _ = bench_mcts(2, seed, ds, reuse=False)
     raw_2 = bench_step(2, seed, 1, ds)[1]
-    print(f"MCTS at level 2 (16 simulations x depth 20, maze priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
+    print(f"MCTS at level 2 (16 simulations x depth 20, maze_paper priors): {sims_s:.1f} simulations/s, {per_t * 1e3:.2f} ms per "
           f"simulated timestep ({n_t} timesteps), raw step {raw_2 * 1e3:.2f} ms")
     print(f"  ratio simulated timestep / step = {per_t / raw_2:.2f}  (target <= 2.5)")
     print(f"  without replaying repeated timesteps (reuse=False, the same search): {every_s:.1f} simulations/s, "
           f"ratio {every_t / raw_2:.2f}")
     searched, skipped, wall, success = bench_mcts_online(2, 900, ds)
-    _, _, base_wall, base_success = bench_mcts_online(2, 900, ds, spec="maze")
-    print(f"MCTS online, mcts(4,10,0.9):maze, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
+    _, _, base_wall, base_success = bench_mcts_online(2, 900, ds, spec="maze_paper")
+    print(f"MCTS online, mcts(4,10,0.9):maze_paper, one level-2 episode (seed 900): {searched} decisions searched, {skipped} "
           f"skipped as confident, {wall:.1f} s, success {success:.2f}")
-    print(f"  ratio to maze alone on the same episode = {wall / base_wall:.0f}  ({base_wall:.2f} s, success {base_success:.2f})")
+    print(f"  ratio to maze_paper alone on the same episode = {wall / base_wall:.0f}  ({base_wall:.2f} s, success {base_success:.2f})")
 
 
 def _cpu_model() -> str:
