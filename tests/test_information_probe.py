@@ -41,6 +41,7 @@ def test_report_only_rewrites_both_reports_from_the_records(tmp_path):
     (ARGS, "--report-only needs"),
     (["--variants", "paper+telepathy", "--report-only"], "unknown probe variant(s) 'paper+telepathy'"),
     (["--train-seeds", "90", "--test-seeds", "20", "--rollout-seeds", "20", "--report-only"], "validation seeds"),
+    (["--speed-profiles", "constant", "slow", "--report-only"], "unknown --speed-profile 'slow'"),
 ])
 def test_bad_input_is_one_line_and_exit_code_2(args, needle, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:

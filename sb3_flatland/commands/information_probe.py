@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from sb3_flatland.cli import (
-    ArgumentParser, command_line, fail, level_option, positive_int, write_outputs,
+    ArgumentParser, command_line, fail, level_option, positive_int, with_speed_profile, write_outputs,
 )
 
 #: The heuristics the variants are measured against (all shielded); the expert's row joins them.
@@ -35,6 +35,9 @@ HEURISTICS = ("conflict_aware", "greedy")
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="information_probe.py", description="Does the student lack information or capacity?")
     parser.add_argument("--levels", nargs="+", default=["2-4"], help="levels (default 2-4, the gate's)")
+    parser.add_argument("--speed-profiles", nargs="+", default=["constant"], metavar="PROFILE",
+                        help="the levels under each of these speed profiles (constant, fractional; default constant), "
+                             "pooled in the fit and rolled out apart (records name a level N-PROFILE)")
     parser.add_argument("--variants", nargs="+", default=None, metavar="VARIANT", help="variants (default: all)")
     parser.add_argument("--train-seeds", type=positive_int, default=60, help="expert episodes per level to fit on (default 60)")
     parser.add_argument("--test-seeds", type=positive_int, default=20, help="held-out expert episodes per level (default 20)")
@@ -60,8 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.levels import validation_seeds
     from sb3_flatland.reporting import pivot_report, pivot_table, plot_summary, provenance, summarize
 
-    levels = level_option(parser.prog, args.levels)
-    final_levels = level_option(parser.prog, args.final_levels) if args.final_levels else []
+    profiles = list(dict.fromkeys(args.speed_profiles))
+    levels = [lv for p in profiles for lv in with_speed_profile(parser.prog, level_option(parser.prog, args.levels), p)]
+    final_levels = [lv for p in profiles for lv in with_speed_profile(
+        parser.prog, level_option(parser.prog, args.final_levels), p)] if args.final_levels else []
     baselines = (args.expert, *HEURISTICS)
     try:
         probe.make_expert(args.expert)
