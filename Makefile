@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.install-stamp
 
-.PHONY: run test test-fast mutation setup clean bench baselines tables maze maze_paper judge mcts joint_probe rllib
+.PHONY: run test test-fast mutation setup clean bench baselines tables maze maze_paper shielded_baselines judge mcts joint_probe rllib
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -112,6 +112,20 @@ tables: $(STAMP)
 	  --out results/fractional_rescheduler --no-progress
 	$(PY) scripts/evaluate.py --controller rescheduler --levels 0-4 --seeds 50 --speed-profile fractional --workers 2 \
 	  --out results/fractional_rescheduler_unshielded --no-progress
+	# The forecast rule, a heuristic, shielded beside the shielded heuristics and without the shield; the shipped agent
+	# (make maze evaluates it, shielded, at both speed profiles) paired by seed with every heuristic row and the planners.
+	$(PY) scripts/evaluate.py --controller forecast_rule conflict_aware greedy --levels 0-4 --seeds 50 --shield --workers 2 \
+	  --out results/forecast_rule --no-progress
+	$(PY) scripts/evaluate.py --controller forecast_rule --levels 0-4 --seeds 50 --workers 2 --out results/forecast_rule_unshielded --no-progress
+	$(PY) scripts/compare.py --records results/maze_plan_reading.csv results/baselines.csv results/forecast_rule.csv \
+	  results/forecast_rule_unshielded.csv results/rescheduler.csv \
+	  --controllers maze@shield rescheduler@shield conflict_aware@shield greedy@shield forecast_rule@shield \
+	  conflict_aware greedy forecast_rule $(foreach b,greedy@shield conflict_aware@shield forecast_rule@shield conflict_aware greedy forecast_rule rescheduler@shield,--paired maze@shield $(b)) \
+	  --metrics success_rate deadlock_rate --out results/maze_paired
+	$(PY) scripts/compare.py --records results/fractional_maze.csv results/judge_fractional.csv results/fractional_shield.csv \
+	  results/fractional_rescheduler.csv --controllers maze@shield conflict_aware@shield pp_decisions@shield rescheduler@shield \
+	  $(foreach b,conflict_aware@shield pp_decisions@shield rescheduler@shield,--paired maze@shield $(b)) \
+	  --metrics success_rate deadlock_rate --out results/fractional_maze_compare
 	$(PY) scripts/plan_admissibility.py --controller pp_decisions_told pp_decisions --levels 4 160 320 --seeds 10 --seed-start 900 \
 	  --unshielded --out results/told_scale
 	$(PY) scripts/plan_admissibility.py --controller rescheduler --levels 4 160 320 --seeds 10 --seed-start 900 --unshielded \
@@ -184,6 +198,24 @@ maze_paper: $(STAMP)
 	$(PY) scripts/train_bc.py --view joint --init dispatch=$(MODELS)/maze_dispatch.zip --init routing=$(MODELS)/maze_routing.zip \
 	  --log-root logs/maze --export $(MAZE) --no-progress
 	for layer in dispatch routing; do mv $(MAZE)/$$layer.zip $(MODELS)/maze_$$layer.zip || exit 1; done
+
+# The design card's MaskablePPO baselines retrained on the shield with per-train credit (level 1, as the unshielded
+# ones: results/monolithic_level1/, results/hierarchical_level1/): the monolithic agent, and the hierarchical one's
+# dispatcher behind the learned router of results/routing_level1/; each run's folder logs/shielded_baselines/
+# maskable_ppo/VIEW_N/ resumes (scripts/train_sb3.py --resume), its model and settings are copied to
+# results/shielded_baselines/VIEW/, then both are evaluated on 5 levels x 50 test seeds, shielded (about 15 minutes
+# on 2 cores).
+SHIELDED := results/shielded_baselines
+shielded_baselines: $(STAMP)
+	$(PY) scripts/train_sb3.py --view monolithic --level 1 --shield --credit train --timesteps 150000 --no-progress \
+	  --eval-workers 1 --log-root logs/shielded_baselines
+	$(PY) scripts/train_sb3.py --view dispatch --level 1 --partner $(LEARNED) --shield --credit train --timesteps 60000 \
+	  --no-progress --eval-workers 1 --log-root logs/shielded_baselines
+	for v in monolithic dispatch; do mkdir -p $(SHIELDED)/$$v && for f in best_model.zip command.txt config.yml \
+	  training_time.txt evaluations.npz; do cp logs/shielded_baselines/maskable_ppo/$${v}_1/$$f $(SHIELDED)/$$v/ || exit 1; \
+	  done; done
+	$(PY) scripts/evaluate.py --controller $(SHIELDED)/monolithic/best_model.zip $(SHIELDED)/dispatch/best_model.zip+$(LEARNED) \
+	  --levels 0-4 --seeds 50 --shield --workers 2 --out $(SHIELDED)/evaluation_5x50 --no-progress
 
 # The shipped judge (`--controller judge`): the advantage judge trained on its own shielded roll-outs behind greedy
 # routing at levels 0-4 (results/judge/greedy_advantage/), then a threshold and margin per train count chosen on
