@@ -168,18 +168,21 @@ tables: $(STAMP)
 	  --run "monolithic, per-train credit (the section now)=results/no_collapse/monolithic_train" \
 	  --title "validation success, the shipped sections trained 3x as long" --out results/training_curves_success.png
 
-# The shipped agent (`--controller maze`): the information probe with the rescheduler as its expert (levels 2-4,
-# validation seeds 900-999: its episodes, then one MLP per layer and input variant, held-out accuracy and roll-outs
+# The shipped agent (`--controller maze`): the information probe with the rescheduler as its expert (levels 2-4 at
+# both speed profiles, validation seeds 900-999: its episodes, then one MLP per layer, held-out accuracy and roll-outs
 # beside the heuristics; the students on the test seeds of levels 0-4), its paper+oracle_wait students copied into the
-# package (update their provenance in sb3_flatland/models/__init__.py). Every stage resumes from logs/; about 40
-# minutes on 2 cores. The fit is seeded: from the same episodes it gives the same weights.
-PROBE_MAZE := logs/information_probe_rescheduler
+# package (update their provenance in sb3_flatland/models/__init__.py), then maze evaluated on the test seeds at both
+# profiles. Every stage resumes from logs/; about 60 minutes on 2 cores. The fit is seeded: from the same episodes it
+# gives the same weights.
+PROBE_MAZE := logs/maze_speeds
 maze: $(STAMP)
-	$(PY) scripts/information_probe.py --expert rescheduler --variants paper paper+oracle_wait --levels 2-4 --train-seeds 60 \
-	  --test-seeds 20 --rollout-seeds 20 --epochs 20 --final-levels 0-4 --final-seeds 50 --workers 2 --work $(PROBE_MAZE) \
-	  --out results/information_probe_rescheduler --no-progress
+	$(PY) scripts/information_probe.py --expert rescheduler --variants paper+oracle_wait --levels 2-4 \
+	  --speed-profiles constant fractional --train-seeds 60 --test-seeds 20 --rollout-seeds 20 --epochs 20 --final-levels 0-4 \
+	  --final-seeds 50 --workers 2 --work $(PROBE_MAZE) --out results/maze_speeds --no-progress
 	for layer in dispatch routing; do cp $(PROBE_MAZE)/models/paper+oracle_wait__$$layer.pt $(MODELS)/maze_$$layer.student || exit 1; done
 	$(PY) scripts/evaluate.py --controller maze --levels 0-4 --seeds 50 --shield --workers 2 --out results/maze_plan_reading --no-progress
+	$(PY) scripts/evaluate.py --controller maze --levels 0-4 --seeds 50 --shield --speed-profile fractional --workers 2 \
+	  --out results/fractional_maze --no-progress
 
 # The paper's Maze-Flatland agent (`--controller maze_paper`) by imitation: DAgger + behavioural cloning of
 # pp_decisions on the paper's observations, MAPF first (pp dispatching), then MADS (the frozen MAPF routing), then a

@@ -146,8 +146,8 @@ def test_bad_models_give_specific_errors(tmp_path):
 
 
 def test_the_shipped_maze_is_the_probes_student_on_every_test_episode():
-    """The records of ``maze`` (scripts/evaluate.py) and of the probe's paper+oracle_wait student, whose models it
-    ships, agree on every metric of all 250 test episodes."""
+    """The records of ``maze`` (scripts/evaluate.py, at both speed profiles) and of the probe's paper+oracle_wait
+    student, whose models it ships, agree on every metric of all 500 test episodes."""
     from pathlib import Path
 
     from sb3_flatland.evaluation import read_records
@@ -155,12 +155,12 @@ def test_the_shipped_maze_is_the_probes_student_on_every_test_episode():
 
     results = Path(__file__).resolve().parent.parent / "results"
 
-    def by_episode(name: str, controller: str) -> dict:
+    def by_episode(names, controller: str) -> dict:
         return {(r["level"], r["seed"]): [r[k] for k in EpisodeMetrics.field_names()]
-                for r in read_records(results / name) if r["controller"] == controller}
+                for name in names for r in read_records(results / name) if r["controller"] == controller}
 
-    shipped = by_episode("maze_plan_reading.csv", "maze@shield")
-    probe = by_episode("information_probe_rescheduler_test.csv", "probe:paper+oracle_wait@shield")
-    assert len(shipped) == 250 and shipped.keys() == probe.keys()
+    shipped = by_episode(["maze_plan_reading.csv", "fractional_maze.csv"], "maze@shield")
+    probe = by_episode(["maze_speeds_test.csv"], "probe:paper+oracle_wait@shield")
+    assert len(shipped) == 500 and shipped.keys() == probe.keys()
     same = [all(x == y or (x != x and y != y) for x, y in zip(shipped[k], probe[k])) for k in shipped]
     assert all(same), sum(not s for s in same)

@@ -52,6 +52,7 @@ NOT_RECORDS = {
     "judge_tuning/*/episodes.csv": "the judge's tuning grid: episodes per threshold and margin, no controller column",
     "information_probe_heldout.csv": "the information probe's held-out accuracy per variant and layer",
     "information_probe_rescheduler_heldout.csv": "the information probe's held-out accuracy per variant and layer",
+    "maze_speeds_heldout.csv": "the information probe's held-out accuracy per variant and layer",
     "plan_admissibility.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
     "told_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
     "rescheduler_scale.csv": "scripts/plan_admissibility.py: a planner's masked moves per episode, no metric columns",
@@ -62,6 +63,10 @@ NOT_REPLAYED_FILES = {
     "information_probe_rescheduler_test.csv": "only students of the information probe (probe:*), built from their models "
                                               "in logs/information_probe_rescheduler/ (not committed), not by the "
                                               "registry",
+    "maze_speeds_test.csv": "only the probe's student (probe:*) built from its models in logs/maze_speeds/ (not "
+                            "committed), not by the registry: the same models as sb3_flatland/models/maze_*.student, "
+                            "whose records (maze_plan_reading.csv, fractional_maze.csv) are re-played and equal these "
+                            "(tests/test_plan_reading.py)",
     "mcts_gate_before/records.csv": "MCTS before 6c80120 (a search that saw no difference took Dispatch), kept to show "
                                     "the change: the code no longer plays these episodes (its README.md)",
 }
@@ -76,6 +81,9 @@ NOT_REPLAYED = {  # a controller may be a glob pattern
     ("information_probe_rescheduler.csv", "probe:*"): "a student of the information probe: built by "
                                           "sb3_flatland.commands.information_probe from its model in "
                                           "logs/information_probe_rescheduler/ (not committed), not by the registry",
+    ("maze_speeds.csv", "probe:*"): "the shipped maze's student in the probe: built by "
+                                    "sb3_flatland.commands.information_probe from its model in logs/maze_speeds/ (not "
+                                    "committed; the package holds the same files), not by the registry",
     ("monolithic_level1/evaluation.csv", "/tmp/run3/logs/maskable_ppo/monolithic_1/best_model.zip"): FIRST_SESSION,
     ("tree_lstm_level1/evaluation.csv", "/tmp/run3/logs/maskable_ppo/monolithic_2/best_model.zip"): FIRST_SESSION,
     ("no_collapse/dispatch/evaluation.csv", "/tmp/exp/nc/maskable_ppo/dispatch_1/best_model.zip+greedy"): TRAINED_ELSEWHERE,

@@ -46,6 +46,9 @@ NOT_FROM_RECORDS = {
     "information_probe_rescheduler_heldout.md": "scripts/information_probe.py: held-out label accuracy of the probe's "
                                                 "MLPs, and the share of a gap between roll-out means "
                                                 "(information_probe_rescheduler.md, checked)",
+    "maze_speeds_heldout.md": "scripts/information_probe.py: held-out label accuracy of the shipped maze's students "
+                              "(maze_speeds.md, checked)",
+    "RENAMES.md": "scripts/rename_controller.py: the log of controllers renamed in the committed results",
     "flatland_runner.md": "scripts/flatland_check.py: our evaluation against Flatland's PolicyRunner, episode by episode",
     "mutation.md": "scripts/mutation.py: mutmut's counts of killed and surviving mutants per module",
     "plan_admissibility.md": "scripts/plan_admissibility.py: means of a planner's masked moves per episode",

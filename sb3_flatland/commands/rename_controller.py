@@ -11,7 +11,7 @@ The name is renamed where it stands as a controller name in a spec (``maze``, ``
 - in a report (``.md``), on the lines a script wrote from the records: table rows, the ``Names:`` /
   ``Combinations:`` line, the ``# Evaluation:`` heading and the ``- command:`` line (prose is left as it is).
 
-Each file is rewritten atomically; ``results/RENAMES.md`` gains a line with the command and revision. The numbers do
+Each file is rewritten atomically; ``results/RENAMES.md`` gains a row with the revision and the command. The numbers do
 not change: ``tests/test_results.py`` re-plays renamed rows under the new name.
 """
 
@@ -101,13 +101,13 @@ def main(argv: list[str] | None = None) -> int:
         os.replace(tmp, p)
         print(f"{p}: {n} {'rows' if p.suffix == '.csv' else 'lines'} renamed")
     log = Path(args.log)
-    entry = (f"- `{args.old}` -> `{args.new}` in {', '.join(f'`{p}`' for p in paths)}; command: "
-             f"`{command_line('rename_controller.py', argv)}`, "
-             f"revision `{git_revision()}`\n")
+    row = (f"| `{args.old}` | `{args.new}` | {', '.join(f'`{p}`' for p in paths)} | `{git_revision()}` | "
+           f"`{command_line('rename_controller.py', argv)}` |\n")
     if not log.is_file():
-        log.write_text("# Renamed controllers in the committed results\n\nEach line: a controller name that passed to "
-                       "another controller, the files renamed, the command and the revision it ran at (the rows' own "
-                       "revisions are those of the runs that made them).\n\n")
+        log.write_text("# Renamed controllers in the committed results\n\nOne row per rename: the name the records "
+                       "used, the controller's name now, the files renamed, the revision the rename ran at (the rows' "
+                       "own revisions are those of the runs that made them) and its command.\n\n"
+                       "| old name | new name | files | revision | command |\n|---|---|---|---|---|\n")
     with log.open("a") as f:
-        f.write(entry)
+        f.write(row)
     return 0

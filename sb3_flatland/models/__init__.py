@@ -53,9 +53,9 @@ class ShippedModel:
 _MAZE_PAPER_RECIPE = "make maze_paper: DAgger + behavioural cloning of pp_decisions (scripts/train_bc.py, zoo_configs/bc.yml section {})"
 _JOINT = "; the joint stage that followed (both layers learned) beat neither, so its starting models were kept"
 
-_PROBE_COMMAND = ("python scripts/information_probe.py --expert rescheduler --variants paper paper+oracle_wait --levels 2-4 "
-                  "--train-seeds 60 --test-seeds 20 --rollout-seeds 20 --epochs 20 --final-levels 0-4 --final-seeds 50 "
-                  "--workers 2 --work logs/information_probe_rescheduler --out results/information_probe_rescheduler "
+_PROBE_COMMAND = ("python scripts/information_probe.py --expert rescheduler --variants paper+oracle_wait --levels 2-4 "
+                  "--speed-profiles constant fractional --train-seeds 60 --test-seeds 20 --rollout-seeds 20 --epochs 20 "
+                  "--final-levels 0-4 --final-seeds 50 --workers 2 --work logs/maze_speeds --out results/maze_speeds "
                   "--no-progress")
 
 #: Every shipped checkpoint by name.
@@ -76,12 +76,13 @@ SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
         reports="results/maze/dispatch_*"),
     *(ShippedModel(
         name=f"maze_{layer}", file=f"maze_{layer}.student", view=layer, format="student",
-        recipe="make maze: the information probe with the rescheduler as expert (scripts/information_probe.py); "
-               "its paper+oracle_wait models",
-        command=_PROBE_COMMAND, revision="7931c08",
+        recipe="make maze: the information probe with the rescheduler as expert at both speed profiles "
+               "(scripts/information_probe.py); its paper+oracle_wait models",
+        command=_PROBE_COMMAND, revision="f87c064",
         selected="the probe's variant paper+oracle_wait (the paper's observation and the plan's wait before the "
-                 "train's next move), the best of its variants on the roll-out seeds 980-999",
-        reports="results/information_probe_rescheduler*.md") for layer in ("dispatch", "routing")),
+                 "train's next move), the best of its variants on the roll-out seeds 980-999 "
+                 "(results/information_probe_rescheduler.md), fitted again at both speed profiles",
+        reports="results/maze_speeds*.md") for layer in ("dispatch", "routing")),
     ShippedModel(
         name="judge_dispatch", file="judge_dispatch.judge", view="dispatch", format="judge",
         recipe="make judge: the judge of release advantages, trained on its own shielded roll-outs behind greedy "
