@@ -149,9 +149,15 @@ tables: $(STAMP)
 	  --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "mcts(2,10,0.9):maze_paper=MCTS online, 2 simulations x depth 10" \
 	  --label "mcts(4,10,0.9):maze_paper=MCTS online, 4 simulations x depth 10" --out results/mcts
 	$(PY) scripts/compare.py --records results/baselines.csv results/pp.csv results/pp_decisions.csv results/learned_baselines.csv \
-	  results/maze_agent.csv results/mcts_agents.csv \
+	  results/maze_agent.csv results/mcts_agents.csv results/rescheduler.csv results/maze_plan_reading.csv \
+	  $(SHIELDED)/evaluation_5x50.csv \
 	  --controllers greedy conflict_aware dla pp pp_decisions maze_paper $(REFINED) $(RECIPE) greedy+$(LEARNED) conflict_aware+$(LEARNED) $(DISPATCHER)+$(LEARNED) \
-	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip \
+	  results/monolithic_level1/best_model.zip results/tree_lstm_level1/best_model.zip rescheduler@shield maze@shield \
+	  $(SHIELDED)/monolithic/best_model.zip@shield $(SHIELDED)/dispatch/best_model.zip+$(LEARNED)@shield \
+	  --label "maze@shield=the shipped agent (students reading the rescheduler's plan), shielded" \
+	  --label "rescheduler@shield=the rescheduler, shielded" \
+	  --label "$(SHIELDED)/monolithic/best_model.zip@shield=monolithic MaskablePPO, shielded, per-train credit" \
+	  --label "$(SHIELDED)/dispatch/best_model.zip+$(LEARNED)@shield=hierarchical MaskablePPO, shielded, per-train credit" \
 	  --label "pp_decisions=pp through decisions" --label "maze_paper=Maze-Flatland agent (imitation)" \
 	  --label "$(REFINED)=maze_paper + MCTS/BC refinement" --label "$(RECIPE)=the paper's recipe (MCTS/BC)" --label "greedy+$(LEARNED)=greedy + routing agent" --label "conflict_aware+$(LEARNED)=conflict-aware + routing agent" \
 	  --label "$(DISPATCHER)+$(LEARNED)=hierarchical MaskablePPO" \

@@ -209,3 +209,14 @@ def test_compare_paired_section_and_unshown_controller_error(records, tmp_path):
     res = run("--records", str(a), "--controllers", "greedy", "--paired", "greedy", "dla", "--out", str(out))
     assert res.returncode == 2 and res.stderr.strip().count("\n") == 0
     assert "--paired names controllers that are not shown: dla" in res.stderr
+
+
+def test_rates_that_cancel_show_a_zero_difference_not_minus_zero():
+    from sb3_flatland.reporting import paired_differences, paired_table
+
+    # 6/7 - 1 and 4/7 - 3/7 cancel in exact arithmetic; their floats sum to -5.6e-17.
+    rows = [{"controller": c, "level": "0", "seed": s, "success_rate": v}
+            for c, s, v in [("a", 0, 6 / 7), ("b", 0, 1.0), ("a", 1, 4 / 7), ("b", 1, 3 / 7)]]
+    (d,) = paired_differences(rows, "a", "b")
+    assert d["mean"] != 0.0 and abs(d["mean"]) < 1e-12  # the noise is in the mean itself
+    assert paired_table(rows, [("a", "b")]).splitlines()[2].startswith("| a − b | +0.000 ± ")

@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
              f"{args.epochs} epochs, levels {', '.join(map(str, levels))} pooled) is fitted per variant on its informative "
              f"decisions ({args.train_seeds} episodes per level, seeds {train[0]}-{train[-1]}), scored on held-out expert "
              f"episodes (seeds {test[0]}-{test[-1]}), then drives both layers under the shield on seeds "
-             f"{rollout[0]}-{rollout[-1]} (`sb3_flatland/analysis/information_probe.py` says what each input is).")
+             f"{rollout[0]}-{rollout[-1]} (`sb3_flatland/observations/student_inputs.py` says what each input is).")
     heldout_md = (
         "# The information probe: held-out accuracy and the share of the gap each variant closes\n\n" + intro + "\n\n"
         "## Held-out accuracy on the expert's states\n\n" + probe.heldout_table(held) + "\n\n"
