@@ -37,6 +37,7 @@ from sb3_flatland.controllers.pp import PrioritisedPlanningController
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
 from sb3_flatland.models import model_path
+from sb3_flatland.observations.student_inputs import LAYERS as STUDENT_LAYERS
 from sb3_flatland.planning.problem import Rescheduling
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.specs import GUARD_PREFIX, JUDGE_SUFFIX, SHIPPED_JUDGE, Guarded, Named, Pair, Perturbed, Search, Spec, parse_spec
@@ -113,7 +114,7 @@ _RESCHEDULER = dict(tell_shield=True, retry_cancelled=True, rescheduling=Resched
 
 def _maze() -> Controller:
     """The shipped plan-reading agent: its students of both layers, the rescheduler beside them."""
-    return PlanReadingController({layer: model_path(f"maze_{layer}") for layer in ("dispatch", "routing")},
+    return PlanReadingController({layer: model_path(f"maze_{layer}") for layer in STUDENT_LAYERS},
                                  planner=functools.partial(PPDecisionController, name="rescheduler", **_RESCHEDULER),
                                  name="maze")
 

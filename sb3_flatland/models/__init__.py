@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sb3_flatland.errors import UnknownNameError
+from sb3_flatland.observations.student_inputs import LAYERS as STUDENT_LAYERS
 
 #: The folder of the shipped files (this package's own).
 MODELS_DIR = Path(__file__).resolve().parent
@@ -82,7 +83,7 @@ SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
         selected="the probe's variant paper+oracle_wait (the paper's observation and the plan's wait before the "
                  "train's next move), the best of its variants on the roll-out seeds 980-999 "
                  "(results/information_probe_rescheduler.md), fitted again at both speed profiles",
-        reports="results/maze_speeds*.md") for layer in ("dispatch", "routing")),
+        reports="results/maze_speeds*.md") for layer in STUDENT_LAYERS),
     ShippedModel(
         name="judge_dispatch", file="judge_dispatch.judge", view="dispatch", format="judge",
         recipe="make judge: the judge of release advantages, trained on its own shielded roll-outs behind greedy "
