@@ -112,6 +112,18 @@ tables: $(STAMP)
 	  --out results/fractional_rescheduler --no-progress
 	$(PY) scripts/evaluate.py --controller rescheduler --levels 0-4 --seeds 50 --speed-profile fractional --workers 2 \
 	  --out results/fractional_rescheduler_unshielded --no-progress
+	# The learned arms' gate: every learned agent and the references, levels 2-4, validation seeds 910-929, shielded.
+	$(PY) scripts/evaluate.py --controller greedy conflict_aware maze_paper pp_decisions \
+	  results/judge/greedy_arrival/best.judge+greedy results/judge/greedy_advantage/best.judge+greedy \
+	  greedy+results/ppo_credit/clone.zip greedy+results/ppo_credit/global/best_model.zip \
+	  greedy+results/ppo_credit/train/best_model.zip \
+	  results/judge/greedy_advantage/best.judge+results/ppo_credit/train/best_model.zip \
+	  results/ppo_credit/dispatch_clone.zip+greedy results/ppo_credit/dispatch_global/best_model.zip+greedy \
+	  results/ppo_credit/dispatch_train/best_model.zip+greedy greedy+results/dagger_shield/routing.zip \
+	  'mcts(2,10):conflict_aware' maze rescheduler forecast_rule judge greedy+results/make_run/best_model.zip \
+	  results/shielded_baselines/monolithic/best_model.zip \
+	  results/shielded_baselines/dispatch/best_model.zip+results/routing_level1/best_model.zip --levels 2-4 --seeds 20 \
+	  --seed-start 910 --shield --workers 2 --out results/learned_gate --no-progress
 	# The forecast rule, a heuristic, shielded beside the shielded heuristics and without the shield; the shipped agent
 	# (make maze evaluates it, shielded, at both speed profiles) paired by seed with every heuristic row and the planners.
 	$(PY) scripts/evaluate.py --controller forecast_rule conflict_aware greedy --levels 0-4 --seeds 50 --shield --workers 2 \
