@@ -115,7 +115,7 @@ _RESCHEDULER = dict(tell_shield=True, retry_cancelled=True, rescheduling=Resched
 def _maze() -> Controller:
     """The shipped plan-reading agent: its students of both layers, the rescheduler beside them."""
     return PlanReadingController({layer: model_path(f"maze_{layer}") for layer in STUDENT_LAYERS},
-                                 planner=functools.partial(PPDecisionController, name="rescheduler", **_RESCHEDULER),
+                                 planner=_pp_decisions(name="rescheduler", **_RESCHEDULER),
                                  name="maze")
 
 

@@ -193,9 +193,12 @@ def paired_table(rows: Sequence[dict], pairs: Sequence[tuple[str, str]], metric:
         cells = []
         for lv in levels:
             d = per.get(lv)
+            if d is None:
+                cells.append("–")
+                continue
             # A mean below 1e-12 is the float noise of rates that cancel (6/7 - 1 + 4/7 - 3/7), not a difference.
-            mean = 0.0 if d is not None and abs(d["mean"]) < 1e-12 else (d or {}).get("mean")
-            cells.append("–" if d is None else f"{mean:+.{digits}f} ± {d['se']:.{digits}f} ({d['n']})")
+            mean = 0.0 if abs(d["mean"]) < 1e-12 else d["mean"]
+            cells.append(f"{mean:+.{digits}f} ± {d['se']:.{digits}f} ({d['n']})")
         lines.append(f"| {labels.get(a, a)} − {labels.get(b, b)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -64,9 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_flatland.reporting import pivot_report, pivot_table, plot_summary, provenance, summarize
 
     profiles = list(dict.fromkeys(args.speed_profiles))
-    levels = [lv for p in profiles for lv in with_speed_profile(parser.prog, level_option(parser.prog, args.levels), p)]
-    final_levels = [lv for p in profiles for lv in with_speed_profile(
-        parser.prog, level_option(parser.prog, args.final_levels), p)] if args.final_levels else []
+
+    def under_profiles(values: list[str]) -> list:
+        ids = level_option(parser.prog, values)
+        return [lv for p in profiles for lv in with_speed_profile(parser.prog, ids, p)]
+
+    levels = under_profiles(args.levels)
+    final_levels = under_profiles(args.final_levels) if args.final_levels else []
     baselines = (args.expert, *HEURISTICS)
     try:
         probe.make_expert(args.expert)

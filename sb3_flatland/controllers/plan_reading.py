@@ -17,7 +17,7 @@ import numpy as np
 from sb3_flatland.controllers.base import Controller
 from sb3_flatland.controllers.pp_decisions import PPDecisionController
 from sb3_flatland.errors import StudentModelError
-from sb3_flatland.nets.student import FittedStudent, masked_argmax
+from sb3_flatland.nets.student import FittedStudent, predict
 from sb3_flatland.observations.student_inputs import LAYERS, ORACLE_INPUTS, DecisionInputs, informative, padded_mask
 from sb3_flatland.sim.decisions import Decision
 from sb3_flatland.sim.simulator import Simulator
@@ -59,8 +59,6 @@ class PlanReadingController(Controller):
         self.inputs = DecisionInputs(sim, planner=self.planner)
 
     def act(self, sim: Simulator, decisions: Sequence[Decision]) -> dict[int, int]:
-        import torch
-
         if self.inputs is None or self.inputs.sim is not sim:
             self.reset(sim)
         answers = {d.handle: d.allowed()[0] for d in decisions}
@@ -72,9 +70,7 @@ class PlanReadingController(Controller):
                 continue
             s = self.students[layer]
             x = self.inputs.build(kind, ds, s.inputs, planned)
-            with torch.no_grad():
-                logits = self._nets[layer](torch.as_tensor((x - s.mean) / s.scale, dtype=torch.float32)).numpy()
-            chosen = masked_argmax(logits, np.stack([padded_mask(d) for d in ds]))
+            chosen = predict(s, x, np.stack([padded_mask(d) for d in ds]), self._nets[layer])
             answers.update({d.handle: int(a) for d, a in zip(ds, chosen.tolist())})
         return answers
 

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sb3_flatland.errors import UnknownNameError
-from sb3_flatland.observations.student_inputs import LAYERS as STUDENT_LAYERS
 
 #: The folder of the shipped files (this package's own).
 MODELS_DIR = Path(__file__).resolve().parent
@@ -59,6 +58,19 @@ _PROBE_COMMAND = ("python scripts/information_probe.py --expert rescheduler --va
                   "--final-levels 0-4 --final-seeds 50 --workers 2 --work logs/maze_speeds --out results/maze_speeds "
                   "--no-progress")
 
+def _student(layer: str) -> ShippedModel:
+    """The shipped ``maze``'s student of ``layer`` (``dispatch`` or ``routing``)."""
+    return ShippedModel(
+        name=f"maze_{layer}", file=f"maze_{layer}.student", view=layer, format="student",
+        recipe="make maze: the information probe with the rescheduler as expert at both speed profiles "
+               "(scripts/information_probe.py); its paper+oracle_wait models",
+        command=_PROBE_COMMAND, revision="f87c064",
+        selected="the probe's variant paper+oracle_wait (the paper's observation and the plan's wait before the "
+                 "train's next move), the best of its variants on the roll-out seeds 980-999 "
+                 "(results/information_probe_rescheduler.md), fitted again at both speed profiles",
+        reports="results/maze_speeds*.md")
+
+
 #: Every shipped checkpoint by name.
 SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
     ShippedModel(
@@ -75,15 +87,8 @@ SHIPPED_MODELS: dict[str, ShippedModel] = {m.name: m for m in (
         revision="40cfb2d", selected="iteration 2 of its DAgger iterations 0-2, the best on the validation seeds "
                                      "(validated within the dispatch guard)" + _JOINT,
         reports="results/maze/dispatch_*"),
-    *(ShippedModel(
-        name=f"maze_{layer}", file=f"maze_{layer}.student", view=layer, format="student",
-        recipe="make maze: the information probe with the rescheduler as expert at both speed profiles "
-               "(scripts/information_probe.py); its paper+oracle_wait models",
-        command=_PROBE_COMMAND, revision="f87c064",
-        selected="the probe's variant paper+oracle_wait (the paper's observation and the plan's wait before the "
-                 "train's next move), the best of its variants on the roll-out seeds 980-999 "
-                 "(results/information_probe_rescheduler.md), fitted again at both speed profiles",
-        reports="results/maze_speeds*.md") for layer in STUDENT_LAYERS),
+    _student("dispatch"),
+    _student("routing"),
     ShippedModel(
         name="judge_dispatch", file="judge_dispatch.judge", view="dispatch", format="judge",
         recipe="make judge: the judge of release advantages, trained on its own shielded roll-outs behind greedy "

@@ -131,11 +131,14 @@ def fit(x: np.ndarray, mask: np.ndarray, label: np.ndarray, inputs: Sequence[str
     return FittedStudent(tuple(inputs), mean, scale, state, tuple(hidden))
 
 
-def predict(student: FittedStudent, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """int64 ``[n]``: the student's deterministic answers."""
+def predict(student: FittedStudent, x: np.ndarray, mask: np.ndarray, net=None) -> np.ndarray:
+    """int64 ``[n]``: the student's deterministic answers.
+
+    :param net: the student's network, built once by the caller that answers many times (default: built here).
+    """
     import torch
 
-    net = student.net()
+    net = student.net() if net is None else net
     with torch.no_grad():
         logits = net(torch.as_tensor((x - student.mean) / student.scale, dtype=torch.float32)).numpy()
     return masked_argmax(logits, mask)
