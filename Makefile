@@ -19,13 +19,13 @@ $(STAMP): setup.cfg pyproject.toml
 
 setup: $(STAMP)
 
-# The main job: train a routing agent on level 3 behind the greedy dispatcher under the shield (clone pp_decisions'
-# routing, then fine-tune it with MaskablePPO on per-train credit; under 10 min on 2 cores) and print it, the clone it
-# started from and greedy routing on the 50 test seeds. Level 3: there greedy routing leaves a third of the trains
-# stuck on the map, and the planner's routing behind the same dispatcher delivers more (docs/results.md).
+# The main job: train a routing agent on level 3 behind the greedy dispatcher under the shield, reading the plan of
+# the rescheduler run beside it (the MAPF plan layout: clone the rescheduler's routing, then fine-tune it with
+# MaskablePPO on per-train credit; under 10 min on 2 cores) and print it, the clone it started from and greedy routing
+# on the 50 test seeds. Level 3: there greedy routing leaves a third of the trains stuck on the map (docs/results.md).
 run: $(STAMP)
-	$(PY) scripts/train_sb3.py --algo maskable_ppo --view routing --level 3 --partner greedy --init pp_decisions \
-	  --shield --credit train --timesteps 80000 --eval-freq 20000 --vec-env subproc
+	$(PY) scripts/train_sb3.py --algo maskable_ppo --view routing --level 3 --partner greedy --init rescheduler \
+	  --mapf-layout plan --shield --credit train --timesteps 40000 --eval-freq 20000 --vec-env subproc
 
 # The baseline table of results/baselines.md, quickly: greedy and Deadlock Avoidance on level 0.
 baselines: $(STAMP)

@@ -45,6 +45,11 @@ class StudentModelError(Sb3FlatlandError, ValueError):
     not one, a model of the other layer or of other inputs, or inputs it names that do not exist."""
 
 
+class PlanLayoutError(Sb3FlatlandError, ValueError):
+    """The MAPF ``plan`` layout without a planner beside the router to read, or a routing model whose observation
+    space and recorded layout disagree."""
+
+
 class InvalidNetConfigError(Sb3FlatlandError, ValueError):
     """A network hyperparameter or observation space that a feature extractor cannot be built from."""
 

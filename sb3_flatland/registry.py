@@ -34,7 +34,7 @@ from sb3_flatland.controllers.perturbed import KINDS, PerturbedController
 from sb3_flatland.controllers.plan_reading import PlanReadingController
 from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.controllers.pp import PrioritisedPlanningController
-from sb3_flatland.controllers.pp_decisions import PPDecisionController
+from sb3_flatland.controllers.pp_decisions import RESCHEDULER_OPTIONS, PPDecisionController
 from sb3_flatland.errors import PartnerModelError, UnknownNameError
 from sb3_flatland.models import model_path
 from sb3_flatland.observations.student_inputs import LAYERS as STUDENT_LAYERS
@@ -109,7 +109,7 @@ def _shipped_judge() -> Controller:
 
 
 #: The rescheduler's options of ``pp_decisions`` (its registry entry, and the planner the shipped ``maze`` reads).
-_RESCHEDULER = dict(tell_shield=True, retry_cancelled=True, rescheduling=Rescheduling())
+_RESCHEDULER = RESCHEDULER_OPTIONS
 
 
 def _maze() -> Controller:

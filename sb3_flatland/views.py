@@ -22,10 +22,10 @@ from typing import Callable, Optional
 import gymnasium as gym
 
 from sb3_flatland.errors import UnknownNameError
-from sb3_flatland.observations.builders import (DispatchObservation, MonolithicObservation, RoutingObservation,
+from sb3_flatland.observations.builders import (DispatchObservation, MonolithicObservation, PlanRows, RoutingObservation,
                                                 TimestepObservation, ViewObservation)
 from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, GRAPH_HORIZON_ATTR
-from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR, N_FEATURES, N_ROWS
+from sb3_flatland.observations.mapf import MAPF_LAYOUT_ATTR, PLAN_LAYOUT, mapf_space
 from sb3_flatland.observations.monolithic import N_MONOLITHIC
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
@@ -39,8 +39,9 @@ class ViewSpec:
 
     :param name: the view's name (``--view``, model files, records).
     :param kinds: the decision kinds its learner answers.
-    :param observation: ``(sim, space, mapf_layout, horizon) -> ViewObservation``: its builder; ``space`` (a saved
-        model's observation space, or None for the defaults) fixes the slot counts.
+    :param observation: ``(sim, space, mapf_layout, horizon, plan) -> ViewObservation``: its builder; ``space`` (a
+        saved model's observation space, or None for the defaults) fixes the slot counts; ``plan`` is the planner
+        beside a router of the MAPF ``plan`` layout (:class:`~sb3_flatland.observations.builders.PlanRows`).
     :param recognises: whether an observation space is this view's (how a saved model's view is found).
     :param env: the entry point ``module:Class`` of its gymnasium env.
     :param policy: the SB3 policy it trains by default.
@@ -87,7 +88,7 @@ class ViewSpec:
 
 
 def _dispatch_observation(sim: Simulator, space: Optional[gym.Space] = None, mapf_layout: str = "paper",
-                          horizon: int = DEFAULT_HORIZON) -> ViewObservation:
+                          horizon: int = DEFAULT_HORIZON, plan: Optional[PlanRows] = None) -> ViewObservation:
     if space is None:
         return DispatchObservation(sim)
     n_slots, k, _ = space.spaces["conflicts"].shape
@@ -95,17 +96,17 @@ def _dispatch_observation(sim: Simulator, space: Optional[gym.Space] = None, map
 
 
 def _routing_observation(sim: Simulator, space: Optional[gym.Space] = None, mapf_layout: str = "paper",
-                         horizon: int = DEFAULT_HORIZON) -> ViewObservation:
-    return RoutingObservation(sim, layout=mapf_layout)
+                         horizon: int = DEFAULT_HORIZON, plan: Optional[PlanRows] = None) -> ViewObservation:
+    return RoutingObservation(sim, layout=mapf_layout, plan=plan)
 
 
 def _monolithic_observation(sim: Simulator, space: Optional[gym.Space] = None, mapf_layout: str = "paper",
-                            horizon: int = DEFAULT_HORIZON) -> ViewObservation:
+                            horizon: int = DEFAULT_HORIZON, plan: Optional[PlanRows] = None) -> ViewObservation:
     return MonolithicObservation(sim)
 
 
 def _timestep_observation(sim: Simulator, space: Optional[gym.Space] = None, mapf_layout: str = "look_through",
-                          horizon: int = DEFAULT_HORIZON) -> ViewObservation:
+                          horizon: int = DEFAULT_HORIZON, plan: Optional[PlanRows] = None) -> ViewObservation:
     if space is None:
         return TimestepObservation(sim, horizon=horizon, mapf_layout=mapf_layout)
     n_slots, k = space.spaces["nbr_index"].shape
@@ -116,8 +117,8 @@ def _is_dict_with(*keys: str) -> Callable[[gym.Space], bool]:
     return lambda space: isinstance(space, gym.spaces.Dict) and set(keys) <= set(space.spaces)
 
 
-def _is_box(shape: tuple) -> Callable[[gym.Space], bool]:
-    return lambda space: isinstance(space, gym.spaces.Box) and space.shape == shape
+def _is_box(*shapes: tuple) -> Callable[[gym.Space], bool]:
+    return lambda space: isinstance(space, gym.spaces.Box) and space.shape in shapes
 
 
 #: The views by name.
@@ -126,7 +127,7 @@ VIEWS: dict[str, ViewSpec] = {
         ViewSpec("dispatch", frozenset({DecisionKind.DISPATCH}), _dispatch_observation,
                  _is_dict_with("global", "conflicts", "active_mask"), "sb3_flatland.envs.dispatch:DispatchView",
                  policy="MultiInputPolicy", clonable=True, default_partner="greedy"),
-        ViewSpec("routing", frozenset({DecisionKind.ROUTING}), _routing_observation, _is_box((N_ROWS, N_FEATURES)),
+        ViewSpec("routing", frozenset({DecisionKind.ROUTING}), _routing_observation, _is_box(mapf_space().shape, mapf_space(PLAN_LAYOUT).shape),
                  "sb3_flatland.envs.routing:RoutingView", clonable=True, model_attrs=(MAPF_LAYOUT_ATTR,),
                  default_partner="greedy"),
         ViewSpec("monolithic", _BOTH, _monolithic_observation, _is_box((N_MONOLITHIC,)),

@@ -84,6 +84,8 @@ def test_tiny_routing_run_folder_and_resume(tmp_path, tiny_conf):
     (["--resume", "no/such/run"], "neither a run folder nor a checkpoint"),
     (["--timesteps", "0"], "must be >= 1"),
     (["--decision-set", "junctions"], "unknown decision set 'junctions'"),
+    (["--view", "dispatch", "--mapf-layout", "plan"], "the dispatch view has no MAPF layout"),
+    (["--view", "routing", "--mapf-layout", "plans"], "unknown mapf_layout 'plans'"),
 ])
 def test_bad_input_is_one_line_exit_2(args, needle, tmp_path, capsys):
     # In this process: the refusals exit before any work, and an interpreter start per case was most of the time.

@@ -7,6 +7,7 @@ Examples::
     python scripts/train_sb3.py --resume logs/maskable_ppo/routing_1                                   # continue a run
     python scripts/train_sb3.py --view routing --init sb3_flatland/models/maze_routing.zip             # fine-tune a cloned policy
     python scripts/train_sb3.py --view routing --partner greedy --init pp_decisions                   # clone an expert first
+    python scripts/train_sb3.py --view routing --mapf-layout plan --init rescheduler --shield          # a router reading the plan
 
 Hyper-parameters come from ``--conf`` (rl-zoo3 layout: one section per view). Runs live in
 ``logs/{algo}/{view}_{N}/`` with the model, config, command, checkpoints and TensorBoard logs. The run itself is
@@ -38,6 +39,10 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--decision-set", metavar="SET",
                    help="where on-map trains are asked: signals, single_signals, decision_points or every_cell (default: the config's "
                    "env_kwargs, else signals); a resumed run must keep the set its checkpoint was trained under")
+    p.add_argument("--mapf-layout", metavar="LAYOUT",
+                   help="the routing observation's MAPF layout: paper, look_through or plan (look_through plus the "
+                   "rescheduler's plan for the deciding train, run beside the router; observations/mapf.py). Default: "
+                   "the config's env_kwargs; a run from --init MODEL or --resume keeps its model's layout")
     p.add_argument("--shield", action="store_true",
                    help="train and evaluate under the shield (sim/shield.py: moves onto track an oncoming train will use "
                    "are masked); a resumed run keeps its own setting")

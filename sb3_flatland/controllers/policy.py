@@ -13,7 +13,9 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from sb3_flatland.controllers.base import Controller
-from sb3_flatland.errors import PartnerModelError
+from sb3_flatland.controllers.plan_beside import PlanBeside
+from sb3_flatland.errors import PartnerModelError, PlanLayoutError
+from sb3_flatland.observations.mapf import PLAN_LAYOUT, mapf_space
 from sb3_flatland.sim.decisions import Decision
 from sb3_flatland.sim.simulator import Simulator
 from sb3_flatland.views import ViewSpec, get_view, view_of_space
@@ -88,6 +90,9 @@ class PolicyController(Controller):
 
         #: The MAPF layout the model was trained on (models saved before layouts existed: the paper's).
         self.mapf_layout = str(getattr(model, MAPF_LAYOUT_ATTR, "paper"))
+        if spec.takes_mapf_layout and spec.layer is not None and model.observation_space.shape != mapf_space(self.mapf_layout).shape:
+            raise PlanLayoutError(f"the model observes {model.observation_space.shape} but records the MAPF layout "
+                                  f"{self.mapf_layout!r}, whose observations are {mapf_space(self.mapf_layout).shape}")
         from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, GRAPH_HORIZON_ATTR
 
         #: The look-ahead of the conflict graph a timestep model was trained on.
@@ -106,7 +111,7 @@ class PolicyController(Controller):
         if found is None:
             raise PartnerModelError(
                 f"{str(path)!r} observes {model.observation_space}, which is no view of this version (dispatch: the MADS "
-                "Dict, routing: Box (3, 53), monolithic: Box (66,), timestep: the conflict-graph Dict); a model saved by "
+                "Dict, routing: Box (3, 53) or (4, 53) with the plan, monolithic: Box (66,), timestep: the conflict-graph Dict); a model saved by "
                 "an older version must be retrained"
             )
         views = () if view is None else (view,) if isinstance(view, str) else tuple(view)
@@ -115,14 +120,16 @@ class PolicyController(Controller):
         return cls(model, name=kwargs.pop("name", Path(path).stem), **kwargs)
 
     def reset(self, sim: Simulator) -> None:
+        # A router of the plan layout reads the rescheduler's plan: a fresh one beside it each episode.
+        plan = PlanBeside() if self.mapf_layout == PLAN_LAYOUT else None
         self._builder = self.spec.observation(sim, self.model.observation_space, mapf_layout=self.mapf_layout,
-                                              horizon=self.graph_horizon)
+                                              horizon=self.graph_horizon, plan=plan)
 
     @property
     def stateless(self) -> bool:
         # The argmax of a fixed model over observations of the current state (its observation caches are keyed
-        # by that state); sampling is not.
-        return self.deterministic
+        # by that state); sampling is not, nor a router reading a planner that follows the episode.
+        return self.deterministic and self.mapf_layout != PLAN_LAYOUT
 
     def masks(self, sim: Simulator, decisions: Sequence[Decision]) -> np.ndarray:
         """bool ``[len(decisions), n_actions]``: the masks the view would give (timestep: ``[1, n_slots * 3]``)."""

@@ -26,11 +26,11 @@ from pettingzoo import ParallelEnv
 
 from sb3_flatland.envs.base import TRAIN_SEED_RANGE, allowed_action, check_masked_action
 from sb3_flatland.sim.rewards import GlobalReward, RewardConfig, TrainReward
-from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, UnknownNameError
+from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
 from sb3_flatland.observations.mads import mads_space
-from sb3_flatland.observations.mapf import MAPF_LAYOUTS, mapf_space
+from sb3_flatland.observations.mapf import check_three_row_layout, mapf_space
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
@@ -74,8 +74,7 @@ class TrainsParallelEnv(ParallelEnv):
         #: The simulator's options, built and checked once, passed whole to every episode's simulator.
         self.options = SimOptions(decision_set, shield)
         self.reward_config = RewardConfig.from_dict(reward)
-        if mapf_layout not in MAPF_LAYOUTS:
-            raise UnknownNameError(f"unknown mapf_layout {mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
+        check_three_row_layout(mapf_layout, "TrainsParallelEnv")
         self.masked_action = check_masked_action(masked_action)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' or None")

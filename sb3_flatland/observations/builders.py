@@ -8,14 +8,15 @@ training.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Sequence
+from typing import Optional, Protocol, Sequence
 
 import gymnasium as gym
 import numpy as np
 
+from sb3_flatland.errors import PlanLayoutError
 from sb3_flatland.observations.conflict_graph import DEFAULT_HORIZON, DEFAULT_K, DEFAULT_SLOTS, ConflictGraph
 from sb3_flatland.observations.mads import MadsObservation
-from sb3_flatland.observations.mapf import MapfObservation
+from sb3_flatland.observations.mapf import N_FEATURES, PLAN_FEATURES, PLAN_LAYOUT, MapfObservation, mapf_space
 from sb3_flatland.observations.monolithic import monolithic_space, monolithic_vectors
 from sb3_flatland.sim.decisions import Decision
 from sb3_flatland.sim.monolithic_actions import exit_actions
@@ -57,16 +58,46 @@ class DispatchObservation(ViewObservation):
         return self.builder.build_many(self.sim, [d.handle for d in decisions])
 
 
-class RoutingObservation(ViewObservation):
-    """MAPF observations (:mod:`sb3_flatland.observations.mapf`), float32 ``[m, 3, 53]``."""
+class PlanRows(Protocol):
+    """A planner run beside a router, read as the plan's row of the MAPF ``plan`` layout
+    (:data:`~sb3_flatland.observations.mapf.PLAN_FEATURES`); the controllers' layer implements it
+    (:class:`~sb3_flatland.controllers.plan_beside.PlanBeside`)."""
 
-    def __init__(self, sim: Simulator, layout: str = "paper") -> None:
+    def reset(self, sim: Simulator) -> None:
+        """A new episode on ``sim``."""
+
+    def rows(self, decisions: Sequence[Decision]) -> np.ndarray:
+        """float32 ``[m, len(PLAN_FEATURES)]`` for the routing decisions of the current timestep (asking the
+        planner about them, so that its plan follows the simulator)."""
+
+
+class RoutingObservation(ViewObservation):
+    """MAPF observations (:mod:`sb3_flatland.observations.mapf`), float32 ``[m, 3, 53]`` (``plan`` layout:
+    ``[m, 4, 53]``, row 3 the plan).
+
+    :param plan: the planner beside the router, for the ``plan`` layout (reset here on ``sim``).
+    :raises PlanLayoutError: for the ``plan`` layout without ``plan``.
+    """
+
+    def __init__(self, sim: Simulator, layout: str = "paper", plan: Optional[PlanRows] = None) -> None:
         super().__init__(sim)
         self.builder = MapfObservation(sim, layout=layout)
-        self.space = self.builder.space
+        self.plan = plan if layout == PLAN_LAYOUT else None
+        if layout == PLAN_LAYOUT:
+            if plan is None:
+                raise PlanLayoutError("the MAPF plan layout reads a planner run beside the router: give "
+                                      "RoutingObservation a plan (controllers/plan_beside.py)")
+            plan.reset(sim)
+        self.space = mapf_space(layout)
 
     def batch(self, decisions):
-        return self.builder.build(np.array([d.handle for d in decisions], dtype=np.int64))
+        rows = self.builder.build(np.array([d.handle for d in decisions], dtype=np.int64))
+        if self.plan is None:
+            return rows
+        plan_row = np.zeros((len(decisions), 1, N_FEATURES), dtype=np.float32)
+        if decisions:
+            plan_row[:, 0, : len(PLAN_FEATURES)] = self.plan.rows(decisions)
+        return np.concatenate([rows, plan_row], axis=1)
 
 
 class MonolithicObservation(ViewObservation):

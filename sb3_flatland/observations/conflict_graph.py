@@ -64,7 +64,7 @@ import numpy as np
 from flatland.envs.step_utils.states import TrainState
 
 from sb3_flatland.errors import Sb3FlatlandError
-from sb3_flatland.observations.mapf import MAPF_FEATURES, MapfObservation, segment_table
+from sb3_flatland.observations.mapf import MAPF_FEATURES, MapfObservation, check_three_row_layout, segment_table
 from sb3_flatland.sim.decisions import Decision, DecisionKind
 
 #: Default look-ahead in cells (before the extension to the section's end).
@@ -184,7 +184,7 @@ class ConflictGraph:
             raise ConflictGraphError(f"k={k} and horizon={horizon} must be >= 1")
         self.sim, self.n_slots, self.k, self.horizon = sim, int(n_slots), int(k), int(horizon)
         self.space = conflict_graph_space(self.n_slots, self.k)
-        self.mapf = MapfObservation(sim, layout=mapf_layout)
+        self.mapf = MapfObservation(sim, layout=check_three_row_layout(mapf_layout, "the conflict graph"))
         g = sim.graph
         seg = segment_table(g)
         n_states = g.n_states

@@ -128,8 +128,14 @@ used by the imitation-trained ``maze`` agent) differs in one place: where a trai
 up to the junction), the alternative block 23-36 and row 2 describe the *planned track beyond the planned
 segment's end* instead (the next segment along the planned path: the section that holding the train protects),
 marked by ``alt_is_shortest`` = 1; the depth-2 block of that half follows from its end as usual. Without it a
-holding decision does not show the trains on the section it is about. Both layouts have the same space; a
+holding decision does not show the trains on the section it is about. These two have the same space; a
 model records its layout (:data:`MAPF_LAYOUT_ATTR`), so it is always fed the layout it was trained on.
+
+``plan`` is ``look_through`` plus a fourth row, *the plan*: what the rescheduler, run beside the router
+(:class:`~sb3_flatland.controllers.plan_beside.PlanBeside`), has planned for the deciding train. Its space is
+``Box(4, 53)`` (:func:`mapf_space`); only the routing view serves it, since someone must run the planner. Row 3
+holds :data:`PLAN_FEATURES` at 0-4 (``has_plan``, ``planned_wait`` / 32 clipped to 1, and the planner's answer
+one-hot: ``plan_planned``, ``plan_deviate``, ``plan_stop``) and 0 at 5-52.
 """
 
 from __future__ import annotations
@@ -147,8 +153,18 @@ N_FEATURES = 53
 N_ROWS = 3
 #: Attribute of a model (saved in its zip) naming the MAPF layout it was trained on; older models: ``paper``.
 MAPF_LAYOUT_ATTR = "sb3_flatland_mapf_layout"
-#: Observation layouts: ``paper`` (the paper's, the default) and ``look_through`` (see the module docstring).
-MAPF_LAYOUTS = ("paper", "look_through")
+#: Observation layouts: ``paper`` (the paper's, the default), ``look_through`` and ``plan`` (see the module docstring).
+MAPF_LAYOUTS = ("paper", "look_through", "plan")
+#: The layout with the plan's row: it needs a planner beside the router.
+PLAN_LAYOUT = "plan"
+#: ``(name, description)`` of the features of the plan's row (row 3 of the ``plan`` layout), in order.
+PLAN_FEATURES: list[tuple[str, str]] = [
+    ("has_plan", "the planner has a path for this train [{0, 1}]"),
+    ("planned_wait", "timesteps until the plan moves this train next (1 without a plan) [/ 32, clip [0, 1]]"),
+    ("plan_planned", "the planner answers Planned here [{0, 1}]"),
+    ("plan_deviate", "the planner answers Deviate here [{0, 1}]"),
+    ("plan_stop", "the planner answers Stop here [{0, 1}]"),
+]
 #: Train counts are divided by this and clipped to 1.
 COUNT_NORM = 10.0
 #: Malfunction durations are divided by this and clipped to 1 (the paper's levels: 20-50 steps).
@@ -234,10 +250,29 @@ def _bounds() -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def mapf_space() -> gym.spaces.Box:
-    """The MAPF observation space: float32 ``Box(3, 53)``, 0..1 except ``slack`` in -1..1 (map-independent)."""
+def mapf_space(layout: str = "paper") -> gym.spaces.Box:
+    """The MAPF observation space: float32 ``Box(3, 53)`` (``Box(4, 53)`` in the ``plan`` layout: the plan's row,
+    0..1), 0..1 except ``slack`` in -1..1 (map-independent)."""
     low, high = _bounds()
-    return gym.spaces.Box(low, high, shape=(N_ROWS, N_FEATURES), dtype=np.float32)
+    if layout == PLAN_LAYOUT:
+        low, high = np.vstack([low, np.zeros((1, N_FEATURES), np.float32)]), np.vstack([high, np.ones((1, N_FEATURES), np.float32)])
+    return gym.spaces.Box(low, high, shape=low.shape, dtype=np.float32)
+
+
+def check_three_row_layout(layout: str, who: str) -> str:
+    """``layout`` if ``who`` can serve it: a known layout other than ``plan``.
+
+    :raises UnknownNameError: for an unknown layout, or ``plan`` (only the routing view runs a planner beside).
+    """
+    from sb3_flatland.errors import UnknownNameError
+
+    served = ", ".join(x for x in MAPF_LAYOUTS if x != PLAN_LAYOUT)
+    if layout == PLAN_LAYOUT:
+        raise UnknownNameError(f"{who}: the {PLAN_LAYOUT!r} MAPF layout needs a planner beside the router, which only "
+                               f"the routing view runs; here: {served}")
+    if layout not in MAPF_LAYOUTS:
+        raise UnknownNameError(f"{who}: unknown mapf_layout {layout!r}; known here: {served}")
+    return layout
 
 
 # ---------------------------------------------------------------------------------- static tables
@@ -372,7 +407,8 @@ class MapfObservation:
 
             raise UnknownNameError(f"unknown MAPF layout {layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
         self.layout = layout
-        self._look_through = layout == "look_through"
+        # The plan layout's rows 0-2 are look_through's; its plan row is added by the routing view's builder.
+        self._look_through = layout in ("look_through", PLAN_LAYOUT)
         self.sim = sim
         g = sim.graph
         self.graph = g

@@ -71,6 +71,24 @@ def padded_mask(d: Decision) -> np.ndarray:
     return out
 
 
+def planned_waits(schedule: Any, now: int, handles: Sequence[int]) -> np.ndarray:
+    """float32 ``[m, 2]``: per train, the timesteps until the plan moves it next (/ :data:`WAIT_NORM`, clipped to 1)
+    and whether the plan has a next move for it; ``(1, 0)`` without one.
+
+    :param schedule: the planner's schedule (``paths``, ``progress``; None: no plan), synchronised to timestep ``now``.
+    """
+    wait = np.zeros((len(handles), 2), dtype=np.float32)
+    for i, h in enumerate(handles):
+        p = schedule.paths[h] if schedule is not None else None
+        k = schedule.progress[h] + 1 if p is not None else 0  # the next planned state (0: entering the map)
+        if p is None or k >= len(p.times):
+            wait[i] = (1.0, 0.0)
+            continue
+        # The plan enters the next state at times[k]; moving now would enter it at now + 1.
+        wait[i] = (min(max(p.times[k] - now - 1, 0) / WAIT_NORM, 1.0), 1.0)
+    return wait
+
+
 class DecisionInputs:
     """Builds every input for the decisions of one simulator.
 
@@ -112,23 +130,10 @@ class DecisionInputs:
         """
         if self.planner is None:
             raise StudentModelError("the oracle inputs need the planner's plan: give DecisionInputs a planner")
-        sched = self.planner.planner.schedule
-        now = self.sim.elapsed_steps
-        wait = np.zeros((len(decisions), 2), dtype=np.float32)
         action = np.zeros((len(decisions), 3), dtype=np.float32)
         for i, d in enumerate(decisions):
             action[i, answers[d.handle]] = 1.0
-            p = sched.paths[d.handle] if sched is not None else None
-            if p is None:
-                wait[i] = (1.0, 0.0)
-                continue
-            k = sched.progress[d.handle] + 1  # the next planned state (0: entering the map)
-            if k >= len(p.times):
-                wait[i] = (1.0, 0.0)
-                continue
-            # The plan enters the next state at times[k]; moving now would enter it at now + 1.
-            wait[i] = (min(max(p.times[k] - now - 1, 0) / WAIT_NORM, 1.0), 1.0)
-        return wait, action
+        return planned_waits(self.planner.planner.schedule, self.sim.elapsed_steps, [d.handle for d in decisions]), action
 
     def build(self, kind: DecisionKind, decisions: Sequence[Decision], inputs: Sequence[str],
               answers: Optional[dict[int, int]] = None) -> np.ndarray:

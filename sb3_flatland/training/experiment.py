@@ -34,8 +34,8 @@ from sb3_flatland.views import VIEWS as VIEW_TABLE, get_view, view_of_space
 #: The views SB3 trains.
 VIEWS = tuple(VIEW_TABLE)
 #: Settings a resumed run takes from its ``config.yml`` unless they are given again.
-RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "shield", "credit", "seed", "conf", "n_envs", "vec_env",
-                    "eval_freq", "init")
+RESUMED_SETTINGS = ("algo", "view", "level", "partner", "decision_set", "mapf_layout", "shield", "credit", "seed", "conf",
+                    "n_envs", "vec_env", "eval_freq", "init")
 
 
 def _plain(value) -> str:
@@ -126,6 +126,8 @@ class SB3Run:
     timesteps: Optional[int] = None
     partner: Optional[str] = None
     decision_set: Optional[str] = None
+    #: The MAPF layout of a routing or timestep run (None: the config's ``env_kwargs``, else ``paper``).
+    mapf_layout: Optional[str] = None
     shield: bool = False
     #: The reward's credit (``global`` or ``train``; None: the config's ``env_kwargs.reward``).
     credit: Optional[str] = None
@@ -219,6 +221,10 @@ class SB3Run:
         env_kwargs = dict(hp.env_kwargs, level=level.name if level.name.isdigit() else level, partner=partner)
         if self.decision_set is not None:
             env_kwargs["decision_set"] = self.decision_set
+        if self.mapf_layout is not None:
+            if not spec.takes_mapf_layout:
+                raise ConfigError(f"the {self.view} view has no MAPF layout (--mapf-layout {self.mapf_layout!r})")
+            env_kwargs["mapf_layout"] = self.mapf_layout
         if self.shield:
             env_kwargs["shield"] = True
         if self.credit is not None:
