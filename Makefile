@@ -121,6 +121,7 @@ tables: $(STAMP)
 	  results/ppo_credit/dispatch_clone.zip+greedy results/ppo_credit/dispatch_global/best_model.zip+greedy \
 	  results/ppo_credit/dispatch_train/best_model.zip+greedy greedy+results/dagger_shield/routing.zip \
 	  'mcts(2,10):conflict_aware' maze rescheduler forecast_rule judge greedy+results/make_run/best_model.zip \
+	  greedy+results/make_run_plan/best_model.zip greedy+rescheduler \
 	  results/shielded_baselines/monolithic/best_model.zip \
 	  results/shielded_baselines/dispatch/best_model.zip+results/routing_level1/best_model.zip --levels 2-4 --seeds 20 \
 	  --seed-start 910 --shield --workers 2 --out results/learned_gate --no-progress

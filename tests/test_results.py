@@ -132,6 +132,9 @@ RUN_COPIES = {
     "make_run/evaluation.csv": {
         "/tmp/fresh2/logs/maskable_ppo/routing_1/best_model.zip": "results/make_run/best_model.zip",
         "/tmp/fresh2/logs/maskable_ppo/routing_1/warm_start/routing.zip": "results/make_run/warm_start/routing.zip"},
+    "make_run_plan/evaluation.csv": {
+        "/tmp/fresh_run/logs/maskable_ppo/routing_1/best_model.zip": "results/make_run_plan/best_model.zip",
+        "/tmp/fresh_run/logs/maskable_ppo/routing_1/warm_start/routing.zip": "results/make_run_plan/warm_start/routing.zip"},
     "make_run_level1/evaluation.csv": {
         "/tmp/fresh/logs/maskable_ppo/routing_1/best_model.zip": "results/make_run_level1/best_model.zip",
         "/tmp/fresh/logs/maskable_ppo/routing_1/warm_start/routing.zip": "results/make_run_level1/warm_start/routing.zip"},
