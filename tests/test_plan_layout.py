@@ -69,6 +69,15 @@ def plan_copying_model(tmp_path):
     return tmp_path / "copy.zip"
 
 
+def played(tmp_path, spec: str) -> dict:
+    """The metrics of ``spec``'s shielded episode of level 0, seed 2 (the evaluator's)."""
+    from sb3_flatland.evaluation import evaluate
+    from sb3_flatland.sim.metrics import EpisodeMetrics
+
+    row = evaluate([spec], [0], [2], tmp_path / f"{spec}.csv", progress=False, options=SHIELD)[0]
+    return {k: row[k] for k in EpisodeMetrics.field_names()}
+
+
 # --------------------------------------------------------------------------------------------------- the row
 def test_the_plan_row_reads_the_reschedulers_plan_on_the_passing_loop():
     sim = loop_sim()
@@ -99,16 +108,32 @@ def test_a_router_that_copies_the_plan_is_the_rescheduler_as_router(tmp_path):
 
 
 def test_the_routing_view_copying_the_plan_plays_greedy_plus_rescheduler_on_a_level(tmp_path):
-    env = RoutingView(level=0, seeds=[0], shield=True, mapf_layout="plan")
+    env = RoutingView(level=0, seeds=[2], shield=True, mapf_layout="plan")
     obs, _ = env.reset(seed=0)
     assert env.observation_space.shape == (4, 53) and view_of_space(env.observation_space).name == "routing"
     done = False
     while not done:
         obs, _, done, _, info = env.step(int(np.argmax(obs[3, 2:5])))
-    from sb3_flatland.evaluation import evaluate
 
-    row = evaluate(["greedy+rescheduler"], [0], [0], tmp_path / "r.csv", progress=False, options=SHIELD)[0]
-    assert info["metrics"]["n_arrived"] == row["n_arrived"] and info["metrics"]["elapsed_steps"] == row["elapsed_steps"]
+    assert info["metrics"] == played(tmp_path, "greedy+rescheduler")
+    assert info["metrics"] != played(tmp_path, "greedy")  # the plan changes this episode (it ends 6 steps later)
+
+
+def test_the_pettingzoo_env_copying_the_plan_plays_greedy_plus_rescheduler_on_a_level(tmp_path):
+    env = TrainsParallelEnv(level=0, shield=True, mapf_layout="plan")
+    assert env.observation_space("train_0")["routing"].shape == (4, 53)
+    obs, infos = env.reset(seed=2)
+    routed = 0
+    while env.agents:
+        actions = {}
+        for agent, o in obs.items():
+            if o["layer"] == 1:  # dispatch when allowed, as greedy does
+                actions[agent] = 0 if o["action_mask"][0] else 1
+            elif o["layer"] == 2:  # the plan's answer
+                actions[agent] = int(np.argmax(o["routing"][3, 2:5]))
+                routed += 1
+        obs, _, _, _, infos = env.step(actions)
+    assert routed > 0 and env.sim.metrics().as_dict() == played(tmp_path, "greedy+rescheduler")
 
 
 def test_imitation_data_of_the_plan_layout_labels_the_plans_answer():
@@ -130,8 +155,6 @@ def test_the_plan_layout_without_a_planner_or_where_none_runs_is_refused(tmp_pat
         RoutingObservation(sim, layout="plan")
     with pytest.raises(UnknownNameError, match="the conflict graph: the 'plan' MAPF layout needs a planner"):
         ConflictGraph(sim, mapf_layout="plan")
-    with pytest.raises(UnknownNameError, match="TrainsParallelEnv: the 'plan' MAPF layout needs a planner"):
-        TrainsParallelEnv(level=0, mapf_layout="plan")
     with pytest.raises(UnknownNameError, match="unknown mapf_layout 'plans'"):
         RoutingView(level=0, mapf_layout="plans")
 

@@ -24,13 +24,14 @@ import numpy as np
 from flatland.envs.step_utils.states import TrainState
 from pettingzoo import ParallelEnv
 
+from sb3_flatland.controllers.plan_beside import PlanBeside
 from sb3_flatland.envs.base import TRAIN_SEED_RANGE, allowed_action, check_masked_action
 from sb3_flatland.sim.rewards import GlobalReward, RewardConfig, TrainReward
-from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError
+from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, UnknownNameError
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
 from sb3_flatland.observations.mads import mads_space
-from sb3_flatland.observations.mapf import check_three_row_layout, mapf_space
+from sb3_flatland.observations.mapf import MAPF_LAYOUTS, PLAN_LAYOUT, mapf_space
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
@@ -55,14 +56,17 @@ class TrainsParallelEnv(ParallelEnv):
     :param shield: run under the shield (:mod:`sb3_flatland.sim.shield`): masked moves are out of ``action_mask``.
     :param reward: :class:`RewardConfig` or a dict of its weights.
     :param n_slots: active-train slots of the MADS observation; ``k``: its candidate paths per train.
-    :param mapf_layout: the MAPF observation layout (``"paper"`` or ``"look_through"``).
+    :param mapf_layout: the MAPF observation layout (``"paper"``, ``"look_through"`` or ``"plan"``: the
+        rescheduler runs beside the routing agents and its plan is the fourth row,
+        :class:`~sb3_flatland.controllers.plan_beside.PlanBeside`).
     :param masked_action: ``"raise"`` (default) raises :class:`InvalidActionError` on a masked action; ``"default"``
         replaces it by the first allowed one (for samplers that ignore masks, as PettingZoo's seed test does).
     :param render_mode: ``"rgb_array"`` (Flatland's renderer) or None.
 
     ``reset(seed=s)`` plays level seed ``s``; ``reset()`` draws the next level seed from a stream seeded by the last
     ``seed`` given (outside the test seeds 0-49). Observations: ``{"layer": int, "dispatch": MADS Dict, "routing":
-    float32 [3, 53], "action_mask": int8 [3]}``, the layer's observation filled and the other zero.
+    float32 [3, 53] ([4, 53] in the plan layout), "action_mask": int8 [3]}``, the layer's observation filled and the
+    other zero.
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": "sb3_flatland_trains_v0"}
@@ -74,7 +78,8 @@ class TrainsParallelEnv(ParallelEnv):
         #: The simulator's options, built and checked once, passed whole to every episode's simulator.
         self.options = SimOptions(decision_set, shield)
         self.reward_config = RewardConfig.from_dict(reward)
-        check_three_row_layout(mapf_layout, "TrainsParallelEnv")
+        if mapf_layout not in MAPF_LAYOUTS:
+            raise UnknownNameError(f"unknown mapf_layout {mapf_layout!r}; known: {', '.join(MAPF_LAYOUTS)}")
         self.masked_action = check_masked_action(masked_action)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' or None")
@@ -85,7 +90,7 @@ class TrainsParallelEnv(ParallelEnv):
         self._space = gym.spaces.Dict({
             "layer": gym.spaces.Discrete(3),
             "dispatch": mads_space(self.n_slots, self.k),
-            "routing": mapf_space(),
+            "routing": mapf_space(mapf_layout),
             "action_mask": gym.spaces.MultiBinary(N_ACTIONS),
         })
         self._action_space = gym.spaces.Discrete(N_ACTIONS)
@@ -118,7 +123,9 @@ class TrainsParallelEnv(ParallelEnv):
             self.possible_agents = [f"train_{h}" for h in range(self.sim.n_trains)]
             self._handle = {a: h for h, a in enumerate(self.possible_agents)}
         self._dispatch_obs = DispatchObservation(self.sim, n_slots=self.n_slots, k=self.k)
-        self._routing_obs = RoutingObservation(self.sim, layout=self.mapf_layout)
+        # The plan layout reads the rescheduler, run beside the routing agents (a fresh one each episode).
+        plan = PlanBeside() if self.mapf_layout == PLAN_LAYOUT else None
+        self._routing_obs = RoutingObservation(self.sim, layout=self.mapf_layout, plan=plan)
         self._reward = GlobalReward(self.sim, self.reward_config)
         self._train_reward = TrainReward(self.sim, self.reward_config) if self.reward_config.credit == "train" else None
         self._renderer = None

@@ -133,9 +133,10 @@ model records its layout (:data:`MAPF_LAYOUT_ATTR`), so it is always fed the lay
 
 ``plan`` is ``look_through`` plus a fourth row, *the plan*: what the rescheduler, run beside the router
 (:class:`~sb3_flatland.controllers.plan_beside.PlanBeside`), has planned for the deciding train. Its space is
-``Box(4, 53)`` (:func:`mapf_space`); only the routing view serves it, since someone must run the planner. Row 3
-holds :data:`PLAN_FEATURES` at 0-4 (``has_plan``, ``planned_wait`` / 32 clipped to 1, and the planner's answer
-one-hot: ``plan_planned``, ``plan_deviate``, ``plan_stop``) and 0 at 5-52.
+``Box(4, 53)`` (:func:`mapf_space`); the routing layer's builder adds that row, since someone must run the
+planner, and the conflict graph does not serve it. Row 3 holds :data:`PLAN_FEATURES` at 0-4 (``has_plan``,
+``planned_wait`` / 32 clipped to 1, and the planner's answer one-hot: ``plan_planned``, ``plan_deviate``,
+``plan_stop``) and 0 at 5-52.
 """
 
 from __future__ import annotations
