@@ -108,14 +108,10 @@ def _shipped_judge() -> Controller:
     return JudgeDispatcher.load(model_path("judge_dispatch"), name="judge_dispatch")
 
 
-#: The rescheduler's options of ``pp_decisions`` (its registry entry, and the planner the shipped ``maze`` reads).
-_RESCHEDULER = RESCHEDULER_OPTIONS
-
-
 def _maze() -> Controller:
     """The shipped plan-reading agent: its students of both layers, the rescheduler beside them."""
     return PlanReadingController({layer: model_path(f"maze_{layer}") for layer in STUDENT_LAYERS},
-                                 planner=_pp_decisions(name="rescheduler", **_RESCHEDULER),
+                                 planner=_pp_decisions(name="rescheduler", **RESCHEDULER_OPTIONS),
                                  name="maze")
 
 
@@ -174,7 +170,7 @@ for _name, _entry in {
         "rescheduler",
         "pp_decisions_told planning from any state: the trains on the map leaders first (a train standing on "
         "another's route ahead before it), one without a path holding its cell only for a while against them, and "
-        "the trains given up fitted again after each arrival", **_RESCHEDULER),
+        "the trains given up fitted again after each arrival", **RESCHEDULER_OPTIONS),
     "forecast_rule": ControllerEntry(
         ForecastRuleController, "each train follows its earliest conflict-free path around the forecast of the "
         "others (released, moved or held by it; the forecast's timing read by a rule)",

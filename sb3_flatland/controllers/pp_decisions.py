@@ -18,8 +18,8 @@ from sb3_flatland.planning.problem import Rescheduling
 from sb3_flatland.sim.decisions import Decision, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
 
-#: The rescheduler's options (the registry's ``rescheduler``): told to the shield, given-up trains retried, leaders
-#: first and soft holds when planning the trains on the map.
+#: The rescheduler's options (the registry's ``rescheduler`` and its parts, the planner the shipped ``maze`` reads):
+#: told to the shield, given-up trains retried, leaders first and soft holds when planning the trains on the map.
 RESCHEDULER_OPTIONS = dict(tell_shield=True, retry_cancelled=True, rescheduling=Rescheduling())
 
 
