@@ -15,7 +15,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from sb3_flatland.controllers.pp_decisions import RESCHEDULER_OPTIONS, PPDecisionController
-from sb3_flatland.observations.mapf import PLAN_FEATURES
+from sb3_flatland.observations.mapf import PLAN_FEATURES, PLAN_LAYOUT
 from sb3_flatland.observations.student_inputs import planned_waits
 from sb3_flatland.sim.decisions import Decision, DecisionKind
 from sb3_flatland.sim.simulator import Simulator
@@ -34,6 +34,11 @@ class PlanBeside:
     def __init__(self) -> None:
         self.planner: Optional[PPDecisionController] = None
         self.sim: Optional[Simulator] = None
+
+    @classmethod
+    def for_layout(cls, mapf_layout: str) -> Optional["PlanBeside"]:
+        """A fresh planner for a routing observation of ``mapf_layout``: one for the ``plan`` layout, else None."""
+        return cls() if mapf_layout == PLAN_LAYOUT else None
 
     def reset(self, sim: Simulator) -> None:
         self.sim = sim

@@ -121,9 +121,8 @@ class PolicyController(Controller):
 
     def reset(self, sim: Simulator) -> None:
         # A router of the plan layout reads the rescheduler's plan: a fresh one beside it each episode.
-        plan = PlanBeside() if self.mapf_layout == PLAN_LAYOUT else None
         self._builder = self.spec.observation(sim, self.model.observation_space, mapf_layout=self.mapf_layout,
-                                              horizon=self.graph_horizon, plan=plan)
+                                              horizon=self.graph_horizon, plan=PlanBeside.for_layout(self.mapf_layout))
 
     @property
     def stateless(self) -> bool:

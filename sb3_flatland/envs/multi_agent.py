@@ -31,7 +31,7 @@ from sb3_flatland.errors import EpisodeFinishedError, InvalidActionError, Unknow
 from sb3_flatland.levels import LevelLike, check_seed, get_level, make_env
 from sb3_flatland.observations.builders import DispatchObservation, RoutingObservation
 from sb3_flatland.observations.mads import mads_space
-from sb3_flatland.observations.mapf import MAPF_LAYOUTS, PLAN_LAYOUT, mapf_space
+from sb3_flatland.observations.mapf import MAPF_LAYOUTS, mapf_space
 from sb3_flatland.sim.decision_sets import DEFAULT_DECISION_SET
 from sb3_flatland.sim.decisions import DecisionKind
 from sb3_flatland.sim.simulator import Simulator
@@ -124,8 +124,7 @@ class TrainsParallelEnv(ParallelEnv):
             self._handle = {a: h for h, a in enumerate(self.possible_agents)}
         self._dispatch_obs = DispatchObservation(self.sim, n_slots=self.n_slots, k=self.k)
         # The plan layout reads the rescheduler, run beside the routing agents (a fresh one each episode).
-        plan = PlanBeside() if self.mapf_layout == PLAN_LAYOUT else None
-        self._routing_obs = RoutingObservation(self.sim, layout=self.mapf_layout, plan=plan)
+        self._routing_obs = RoutingObservation(self.sim, layout=self.mapf_layout, plan=PlanBeside.for_layout(self.mapf_layout))
         self._reward = GlobalReward(self.sim, self.reward_config)
         self._train_reward = TrainReward(self.sim, self.reward_config) if self.reward_config.credit == "train" else None
         self._renderer = None

@@ -9,7 +9,7 @@ from sb3_flatland.views import VIEWS
 from sb3_flatland.envs.base import DecisionView
 from sb3_flatland.errors import UnknownNameError
 from sb3_flatland.observations.builders import RoutingObservation
-from sb3_flatland.observations.mapf import MAPF_LAYOUTS, PLAN_LAYOUT, mapf_space
+from sb3_flatland.observations.mapf import MAPF_LAYOUTS, mapf_space
 from sb3_flatland.sim.decisions import RoutingAction
 
 
@@ -35,8 +35,7 @@ class RoutingView(DecisionView):
         self.action_space = gym.spaces.Discrete(len(RoutingAction))
 
     def _start(self, sim) -> None:
-        plan = PlanBeside() if self.mapf_layout == PLAN_LAYOUT else None
-        self._builder = RoutingObservation(sim, layout=self.mapf_layout, plan=plan)
+        self._builder = RoutingObservation(sim, layout=self.mapf_layout, plan=PlanBeside.for_layout(self.mapf_layout))
 
     def _observe(self, sim, decisions):
         return self._builder.each(decisions)

@@ -256,21 +256,22 @@ def mapf_space(layout: str = "paper") -> gym.spaces.Box:
     0..1), 0..1 except ``slack`` in -1..1 (map-independent)."""
     low, high = _bounds()
     if layout == PLAN_LAYOUT:
-        low, high = np.vstack([low, np.zeros((1, N_FEATURES), np.float32)]), np.vstack([high, np.ones((1, N_FEATURES), np.float32)])
+        low = np.vstack([low, np.zeros((1, N_FEATURES), np.float32)])
+        high = np.vstack([high, np.ones((1, N_FEATURES), np.float32)])
     return gym.spaces.Box(low, high, shape=low.shape, dtype=np.float32)
 
 
 def check_three_row_layout(layout: str, who: str) -> str:
     """``layout`` if ``who`` can serve it: a known layout other than ``plan``.
 
-    :raises UnknownNameError: for an unknown layout, or ``plan`` (only the routing view runs a planner beside).
+    :raises UnknownNameError: for an unknown layout, or ``plan`` (``who`` runs no planner beside the router).
     """
     from sb3_flatland.errors import UnknownNameError
 
     served = ", ".join(x for x in MAPF_LAYOUTS if x != PLAN_LAYOUT)
     if layout == PLAN_LAYOUT:
-        raise UnknownNameError(f"{who}: the {PLAN_LAYOUT!r} MAPF layout needs a planner beside the router, which only "
-                               f"the routing view runs; here: {served}")
+        raise UnknownNameError(f"{who}: the {PLAN_LAYOUT!r} MAPF layout needs a planner beside the router, which "
+                               f"{who} does not run; here: {served}")
     if layout not in MAPF_LAYOUTS:
         raise UnknownNameError(f"{who}: unknown mapf_layout {layout!r}; known here: {served}")
     return layout

@@ -62,7 +62,6 @@ from sb3_flatland.controllers.plan_beside import PlanBeside
 from sb3_flatland.controllers.policy import PolicyController
 from sb3_flatland.errors import Sb3FlatlandError, UnknownNameError
 from sb3_flatland.levels import Level, LevelLike, get_level, make_env
-from sb3_flatland.observations.mapf import PLAN_LAYOUT
 from sb3_flatland.parallel import check_backend, init_worker, run_tasks
 from sb3_flatland.registry import make_expert, resolve_partner
 from sb3_flatland.sim.decisions import N_ACTIONS, DecisionKind
@@ -178,7 +177,7 @@ class _Recorder:
     def __init__(self, layer: str, sim: Simulator, mapf_layout: str = "paper") -> None:
         self.layer = layer
         # A routing layout that reads the plan records it from a rescheduler beside the expert, as the router will.
-        plan = PlanBeside() if mapf_layout == PLAN_LAYOUT and get_view(layer).takes_mapf_layout else None
+        plan = PlanBeside.for_layout(mapf_layout) if get_view(layer).takes_mapf_layout else None
         self.builder = get_view(layer).observation(sim, mapf_layout=mapf_layout, plan=plan)
         self.obs: list = []
         self.cols: dict[str, list] = {k: [] for k in ("mask", "expert_action", "action", "handle", "timestep")}
